@@ -1,0 +1,1 @@
+//! Variable elimination on coordination graphs (in progress).

@@ -1,0 +1,164 @@
+//! The crate's one error type.
+//!
+//! Every fallible function returns [`Result<T>`]. Variants carry enough context (which factor,
+//! which variable, which line) for the message alone to locate the problem.
+
+/// Shorthand for `std::result::Result<T, coordinated_rl::Error>`.
+pub type Result<T> = std::result::Result<T, Error>;
+
+/// Everything that can go wrong in this crate.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum Error {
+    // ----- factors and graphs -----
+    /// A variable was declared with cardinality 0.
+    #[error("variable {var} has cardinality 0 (every variable needs at least one value)")]
+    ZeroCardinality {
+        /// Index of the offending variable.
+        var: usize,
+    },
+    /// A variable's cardinality exceeds what table indexing supports.
+    #[error("variable {var} has cardinality {card}, above the supported maximum {max}")]
+    CardinalityTooLarge {
+        /// Index of the offending variable.
+        var: usize,
+        /// Its declared cardinality.
+        card: usize,
+        /// The largest supported cardinality.
+        max: usize,
+    },
+    /// A scope lists the same variable twice.
+    #[error("scope {scope:?} lists variable {var} more than once")]
+    DuplicateVariable {
+        /// The variable listed twice.
+        var: usize,
+        /// The scope as given.
+        scope: Vec<usize>,
+    },
+    /// Scope and cardinality lists of different lengths.
+    #[error("a scope of {scope_len} variables was given {cards_len} cardinalities")]
+    CardinalityCount {
+        /// Length of the scope.
+        scope_len: usize,
+        /// Length of the cardinality list.
+        cards_len: usize,
+    },
+    /// A table whose length is not the product of its scope's cardinalities.
+    #[error("table has {got} entries but its scope {scope:?} needs {expected}")]
+    TableLength {
+        /// The factor's scope.
+        scope: Vec<usize>,
+        /// Product of the cardinalities.
+        expected: usize,
+        /// Entries supplied.
+        got: usize,
+    },
+    /// A table entry that is NaN or +∞ (log-space tables allow −∞ only).
+    #[error("table entry {entry} is {value} (entries must be finite or -inf)")]
+    InvalidEntry {
+        /// Flat index of the entry.
+        entry: usize,
+        /// The value found.
+        value: f64,
+    },
+    /// A factor names a variable the graph does not have.
+    #[error("factor {factor} uses variable {var}, but the graph has only {num_vars} variables")]
+    UnknownVariable {
+        /// Index of the factor.
+        factor: usize,
+        /// The unknown variable.
+        var: usize,
+        /// Number of variables in the graph.
+        num_vars: usize,
+    },
+    /// A factor disagrees with the graph about a variable's cardinality.
+    #[error("factor {factor} gives variable {var} cardinality {got}, the graph says {expected}")]
+    ScopeMismatch {
+        /// Index of the factor.
+        factor: usize,
+        /// The variable.
+        var: usize,
+        /// Cardinality in the graph.
+        expected: usize,
+        /// Cardinality in the factor.
+        got: usize,
+    },
+    /// An assignment or evidence value outside a variable's domain, or of the wrong length.
+    #[error("invalid assignment: {reason}")]
+    InvalidAssignment {
+        /// What was wrong.
+        reason: String,
+    },
+    /// A variable asked of a factor that is not in its scope.
+    #[error("variable {var} is not in the factor's scope {scope:?}")]
+    NotInScope {
+        /// The variable.
+        var: usize,
+        /// The factor's scope.
+        scope: Vec<usize>,
+    },
+    /// A factor index out of range.
+    #[error("factor {factor} does not exist (the graph has {num_factors} factors)")]
+    UnknownFactor {
+        /// The index asked for.
+        factor: usize,
+        /// Number of factors.
+        num_factors: usize,
+    },
+
+    // ----- elimination -----
+    /// A user-given elimination order that is not a permutation of the variables.
+    #[error("invalid elimination order: {reason}")]
+    InvalidOrder {
+        /// What was wrong.
+        reason: String,
+    },
+    /// Elimination would create more table entries than the configured cap.
+    #[error(
+        "elimination would create at least {entries} table entries (induced width at least {width}), above the cap of {cap}"
+    )]
+    TableTooLarge {
+        /// Entries the plan would need (a lower bound when the count overflowed or was cut short).
+        entries: u128,
+        /// The cap in force.
+        cap: u64,
+        /// Induced width reached when the cap was crossed.
+        width: usize,
+    },
+    /// A workspace used with a plan other than the one that created it.
+    #[error("workspace was created by a different elimination plan")]
+    WorkspaceMismatch,
+    /// An inverse temperature that is not a positive finite number.
+    #[error("inverse temperature beta = {beta} must be positive and finite")]
+    InvalidBeta {
+        /// The value given.
+        beta: f64,
+    },
+    /// Sampling from a model whose every assignment has zero probability.
+    #[error("the model is infeasible: every assignment has -inf log-potential")]
+    Infeasible,
+
+    // ----- file formats -----
+    /// A malformed input file.
+    #[error("parse error at line {line}, token {token:?}: {reason}")]
+    Parse {
+        /// 1-based line number.
+        line: usize,
+        /// The offending token (empty at end of input).
+        token: String,
+        /// What was expected.
+        reason: String,
+    },
+
+    // ----- models and environments -----
+    /// An invalid parameter value.
+    #[error("invalid parameter {name} = {value}: {reason}")]
+    InvalidParameter {
+        /// Parameter name.
+        name: String,
+        /// The value given, rendered.
+        value: String,
+        /// Why it is invalid.
+        reason: String,
+    },
+}

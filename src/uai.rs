@@ -1,0 +1,1 @@
+//! Reading and writing the UAI inference-competition format (in progress).
