@@ -1,1 +1,142 @@
-fn main() {}
+//! Criterion benches of the elimination engine. Ids: `PASS/TOPOLOGY/N/ACTIONS`.
+//!
+//! - `max`: max pass (value and assignment) on a compiled plan;
+//! - `sum`: ln Z plus the marginals of every factor and variable;
+//! - `sample`: one exact sample after new factor values (forward sum pass + backward draw);
+//! - `compile`: ordering heuristic + plan compilation; `compile_max`: compile plus one max query;
+//! - `brute`: enumeration of all joint actions, for n ≤ 16 (exponential vs linear).
+//!
+//! Throughput is reported in combined-table entries per pass (`Elements`).
+
+mod common;
+
+use std::hint::black_box;
+
+use common::{Topology, brute_max, pairwise_graph};
+use coordinated_rl::FactorId;
+use coordinated_rl::elimination::{EliminationPlan, PlanOptions};
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use rand::SeedableRng;
+use rand::rngs::Xoshiro256PlusPlus;
+
+const TOPOLOGIES: [Topology; 4] = [
+    Topology::Chain,
+    Topology::Ring,
+    Topology::Star,
+    Topology::Random,
+];
+const SIZES: [usize; 4] = [10, 100, 1000, 10_000];
+const ACTIONS: [usize; 3] = [2, 3, 5];
+/// Grids have width k, so they stay small: 4×4, 6×6, 10×10.
+const GRID_SIZES: [usize; 3] = [16, 36, 100];
+
+fn cases() -> Vec<(Topology, usize, usize)> {
+    let mut v = Vec::new();
+    for t in TOPOLOGIES {
+        for n in SIZES {
+            for a in ACTIONS {
+                v.push((t, n, a));
+            }
+        }
+    }
+    for n in GRID_SIZES {
+        for a in [2, 3] {
+            v.push((Topology::Grid, n, a));
+        }
+    }
+    v
+}
+
+fn label(t: Topology, n: usize, a: usize) -> String {
+    format!("{}/{n}/{a}", t.name())
+}
+
+fn passes(c: &mut Criterion) {
+    let setups: Vec<_> = cases()
+        .into_iter()
+        .map(|(t, n, a)| {
+            let graph = pairwise_graph(t, n, a, 1);
+            let plan = EliminationPlan::new(&graph, &PlanOptions::default()).unwrap();
+            (label(t, n, a), plan)
+        })
+        .collect();
+    let mut group = c.benchmark_group("max");
+    for (name, plan) in &setups {
+        let mut ws = plan.workspace();
+        group.throughput(Throughput::Elements(plan.total_entries() as u64));
+        group.bench_function(name.as_str(), |b| {
+            b.iter(|| black_box(plan.max(black_box(&mut ws)).unwrap()))
+        });
+    }
+    group.finish();
+    let mut group = c.benchmark_group("sum");
+    for (name, plan) in &setups {
+        let mut ws = plan.workspace();
+        group.throughput(Throughput::Elements(plan.total_entries() as u64));
+        group.bench_function(name.as_str(), |b| {
+            b.iter(|| {
+                ws.factor_values_mut(FactorId::new(0)); // new values: redo the forward pass
+                black_box(plan.marginals(black_box(&mut ws), 1.0).unwrap())
+            })
+        });
+    }
+    group.finish();
+    let mut group = c.benchmark_group("sample");
+    for (name, plan) in &setups {
+        let mut ws = plan.workspace();
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(2);
+        group.throughput(Throughput::Elements(plan.total_entries() as u64));
+        group.bench_function(name.as_str(), |b| {
+            b.iter(|| {
+                ws.factor_values_mut(FactorId::new(0));
+                black_box(plan.sample(black_box(&mut ws), 1.0, &mut rng).unwrap()[0])
+            })
+        });
+    }
+    group.finish();
+}
+
+fn compile(c: &mut Criterion) {
+    let graphs: Vec<_> = cases()
+        .into_iter()
+        .map(|(t, n, a)| (label(t, n, a), n, pairwise_graph(t, n, a, 1)))
+        .collect();
+    let mut group = c.benchmark_group("compile");
+    for (name, _, graph) in &graphs {
+        group.bench_function(name.as_str(), |b| {
+            b.iter(|| {
+                black_box(EliminationPlan::new(black_box(graph), &PlanOptions::default()).unwrap())
+            })
+        });
+    }
+    group.finish();
+    let mut group = c.benchmark_group("compile_max");
+    for (name, _, graph) in graphs.iter().filter(|g| g.1 == 10_000) {
+        group.bench_function(name.as_str(), |b| {
+            b.iter(|| {
+                let plan = EliminationPlan::new(black_box(graph), &PlanOptions::default()).unwrap();
+                let mut ws = plan.workspace();
+                black_box(plan.max(&mut ws).unwrap())
+            })
+        });
+    }
+    group.finish();
+}
+
+fn brute(c: &mut Criterion) {
+    let mut group = c.benchmark_group("brute");
+    group.sample_size(10);
+    for n in [4, 8, 12, 16] {
+        let graph = pairwise_graph(Topology::Ring, n, 2, 1);
+        let plan = EliminationPlan::new(&graph, &PlanOptions::default()).unwrap();
+        let mut ws = plan.workspace();
+        assert_eq!(brute_max(&graph), plan.max(&mut ws).unwrap());
+        group.bench_function(label(Topology::Ring, n, 2), |b| {
+            b.iter(|| black_box(brute_max(black_box(&graph))))
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, passes, compile, brute);
+criterion_main!(benches);

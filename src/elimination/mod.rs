@@ -1,1 +1,28 @@
-//! Variable elimination on coordination graphs (in progress).
+//! Variable elimination on coordination graphs: the engine behind every query of the crate.
+//!
+//! Compile an [`EliminationPlan`] once per graph *structure*; then, for every new set of factor
+//! values (every state, in reinforcement learning), refill the [`Workspace`] and run a pass:
+//!
+//! | pass | computes | method |
+//! |---|---|---|
+//! | max | max_x Σ_k f_k(x) and an argmax | [`EliminationPlan::max`] |
+//! | sum | ln Σ_x exp(β Σ_k f_k(x)) | [`EliminationPlan::ln_partition`] |
+//! | sum + backward | ln Z and marginals over every factor scope and variable | [`EliminationPlan::marginals`] |
+//! | sample | exact draws from p(x) ∝ exp(β Σ_k f_k(x)) | [`EliminationPlan::sample`] |
+//!
+//! Every pass costs O(Σ entries of the intermediate tables): exponential in the induced width of
+//! the elimination order, linear in the number of variables, and allocation-free.
+//!
+//! Files: [`order`](self::EliminationOrder) heuristics, `plan` (compiled structure and
+//! workspace), `kernel` (the shared loop), `max_sum`, `sum_product`, `sample`.
+
+mod kernel;
+mod max_sum;
+mod order;
+mod plan;
+mod sample;
+mod sum_product;
+
+pub use order::{EliminationOrder, OrderHeuristic};
+pub use plan::{DEFAULT_MAX_ENTRIES, EliminationPlan, PlanOptions, Workspace};
+pub use sum_product::UNDERFLOW_GUARD;

@@ -1,0 +1,567 @@
+//! The compiled elimination structure and its reusable workspace.
+//!
+//! Compilation runs bucket elimination symbolically: every factor goes to the bucket of its
+//! earliest-eliminated variable; eliminating a variable combines its bucket over the union of
+//! the scopes (the *clique*) and sends a message over the clique minus the variable to the bucket
+//! of the message's earliest variable. The plan records, for each step, where each input table
+//! lives in one flat arena and its strides over the clique, so a query is nothing but loops over
+//! preallocated numbers.
+//!
+//! The arena layout is shared by every pass: first the input factor tables (in factor order),
+//! then the messages (in step order). A message therefore always lives after every table it is
+//! computed from, which lets a pass split the arena into a read part and a write part.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use serde::{Deserialize, Serialize};
+
+use super::order::{EliminationOrder, OrderHeuristic};
+use crate::error::{Error, Result};
+use crate::factor::{VarId, row_major_strides};
+use crate::graph::{CoordinationGraph, FactorId};
+
+/// Default cap on the table entries one elimination pass may create (2²⁸ ≈ 268 million).
+pub const DEFAULT_MAX_ENTRIES: u64 = 1 << 28;
+
+/// How to compile an [`EliminationPlan`].
+///
+/// Defaults: min-fill ordering, no user order, a cap of [`DEFAULT_MAX_ENTRIES`] table entries.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct PlanOptions {
+    /// Heuristic used when `order` is `None`.
+    pub heuristic: OrderHeuristic,
+    /// A user-given elimination order (a permutation of all variables); overrides `heuristic`.
+    pub order: Option<Vec<VarId>>,
+    /// Largest total number of combined-table entries the plan may create; compilation fails
+    /// with [`Error::TableTooLarge`] before allocating anything bigger.
+    pub max_entries: u64,
+}
+
+impl Default for PlanOptions {
+    fn default() -> Self {
+        PlanOptions {
+            heuristic: OrderHeuristic::MinFill,
+            order: None,
+            max_entries: DEFAULT_MAX_ENTRIES,
+        }
+    }
+}
+
+/// One input table of an elimination step.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Input {
+    /// Start of the table in the arena.
+    pub offset: usize,
+    /// Number of entries.
+    pub len: usize,
+    /// Stride of the step's eliminated variable in this table.
+    pub stride_v: usize,
+    /// True for a message from an earlier step, false for a user factor.
+    pub is_message: bool,
+}
+
+/// One elimination step: combine the inputs over (outer scope, v), reduce over v.
+#[derive(Clone, Debug)]
+pub(super) struct Step {
+    /// The eliminated variable.
+    pub var: usize,
+    /// Its cardinality.
+    pub card: usize,
+    /// Where this step's message (over the outer scope, sorted) starts in the arena.
+    pub msg_offset: usize,
+    /// Number of message entries (product of the outer cardinalities).
+    pub msg_len: usize,
+    /// Range of the outer scope in `outer_vars` / `outer_cards` / `outer_strides`.
+    pub outer_start: usize,
+    /// Number of outer variables.
+    pub width: usize,
+    /// Range of the inputs in `inputs`.
+    pub inputs_start: usize,
+    /// Number of inputs.
+    pub num_inputs: usize,
+    /// Start of this step's `width × num_inputs` block in `strides` and `rewinds`.
+    pub strides_start: usize,
+}
+
+/// A compiled elimination structure: order, intermediate scopes and index maps.
+///
+/// The plan is immutable and `Sync`: share it across threads and give each thread its own
+/// [`Workspace`]. It answers three queries over the factors' current values:
+/// [`max`](EliminationPlan::max), [`ln_partition`](EliminationPlan::ln_partition) /
+/// [`marginals`](EliminationPlan::marginals), and [`sample`](EliminationPlan::sample).
+///
+/// # Complexity
+/// Compilation: the ordering heuristic plus O(Σ clique sizes). Each query:
+/// O(Σ entries of the combined tables) — exponential in the induced width, linear in the number
+/// of variables — and no heap allocation.
+#[derive(Clone, Debug)]
+pub struct EliminationPlan {
+    pub(super) id: u64,
+    pub(super) cards: Vec<usize>,
+    pub(super) order: EliminationOrder,
+    pub(super) factor_offsets: Vec<usize>,
+    pub(super) factor_lens: Vec<usize>,
+    /// Arena offsets of factors over the empty scope (constants).
+    pub(super) constants: Vec<usize>,
+    /// Length of the input prefix of the arena.
+    pub(super) input_len: usize,
+    pub(super) arena_len: usize,
+    pub(super) steps: Vec<Step>,
+    pub(super) inputs: Vec<Input>,
+    pub(super) outer_vars: Vec<usize>,
+    pub(super) outer_cards: Vec<usize>,
+    /// Row-major strides of each step's message over its outer scope.
+    pub(super) outer_strides: Vec<usize>,
+    /// `strides[start + j * m + k]`: stride of outer variable j in input k.
+    pub(super) strides: Vec<usize>,
+    /// `rewinds[..] = strides[..] * (card_j − 1)`: what to subtract when counter j wraps.
+    pub(super) rewinds: Vec<usize>,
+    /// Steps whose message has an empty scope (one per connected component).
+    pub(super) roots: Vec<usize>,
+    /// Offsets of each variable's marginal in the workspace's marginal buffer.
+    pub(super) var_offsets: Vec<usize>,
+    pub(super) initial: Vec<f64>,
+    pub(super) max_card: usize,
+    pub(super) max_width: usize,
+    pub(super) max_inputs: usize,
+    pub(super) max_clique: usize,
+    pub(super) combined_entries: u128,
+}
+
+static NEXT_PLAN_ID: AtomicU64 = AtomicU64::new(1);
+
+/// Table location during compilation: its scope (sorted variable indices) and arena offset.
+struct Table {
+    scope: Vec<usize>,
+    offset: usize,
+    len: usize,
+    is_message: bool,
+}
+
+impl EliminationPlan {
+    /// Compiles the elimination structure of `graph`.
+    ///
+    /// # Errors
+    /// [`Error::InvalidOrder`] for a user order that is not a permutation of the variables, and
+    /// [`Error::TableTooLarge`] when the order would create more than `options.max_entries`
+    /// table entries (checked before anything is allocated).
+    ///
+    /// # Examples
+    /// ```
+    /// use coordinated_rl::{CoordinationGraph, Factor, VarId};
+    /// use coordinated_rl::elimination::{EliminationPlan, PlanOptions};
+    /// let v = VarId::new;
+    /// // Two agents that want to match: 1 if equal, 0 otherwise; agent 1 prefers action 1.
+    /// let f = Factor::new(vec![v(0), v(1)], vec![2, 2], vec![1., 0., 0., 1.])?;
+    /// let g = Factor::new(vec![v(1)], vec![2], vec![0., 0.5])?;
+    /// let graph = CoordinationGraph::new(vec![2, 2], vec![f, g])?;
+    /// let plan = EliminationPlan::new(&graph, &PlanOptions::default())?;
+    /// let mut ws = plan.workspace();
+    /// assert_eq!(plan.max(&mut ws)?, 1.5);
+    /// assert_eq!(ws.assignment(), &[1, 1]);
+    /// # Ok::<(), coordinated_rl::Error>(())
+    /// ```
+    pub fn new(graph: &CoordinationGraph, options: &PlanOptions) -> Result<Self> {
+        let order = match &options.order {
+            Some(o) => EliminationOrder::given(graph, o.clone(), options.max_entries)?,
+            None => {
+                EliminationOrder::with_heuristic(graph, options.heuristic, options.max_entries)?
+            }
+        };
+        Self::compile(graph, order, options.max_entries)
+    }
+
+    fn compile(graph: &CoordinationGraph, order: EliminationOrder, cap: u64) -> Result<Self> {
+        let n = graph.num_vars();
+        let cards = graph.cards().to_vec();
+        let mut pos = vec![0usize; n];
+        for (p, v) in order.vars().iter().enumerate() {
+            pos[v.index()] = p;
+        }
+        // Inputs first: the arena prefix holds the factor tables in factor order.
+        let mut tables: Vec<Table> = Vec::with_capacity(graph.num_factors() + n);
+        let mut factor_offsets = Vec::with_capacity(graph.num_factors());
+        let mut factor_lens = Vec::with_capacity(graph.num_factors());
+        let mut constants = Vec::new();
+        let mut initial = Vec::new();
+        let mut buckets: Vec<Vec<usize>> = vec![Vec::new(); n];
+        for f in graph.factors() {
+            let offset = initial.len();
+            factor_offsets.push(offset);
+            factor_lens.push(f.num_entries());
+            initial.extend_from_slice(f.values());
+            let scope: Vec<usize> = f.scope().iter().map(|v| v.index()).collect();
+            match scope.iter().min_by_key(|&&v| pos[v]) {
+                Some(&first) => buckets[first].push(tables.len()),
+                None => constants.push(offset),
+            }
+            tables.push(Table {
+                scope,
+                offset,
+                len: f.num_entries(),
+                is_message: false,
+            });
+        }
+        let input_len = initial.len();
+
+        // Symbolic pass: scopes and sizes only, checked against the cap before allocating.
+        let mut clique_scopes: Vec<Vec<usize>> = Vec::with_capacity(n);
+        let mut combined: u128 = 0;
+        let mut msg_total: usize = 0;
+        {
+            let mut sym_buckets: Vec<Vec<Vec<usize>>> = buckets
+                .iter()
+                .map(|b| b.iter().map(|&t| tables[t].scope.clone()).collect())
+                .collect();
+            let mut width = 0;
+            for v in order.vars() {
+                let v = v.index();
+                let mut outer: Vec<usize> = sym_buckets[v]
+                    .iter()
+                    .flatten()
+                    .copied()
+                    .filter(|&u| u != v)
+                    .collect();
+                outer.sort_unstable();
+                outer.dedup();
+                width = width.max(outer.len());
+                let msg = outer
+                    .iter()
+                    .try_fold(1u128, |acc, &u| acc.checked_mul(cards[u] as u128));
+                let clique = msg.and_then(|m| m.checked_mul(cards[v] as u128));
+                combined = clique
+                    .and_then(|c| combined.checked_add(c))
+                    .unwrap_or(u128::MAX);
+                if combined > cap as u128 {
+                    return Err(Error::TableTooLarge {
+                        entries: combined,
+                        cap,
+                        width,
+                    });
+                }
+                msg_total += msg.unwrap_or(0) as usize; // bounded by the cap check above
+                sym_buckets[v].clear();
+                if let Some(&first) = outer.iter().min_by_key(|&&u| pos[u]) {
+                    sym_buckets[first].push(outer.clone());
+                }
+                clique_scopes.push(outer);
+            }
+        }
+
+        // Layout pass.
+        let mut steps = Vec::with_capacity(n);
+        let mut inputs = Vec::new();
+        let mut outer_vars = Vec::new();
+        let mut outer_cards = Vec::new();
+        let mut outer_strides = Vec::new();
+        let mut strides = Vec::new();
+        let mut rewinds = Vec::new();
+        let mut roots = Vec::new();
+        let mut next_offset = input_len;
+        let (mut max_card, mut max_width, mut max_inputs, mut max_clique) = (1, 0, 0, 1);
+        for (s, (v, outer)) in order.vars().iter().zip(clique_scopes).enumerate() {
+            let v = v.index();
+            let ocards: Vec<usize> = outer.iter().map(|&u| cards[u]).collect();
+            let msg_len: usize = ocards.iter().product();
+            let bucket = std::mem::take(&mut buckets[v]);
+            let inputs_start = inputs.len();
+            let strides_start = strides.len();
+            let table_strides: Vec<Vec<usize>> = bucket
+                .iter()
+                .map(|&t| {
+                    let sc = &tables[t].scope;
+                    let own = row_major_strides(&sc.iter().map(|&u| cards[u]).collect::<Vec<_>>());
+                    let stride_of =
+                        |u: usize| sc.iter().position(|&w| w == u).map_or(0, |p| own[p]);
+                    let mut st: Vec<usize> = outer.iter().map(|&u| stride_of(u)).collect();
+                    st.push(stride_of(v));
+                    st
+                })
+                .collect();
+            for (&t, st) in bucket.iter().zip(&table_strides) {
+                inputs.push(Input {
+                    offset: tables[t].offset,
+                    len: tables[t].len,
+                    stride_v: st[outer.len()],
+                    is_message: tables[t].is_message,
+                });
+            }
+            for j in 0..outer.len() {
+                for st in &table_strides {
+                    strides.push(st[j]);
+                    rewinds.push(st[j] * (ocards[j] - 1));
+                }
+            }
+            max_card = max_card.max(cards[v]);
+            max_width = max_width.max(outer.len());
+            max_inputs = max_inputs.max(bucket.len());
+            max_clique = max_clique.max(msg_len * cards[v]);
+            steps.push(Step {
+                var: v,
+                card: cards[v],
+                msg_offset: next_offset,
+                msg_len,
+                outer_start: outer_vars.len(),
+                width: outer.len(),
+                inputs_start,
+                num_inputs: bucket.len(),
+                strides_start,
+            });
+            outer_strides.extend(row_major_strides(&ocards));
+            outer_cards.extend_from_slice(&ocards);
+            outer_vars.extend_from_slice(&outer);
+            match outer.iter().min_by_key(|&&u| pos[u]) {
+                Some(&first) => buckets[first].push(tables.len()),
+                None => roots.push(s),
+            }
+            tables.push(Table {
+                scope: outer,
+                offset: next_offset,
+                len: msg_len,
+                is_message: true,
+            });
+            next_offset += msg_len;
+        }
+        debug_assert_eq!(next_offset, input_len + msg_total);
+        let mut var_offsets = Vec::with_capacity(n + 1);
+        let mut acc = 0;
+        for &c in &cards {
+            var_offsets.push(acc);
+            acc += c;
+        }
+        var_offsets.push(acc);
+        Ok(EliminationPlan {
+            id: NEXT_PLAN_ID.fetch_add(1, Ordering::Relaxed),
+            cards,
+            order,
+            factor_offsets,
+            factor_lens,
+            constants,
+            input_len,
+            arena_len: next_offset,
+            steps,
+            inputs,
+            outer_vars,
+            outer_cards,
+            outer_strides,
+            strides,
+            rewinds,
+            roots,
+            var_offsets,
+            initial,
+            max_card,
+            max_width,
+            max_inputs,
+            max_clique,
+            combined_entries: combined,
+        })
+    }
+
+    /// A workspace for this plan, holding a copy of the graph's factor values.
+    pub fn workspace(&self) -> Workspace {
+        let msgs = self.arena_len - self.input_len;
+        let mut arena = vec![0.0; self.arena_len];
+        arena[..self.input_len].copy_from_slice(&self.initial);
+        Workspace {
+            plan_id: self.id,
+            factor_offsets: self.factor_offsets.clone(),
+            factor_lens: self.factor_lens.clone(),
+            var_offsets: self.var_offsets.clone(),
+            arena,
+            argmax: vec![0; msgs],
+            sum_arena: vec![0.0; self.arena_len],
+            dual: vec![0.0; self.arena_len],
+            var_marginals: vec![0.0; *self.var_offsets.last().unwrap_or(&0)],
+            assignment: vec![0; self.cards.len()],
+            sample: vec![0; self.cards.len()],
+            counters: vec![0; self.max_width + 1],
+            bases: vec![0; self.max_inputs + 1],
+            row: vec![0.0; self.max_card],
+            clique: Vec::new(),
+            sum_state: SumState::Stale,
+            marginals_ready: false,
+        }
+    }
+
+    /// The elimination order in use, with its induced width and cost.
+    pub fn order(&self) -> &EliminationOrder {
+        &self.order
+    }
+
+    /// Induced width of the order: the most variables in any message.
+    pub fn induced_width(&self) -> usize {
+        self.order.induced_width()
+    }
+
+    /// Σ of the combined-table sizes: the number of table entries one pass computes.
+    pub fn total_entries(&self) -> u128 {
+        self.combined_entries
+    }
+
+    /// Number of entries in all intermediate messages (what the plan keeps in memory per pass).
+    pub fn message_entries(&self) -> usize {
+        self.arena_len - self.input_len
+    }
+
+    /// Number of variables.
+    pub fn num_vars(&self) -> usize {
+        self.cards.len()
+    }
+
+    /// Number of input factors.
+    pub fn num_factors(&self) -> usize {
+        self.factor_offsets.len()
+    }
+
+    pub(super) fn check(&self, ws: &Workspace) -> Result<()> {
+        if ws.plan_id == self.id {
+            Ok(())
+        } else {
+            Err(Error::WorkspaceMismatch)
+        }
+    }
+
+    pub(super) fn step_inputs(&self, s: &Step) -> &[Input] {
+        &self.inputs[s.inputs_start..s.inputs_start + s.num_inputs]
+    }
+}
+
+/// Which sum-pass messages the workspace currently holds.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(super) enum SumState {
+    /// None valid (values changed, or never run).
+    Stale,
+    /// Linear-space messages (max-normalised), for this β.
+    Linear { beta: f64, ln_z: f64 },
+    /// Log-space messages, for this β (the fallback when linear space would underflow).
+    Log { beta: f64, ln_z: f64 },
+}
+
+/// Preallocated buffers for queries on one [`EliminationPlan`]; holds the factor values.
+///
+/// Refill the factors with [`Workspace::factor_values_mut`] or
+/// [`Workspace::set_factor_values`] and re-run a pass: that is the cheap path, with no heap
+/// allocation. Results (the maximising assignment, marginals, the last sample) are read from the
+/// workspace after a pass.
+#[derive(Clone, Debug)]
+pub struct Workspace {
+    pub(super) plan_id: u64,
+    factor_offsets: Vec<usize>,
+    factor_lens: Vec<usize>,
+    var_offsets: Vec<usize>,
+    /// Max-pass arena: the user's factor values, then max messages.
+    pub(super) arena: Vec<f64>,
+    pub(super) argmax: Vec<u32>,
+    /// Sum-pass arena (linear or log space, see `sum_state`).
+    pub(super) sum_arena: Vec<f64>,
+    /// Same layout: factor marginals in the prefix, downward messages after.
+    pub(super) dual: Vec<f64>,
+    pub(super) var_marginals: Vec<f64>,
+    pub(super) assignment: Vec<usize>,
+    pub(super) sample: Vec<usize>,
+    pub(super) counters: Vec<usize>,
+    pub(super) bases: Vec<usize>,
+    pub(super) row: Vec<f64>,
+    /// Scratch for one combined table, allocated on the first log-space downward pass.
+    pub(super) clique: Vec<f64>,
+    pub(super) sum_state: SumState,
+    pub(super) marginals_ready: bool,
+}
+
+impl Workspace {
+    fn range(&self, id: FactorId) -> std::ops::Range<usize> {
+        let k = id.index();
+        match self.factor_offsets.get(k) {
+            Some(&o) => o..o + self.factor_lens[k],
+            None => 0..0,
+        }
+    }
+
+    /// The current values of factor `id` (row-major over its sorted scope); empty if `id` is out
+    /// of range.
+    pub fn factor_values(&self, id: FactorId) -> &[f64] {
+        let r = self.range(id);
+        &self.arena[r]
+    }
+
+    /// Mutable access to the values of factor `id`, to refill them in place (empty if out of
+    /// range). Entries should be finite or −∞; a NaN propagates into the results.
+    pub fn factor_values_mut(&mut self, id: FactorId) -> &mut [f64] {
+        self.sum_state = SumState::Stale;
+        self.marginals_ready = false;
+        let r = self.range(id);
+        &mut self.arena[r]
+    }
+
+    /// Copies `values` into factor `id`, checking length and entries.
+    ///
+    /// # Errors
+    /// [`Error::UnknownFactor`], [`Error::TableLength`], or [`Error::InvalidEntry`] for NaN/+∞
+    /// (the factor is left unchanged).
+    pub fn set_factor_values(&mut self, id: FactorId, values: &[f64]) -> Result<()> {
+        let k = id.index();
+        let Some(&len) = self.factor_lens.get(k) else {
+            return Err(Error::UnknownFactor {
+                factor: k,
+                num_factors: self.factor_lens.len(),
+            });
+        };
+        if values.len() != len {
+            return Err(Error::TableLength {
+                scope: Vec::new(),
+                expected: len,
+                got: values.len(),
+            });
+        }
+        if let Some(entry) = values
+            .iter()
+            .position(|v| v.is_nan() || *v == f64::INFINITY)
+        {
+            return Err(Error::InvalidEntry {
+                entry,
+                value: values[entry],
+            });
+        }
+        self.factor_values_mut(id).copy_from_slice(values);
+        Ok(())
+    }
+
+    /// The maximising assignment found by the last [`EliminationPlan::max`], by variable index.
+    pub fn assignment(&self) -> &[usize] {
+        &self.assignment
+    }
+
+    /// The last sample drawn by [`EliminationPlan::sample`], by variable index.
+    pub fn last_sample(&self) -> &[usize] {
+        &self.sample
+    }
+
+    /// Marginal distribution of variable `v` from the last [`EliminationPlan::marginals`]
+    /// (empty if `v` is out of range; NaN if the model is infeasible).
+    pub fn var_marginal(&self, v: VarId) -> &[f64] {
+        match self.var_offsets.get(v.index() + 1) {
+            Some(&end) => &self.var_marginals[self.var_offsets[v.index()]..end],
+            None => &[],
+        }
+    }
+
+    /// Marginal distribution over the scope of factor `id` from the last
+    /// [`EliminationPlan::marginals`], laid out like the factor's table (empty if `id` is out of
+    /// range; NaN if the model is infeasible).
+    pub fn factor_marginal(&self, id: FactorId) -> &[f64] {
+        let r = self.range(id);
+        &self.dual[r]
+    }
+
+    /// Whether the last sum pass fell back to log space (see the numerics note in
+    /// [`EliminationPlan::ln_partition`]'s module); `false` when no sum pass is current.
+    pub fn sum_in_log_space(&self) -> bool {
+        matches!(self.sum_state, SumState::Log { .. })
+    }
+
+    /// Whether the marginals reflect the current factor values.
+    pub fn marginals_ready(&self) -> bool {
+        self.marginals_ready
+    }
+}

@@ -1,0 +1,377 @@
+//! The sum pass: ln Z = ln Σ_x exp(β Σ_k f_k(x)) and the marginals over every factor's scope and
+//! every variable.
+//!
+//! # Numerics
+//! The fast path works in *linear* space: each input table is exponentiated once, relative to
+//! its maximum (`exp(β (f − max f))`, one `exp` per input entry), and each message is rescaled by
+//! its maximum, the logs of the scales adding up to ln Z. Products of numbers ≤ 1 cannot
+//! overflow; they can underflow, so every raw message entry is checked against
+//! [`UNDERFLOW_GUARD`]. If one falls below it (extreme dynamic range, or exact zeros from −∞
+//! entries), the pass is redone exactly in *log* space. Either way the answer is accurate to
+//! rounding; the log path costs an `exp` per combined-table entry.
+//!
+//! # Marginals
+//! A second, backward pass over the same plan (no re-elimination per factor): the steps form a
+//! tree (each message goes to one later step). Walking it from the roots, each step's belief
+//! over its clique is its inputs times the message coming down from its consumer; projecting the
+//! belief onto each input's scope gives that factor's marginal, and for a message input, divided
+//! by that message, the message to send down to the step that produced it.
+
+use super::kernel::sweep;
+use super::plan::{EliminationPlan, SumState, Workspace};
+use crate::error::{Error, Result};
+
+/// A raw linear-space message entry below this switches the pass to log space: far enough above
+/// the smallest normal `f64` (≈ 2.2e-308) that every term lost to underflow is negligible.
+pub const UNDERFLOW_GUARD: f64 = 1e-290;
+
+fn check_beta(beta: f64) -> Result<()> {
+    if beta > 0.0 && beta.is_finite() {
+        Ok(())
+    } else {
+        Err(Error::InvalidBeta { beta })
+    }
+}
+
+fn normalize_sum(xs: &mut [f64]) {
+    let s: f64 = xs.iter().sum();
+    let inv = 1.0 / s;
+    xs.iter_mut().for_each(|x| *x *= inv);
+}
+
+impl EliminationPlan {
+    /// ln Z for inverse temperature `beta`: ln Σ_x exp(β Σ_k f_k(x)), −∞ if every assignment is
+    /// −∞.
+    ///
+    /// The forward messages are kept in the workspace, so a following
+    /// [`sample`](EliminationPlan::sample) or [`marginals`](EliminationPlan::marginals) with the
+    /// same `beta` reuses them.
+    ///
+    /// # Errors
+    /// [`Error::InvalidBeta`] unless `beta` is positive and finite;
+    /// [`Error::WorkspaceMismatch`].
+    ///
+    /// # Complexity
+    /// O(Σ combined-table entries); no allocation.
+    pub fn ln_partition(&self, ws: &mut Workspace, beta: f64) -> Result<f64> {
+        self.check(ws)?;
+        check_beta(beta)?;
+        Ok(self.upward(ws, beta))
+    }
+
+    /// ln Z (as [`ln_partition`](EliminationPlan::ln_partition)) and the exact marginal
+    /// distributions of p(x) ∝ exp(β Σ_k f_k(x)) over every factor's scope
+    /// ([`Workspace::factor_marginal`]) and every variable ([`Workspace::var_marginal`]).
+    ///
+    /// If the model is infeasible (ln Z = −∞) the marginals are NaN.
+    ///
+    /// # Errors
+    /// As [`ln_partition`](EliminationPlan::ln_partition).
+    ///
+    /// # Complexity
+    /// About three times a forward pass: O(Σ combined-table entries × inputs); no allocation
+    /// except, once per workspace, a scratch table for the log-space fallback.
+    ///
+    /// # Examples
+    /// ```
+    /// use coordinated_rl::{CoordinationGraph, Factor, FactorId, VarId};
+    /// use coordinated_rl::elimination::{EliminationPlan, PlanOptions};
+    /// let f = Factor::new(vec![VarId::new(0)], vec![2], vec![0.0, 2f64.ln()])?;
+    /// let graph = CoordinationGraph::new(vec![2, 3], vec![f])?;
+    /// let plan = EliminationPlan::new(&graph, &PlanOptions::default())?;
+    /// let mut ws = plan.workspace();
+    /// let ln_z = plan.marginals(&mut ws, 1.0)?;
+    /// assert!((ln_z - 9f64.ln()).abs() < 1e-12); // (1 + 2) · 3
+    /// assert!((ws.var_marginal(VarId::new(0))[1] - 2.0 / 3.0).abs() < 1e-12);
+    /// assert!((ws.factor_marginal(FactorId::new(0))[0] - 1.0 / 3.0).abs() < 1e-12);
+    /// # Ok::<(), coordinated_rl::Error>(())
+    /// ```
+    pub fn marginals(&self, ws: &mut Workspace, beta: f64) -> Result<f64> {
+        self.check(ws)?;
+        check_beta(beta)?;
+        let ln_z = self.upward(ws, beta);
+        if ln_z == f64::NEG_INFINITY {
+            ws.dual[..self.input_len].fill(f64::NAN);
+            ws.var_marginals.fill(f64::NAN);
+        } else {
+            match ws.sum_state {
+                SumState::Linear { .. } => self.downward_linear(ws),
+                _ => self.downward_log(ws),
+            }
+        }
+        ws.marginals_ready = true;
+        Ok(ln_z)
+    }
+
+    /// Runs (or reuses) the forward sum pass for `beta`; returns ln Z.
+    pub(super) fn upward(&self, ws: &mut Workspace, beta: f64) -> f64 {
+        match ws.sum_state {
+            SumState::Linear { beta: b, ln_z } | SumState::Log { beta: b, ln_z } if b == beta => {
+                return ln_z;
+            }
+            _ => {}
+        }
+        ws.marginals_ready = false;
+        let state = match self.upward_linear(ws, beta) {
+            Some(ln_z) => SumState::Linear { beta, ln_z },
+            None => SumState::Log {
+                beta,
+                ln_z: self.upward_log(ws, beta),
+            },
+        };
+        ws.sum_state = state;
+        match state {
+            SumState::Linear { ln_z, .. } | SumState::Log { ln_z, .. } => ln_z,
+            SumState::Stale => unreachable!("just computed"),
+        }
+    }
+
+    /// Linear-space forward pass; `None` when some message entry falls below the guard.
+    fn upward_linear(&self, ws: &mut Workspace, beta: f64) -> Option<f64> {
+        let Workspace {
+            arena,
+            sum_arena,
+            counters,
+            bases,
+            ..
+        } = ws;
+        let mut ln_z = 0.0;
+        for (&off, &len) in self.factor_offsets.iter().zip(&self.factor_lens) {
+            let src = &arena[off..off + len];
+            let m = src.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            if m == f64::NEG_INFINITY {
+                return Some(f64::NEG_INFINITY); // a factor that forbids everything: Z = 0
+            }
+            for (d, &x) in sum_arena[off..off + len].iter_mut().zip(src) {
+                *d = (beta * (x - m)).exp();
+            }
+            ln_z += beta * m;
+        }
+        for s in &self.steps {
+            let view = self.view(s);
+            let (read, write) = sum_arena.split_at_mut(s.msg_offset);
+            let msg = &mut write[..s.msg_len];
+            let card = view.card;
+            sweep(&view, counters, bases, |o, bases| {
+                let mut acc = 0.0;
+                for x in 0..card {
+                    let mut p = 1.0;
+                    for (inp, &b) in view.inputs.iter().zip(bases) {
+                        p *= read[b + x * inp.stride_v];
+                    }
+                    acc += p;
+                }
+                msg[o] = acc;
+            });
+            let (lo, hi) = msg.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), &x| {
+                (lo.min(x), hi.max(x))
+            });
+            if lo < UNDERFLOW_GUARD {
+                return None;
+            }
+            let inv = 1.0 / hi;
+            msg.iter_mut().for_each(|x| *x *= inv);
+            ln_z += hi.ln();
+        }
+        Some(ln_z)
+    }
+
+    /// Log-space forward pass (exact for any dynamic range and for −∞ entries).
+    fn upward_log(&self, ws: &mut Workspace, beta: f64) -> f64 {
+        let Workspace {
+            arena,
+            sum_arena,
+            counters,
+            bases,
+            row,
+            ..
+        } = ws;
+        for (d, &x) in sum_arena[..self.input_len]
+            .iter_mut()
+            .zip(&arena[..self.input_len])
+        {
+            *d = beta * x;
+        }
+        for s in &self.steps {
+            let view = self.view(s);
+            let (read, write) = sum_arena.split_at_mut(s.msg_offset);
+            let msg = &mut write[..s.msg_len];
+            let card = view.card;
+            let row = &mut row[..card];
+            sweep(&view, counters, bases, |o, bases| {
+                let mut m = f64::NEG_INFINITY;
+                for (x, r) in row.iter_mut().enumerate() {
+                    let mut acc = 0.0;
+                    for (inp, &b) in view.inputs.iter().zip(bases) {
+                        acc += read[b + x * inp.stride_v];
+                    }
+                    *r = acc;
+                    m = m.max(acc);
+                }
+                msg[o] = if m == f64::NEG_INFINITY {
+                    m
+                } else {
+                    m + row.iter().map(|&l| (l - m).exp()).sum::<f64>().ln()
+                };
+            });
+        }
+        let consts: f64 = self.constants.iter().map(|&c| sum_arena[c]).sum();
+        consts
+            + self
+                .roots
+                .iter()
+                .map(|&r| sum_arena[self.steps[r].msg_offset])
+                .sum::<f64>()
+    }
+
+    /// Zeroes the marginal targets of step `s`: its inputs' regions of `dual` and its
+    /// variable's marginal.
+    fn clear_targets(&self, s: &super::plan::Step, dual: &mut [f64], var_marginals: &mut [f64]) {
+        for inp in self.step_inputs(s) {
+            dual[inp.offset..inp.offset + inp.len].fill(0.0);
+        }
+        let vo = self.var_offsets[s.var];
+        var_marginals[vo..vo + s.card].fill(0.0);
+    }
+
+    /// Turns accumulated projections into results: a factor input's projection is normalised
+    /// into its marginal; a message input's, divided by the message (`divide`), becomes the
+    /// message sent down.
+    fn finish_targets(
+        &self,
+        s: &super::plan::Step,
+        dual: &mut [f64],
+        sum_arena: &[f64],
+        var_marginals: &mut [f64],
+        divide: impl Fn(f64, f64) -> f64,
+    ) {
+        for inp in self.step_inputs(s) {
+            let r = inp.offset..inp.offset + inp.len;
+            if inp.is_message {
+                for (d, &m) in dual[r.clone()].iter_mut().zip(&sum_arena[r]) {
+                    *d = divide(*d, m);
+                }
+            } else {
+                normalize_sum(&mut dual[r]);
+            }
+        }
+        let vo = self.var_offsets[s.var];
+        normalize_sum(&mut var_marginals[vo..vo + s.card]);
+    }
+
+    fn downward_linear(&self, ws: &mut Workspace) {
+        let Workspace {
+            sum_arena,
+            dual,
+            var_marginals,
+            counters,
+            bases,
+            ..
+        } = ws;
+        for &r in &self.roots {
+            dual[self.steps[r].msg_offset] = 1.0;
+        }
+        for s in self.steps.iter().rev() {
+            self.clear_targets(s, dual, var_marginals);
+            let view = self.view(s);
+            let card = view.card;
+            let (targets, own) = dual.split_at_mut(s.msg_offset);
+            let down = &own[..s.msg_len];
+            let vo = self.var_offsets[s.var];
+            let vm = &mut var_marginals[vo..vo + card];
+            let sa = &sum_arena[..];
+            sweep(&view, counters, bases, |o, bases| {
+                let d = down[o];
+                if d == 0.0 {
+                    return;
+                }
+                for (x, vmx) in vm.iter_mut().enumerate() {
+                    let mut p = d;
+                    for (inp, &b) in view.inputs.iter().zip(bases) {
+                        p *= sa[b + x * inp.stride_v];
+                    }
+                    for (inp, &b) in view.inputs.iter().zip(bases) {
+                        targets[b + x * inp.stride_v] += p;
+                    }
+                    *vmx += p;
+                }
+            });
+            self.finish_targets(s, dual, sum_arena, var_marginals, |num, m| num / m);
+            // Keep the downward messages at unit scale so that deep trees cannot underflow.
+            for inp in self.step_inputs(s).iter().filter(|i| i.is_message) {
+                let r = &mut dual[inp.offset..inp.offset + inp.len];
+                let hi = r.iter().copied().fold(0.0, f64::max);
+                if hi > 0.0 {
+                    let inv = 1.0 / hi;
+                    r.iter_mut().for_each(|x| *x *= inv);
+                }
+            }
+        }
+        for &c in &self.constants {
+            dual[c] = 1.0;
+        }
+    }
+
+    fn downward_log(&self, ws: &mut Workspace) {
+        if ws.clique.len() < self.max_clique {
+            ws.clique = vec![0.0; self.max_clique];
+        }
+        let Workspace {
+            sum_arena,
+            dual,
+            var_marginals,
+            counters,
+            bases,
+            clique,
+            ..
+        } = ws;
+        for &r in &self.roots {
+            dual[self.steps[r].msg_offset] = 0.0;
+        }
+        for s in self.steps.iter().rev() {
+            self.clear_targets(s, dual, var_marginals);
+            let view = self.view(s);
+            let card = view.card;
+            let (targets, own) = dual.split_at_mut(s.msg_offset);
+            let down = &own[..s.msg_len];
+            let sa = &sum_arena[..];
+            // Belief over the clique, in log space, and its maximum.
+            let mut top = f64::NEG_INFINITY;
+            sweep(&view, counters, bases, |o, bases| {
+                for x in 0..card {
+                    let mut l = down[o];
+                    for (inp, &b) in view.inputs.iter().zip(bases) {
+                        l += sa[b + x * inp.stride_v];
+                    }
+                    clique[o * card + x] = l;
+                    top = top.max(l);
+                }
+            });
+            let vo = self.var_offsets[s.var];
+            let vm = &mut var_marginals[vo..vo + card];
+            // Project exp(belief − top) onto every input and onto the variable.
+            sweep(&view, counters, bases, |o, bases| {
+                for (x, vmx) in vm.iter_mut().enumerate() {
+                    let p = (clique[o * card + x] - top).exp();
+                    if p == 0.0 {
+                        continue;
+                    }
+                    for (inp, &b) in view.inputs.iter().zip(bases) {
+                        targets[b + x * inp.stride_v] += p;
+                    }
+                    *vmx += p;
+                }
+            });
+            self.finish_targets(s, dual, sum_arena, var_marginals, |num, m| {
+                if m == f64::NEG_INFINITY {
+                    f64::NEG_INFINITY
+                } else {
+                    num.ln() + top - m
+                }
+            });
+        }
+        for &c in &self.constants {
+            dual[c] = 1.0;
+        }
+    }
+}
