@@ -4,7 +4,7 @@
 //! v; backward, variables are fixed in reverse elimination order, each to its remembered best
 //! response to the variables fixed before it (Guestrin, Lagoudakis & Parr 2002, Section 2).
 
-use super::kernel::{bases_at, sweep};
+use super::kernel::{at, at_mut, outer_index, sweep};
 use super::plan::{EliminationPlan, Workspace};
 use crate::error::Result;
 
@@ -31,6 +31,7 @@ impl EliminationPlan {
             assignment,
             ..
         } = ws;
+        let arena = &mut arena[..];
         for s in &self.steps {
             let view = self.view(s);
             let (read, write) = arena.split_at_mut(s.msg_offset);
@@ -38,21 +39,21 @@ impl EliminationPlan {
             let arg_off = s.msg_offset - self.input_len;
             let args = &mut argmax[arg_off..arg_off + s.msg_len];
             let card = view.card;
-            sweep(&view, counters, bases, |o, bases| {
+            sweep(&view, counters, bases, |o, bases, sv| {
                 let mut best = f64::NEG_INFINITY;
                 let mut best_x = 0u32;
                 for x in 0..card {
                     let mut acc = 0.0;
-                    for (inp, &b) in view.inputs.iter().zip(bases) {
-                        acc += read[b + x * inp.stride_v];
+                    for (&b, &s) in bases.iter().zip(sv) {
+                        acc += at(read, b + x * s);
                     }
                     if acc > best {
                         best = acc;
                         best_x = x as u32;
                     }
                 }
-                msg[o] = best;
-                args[o] = best_x;
+                *at_mut(msg, o) = best;
+                *at_mut(args, o) = best_x;
             });
         }
         let mut value: f64 = self.constants.iter().map(|&c| arena[c]).sum();
@@ -62,7 +63,7 @@ impl EliminationPlan {
             .map(|&r| arena[self.steps[r].msg_offset])
             .sum::<f64>();
         for s in self.steps.iter().rev() {
-            let o = bases_at(self, s, assignment, bases);
+            let o = outer_index(self, s, assignment);
             assignment[s.var] = argmax[s.msg_offset - self.input_len + o] as usize;
         }
         Ok(value)

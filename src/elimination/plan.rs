@@ -376,7 +376,7 @@ impl EliminationPlan {
             assignment: vec![0; self.cards.len()],
             sample: vec![0; self.cards.len()],
             counters: vec![0; self.max_width + 1],
-            bases: vec![0; self.max_inputs + 1],
+            bases: vec![0; 2 * self.max_inputs + 1], // offsets, then strides of v
             row: vec![0.0; self.max_card],
             clique: Vec::new(),
             sum_state: SumState::Stale,

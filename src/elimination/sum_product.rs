@@ -17,7 +17,7 @@
 //! belief onto each input's scope gives that factor's marginal, and for a message input, divided
 //! by that message, the message to send down to the step that produced it.
 
-use super::kernel::sweep;
+use super::kernel::{at, at_mut, sweep};
 use super::plan::{EliminationPlan, SumState, Workspace};
 use crate::error::{Error, Result};
 
@@ -152,16 +152,16 @@ impl EliminationPlan {
             let (read, write) = sum_arena.split_at_mut(s.msg_offset);
             let msg = &mut write[..s.msg_len];
             let card = view.card;
-            sweep(&view, counters, bases, |o, bases| {
+            sweep(&view, counters, bases, |o, bases, sv| {
                 let mut acc = 0.0;
                 for x in 0..card {
                     let mut p = 1.0;
-                    for (inp, &b) in view.inputs.iter().zip(bases) {
-                        p *= read[b + x * inp.stride_v];
+                    for (&b, &s) in bases.iter().zip(sv) {
+                        p *= at(read, b + x * s);
                     }
                     acc += p;
                 }
-                msg[o] = acc;
+                *at_mut(msg, o) = acc;
             });
             let (lo, hi) = msg.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), &x| {
                 (lo.min(x), hi.max(x))
@@ -198,12 +198,12 @@ impl EliminationPlan {
             let msg = &mut write[..s.msg_len];
             let card = view.card;
             let row = &mut row[..card];
-            sweep(&view, counters, bases, |o, bases| {
+            sweep(&view, counters, bases, |o, bases, sv| {
                 let mut m = f64::NEG_INFINITY;
                 for (x, r) in row.iter_mut().enumerate() {
                     let mut acc = 0.0;
-                    for (inp, &b) in view.inputs.iter().zip(bases) {
-                        acc += read[b + x * inp.stride_v];
+                    for (&b, &s) in bases.iter().zip(sv) {
+                        acc += at(read, b + x * s);
                     }
                     *r = acc;
                     m = m.max(acc);
@@ -280,18 +280,18 @@ impl EliminationPlan {
             let vo = self.var_offsets[s.var];
             let vm = &mut var_marginals[vo..vo + card];
             let sa = &sum_arena[..];
-            sweep(&view, counters, bases, |o, bases| {
-                let d = down[o];
+            sweep(&view, counters, bases, |o, bases, sv| {
+                let d = at(down, o);
                 if d == 0.0 {
                     return;
                 }
                 for (x, vmx) in vm.iter_mut().enumerate() {
                     let mut p = d;
-                    for (inp, &b) in view.inputs.iter().zip(bases) {
-                        p *= sa[b + x * inp.stride_v];
+                    for (&b, &s) in bases.iter().zip(sv) {
+                        p *= at(sa, b + x * s);
                     }
-                    for (inp, &b) in view.inputs.iter().zip(bases) {
-                        targets[b + x * inp.stride_v] += p;
+                    for (&b, &s) in bases.iter().zip(sv) {
+                        *at_mut(targets, b + x * s) += p;
                     }
                     *vmx += p;
                 }
@@ -337,11 +337,11 @@ impl EliminationPlan {
             let sa = &sum_arena[..];
             // Belief over the clique, in log space, and its maximum.
             let mut top = f64::NEG_INFINITY;
-            sweep(&view, counters, bases, |o, bases| {
+            sweep(&view, counters, bases, |o, bases, sv| {
                 for x in 0..card {
                     let mut l = down[o];
-                    for (inp, &b) in view.inputs.iter().zip(bases) {
-                        l += sa[b + x * inp.stride_v];
+                    for (&b, &s) in bases.iter().zip(sv) {
+                        l += at(sa, b + x * s);
                     }
                     clique[o * card + x] = l;
                     top = top.max(l);
@@ -350,14 +350,14 @@ impl EliminationPlan {
             let vo = self.var_offsets[s.var];
             let vm = &mut var_marginals[vo..vo + card];
             // Project exp(belief − top) onto every input and onto the variable.
-            sweep(&view, counters, bases, |o, bases| {
+            sweep(&view, counters, bases, |o, bases, sv| {
                 for (x, vmx) in vm.iter_mut().enumerate() {
                     let p = (clique[o * card + x] - top).exp();
                     if p == 0.0 {
                         continue;
                     }
-                    for (inp, &b) in view.inputs.iter().zip(bases) {
-                        targets[b + x * inp.stride_v] += p;
+                    for (&b, &s) in bases.iter().zip(sv) {
+                        *at_mut(targets, b + x * s) += p;
                     }
                     *vmx += p;
                 }
