@@ -160,5 +160,8 @@ pub(super) fn bases_at(
 pub(super) fn outer_index(plan: &EliminationPlan, s: &Step, assignment: &[usize]) -> usize {
     let vars = &plan.outer_vars[s.outer_start..s.outer_start + s.width];
     let ostr = &plan.outer_strides[s.outer_start..s.outer_start + s.width];
-    vars.iter().zip(ostr).map(|(&u, &os)| assignment[u] * os).sum()
+    vars.iter()
+        .zip(ostr)
+        .map(|(&u, &os)| assignment[u] * os)
+        .sum()
 }

@@ -13,8 +13,7 @@
 //! O(n log n), not the O(n²) of rescanning every vertex.
 
 use std::cmp::Reverse;
-use std::collections::{BinaryHeap, HashSet};
-use std::hash::{BuildHasherDefault, Hasher};
+use std::collections::BinaryHeap;
 
 use serde::{Deserialize, Serialize};
 
@@ -78,17 +77,28 @@ impl EliminationOrder {
     ) -> Result<Self> {
         let mut sym = Symbolic::new(graph, Some(heuristic));
         let n = graph.num_vars();
-        let mut heap: BinaryHeap<Reverse<(u128, u32)>> =
-            (0..n as u32).map(|v| Reverse((sym.score(v), v))).collect();
+        // Keys saturate at u64::MAX (such a vertex would exceed any table cap anyway); `queued`
+        // holds each vertex's live key so unchanged scores are not pushed again.
+        let key = |sym: &Symbolic, v: u32| u64::try_from(sym.score(v)).unwrap_or(u64::MAX);
+        let mut queued: Vec<u64> = (0..n as u32).map(|v| key(&sym, v)).collect();
+        let mut heap: BinaryHeap<Reverse<(u64, u32)>> = queued
+            .iter()
+            .enumerate()
+            .map(|(v, &k)| Reverse((k, v as u32)))
+            .collect();
         let mut order = Vec::with_capacity(n);
-        while let Some(Reverse((key, v))) = heap.pop() {
-            if !sym.alive[v as usize] || sym.score(v) != key {
+        while let Some(Reverse((k, v))) = heap.pop() {
+            if !sym.alive(v) || queued[v as usize] != k {
                 continue; // stale entry: a fresher one is in the heap
             }
             sym.eliminate(v, max_entries)?;
             order.push(VarId::new(v as usize));
             for &u in &sym.touched {
-                heap.push(Reverse((sym.score(u), u)));
+                let k = key(&sym, u);
+                if sym.alive(u) && queued[u as usize] != k {
+                    queued[u as usize] = k;
+                    heap.push(Reverse((k, u)));
+                }
             }
         }
         Ok(EliminationOrder {
@@ -153,35 +163,91 @@ impl EliminationOrder {
     }
 }
 
-/// FxHash: a fast, deterministic hasher for small integer keys.
-#[derive(Default, Clone, Copy)]
-struct Fx(u64);
-
-impl Hasher for Fx {
-    fn write(&mut self, bytes: &[u8]) {
-        for &b in bytes {
-            self.write_u64(b as u64);
-        }
-    }
-    fn write_u32(&mut self, i: u32) {
-        self.write_u64(i as u64);
-    }
-    fn write_u64(&mut self, i: u64) {
-        self.0 = (self.0.rotate_left(5) ^ i).wrapping_mul(0x51_7c_c1_b7_27_22_0a_95);
-    }
-    fn finish(&self) -> u64 {
-        self.0
-    }
+/// Adjacency lists kept sorted, with lazy deletion: an eliminated vertex stays in its
+/// neighbours' lists (skipped when iterating) until a list is more than half dead. A hub's list is
+/// thus never rescanned per deletion, and membership is a binary search.
+struct Adjacency {
+    lists: Vec<Vec<u32>>,
+    deg: Vec<usize>,
+    alive: Vec<bool>,
 }
 
-type FxSet = HashSet<u32, BuildHasherDefault<Fx>>;
+impl Adjacency {
+    fn new(graph: &CoordinationGraph) -> Self {
+        let n = graph.num_vars();
+        let mut lists: Vec<Vec<u32>> = vec![Vec::new(); n];
+        for f in graph.factors() {
+            for &a in f.scope() {
+                for &b in f.scope() {
+                    if a != b {
+                        lists[a.index()].push(b.index() as u32);
+                    }
+                }
+            }
+        }
+        for l in &mut lists {
+            l.sort_unstable();
+            l.dedup();
+        }
+        let deg = lists.iter().map(Vec::len).collect();
+        Adjacency {
+            lists,
+            deg,
+            alive: vec![true; n],
+        }
+    }
+
+    fn neighbors(&self, a: u32) -> impl Iterator<Item = u32> + '_ {
+        self.lists[a as usize]
+            .iter()
+            .copied()
+            .filter(|&b| self.alive[b as usize])
+    }
+
+    /// Whether live vertices `a` and `b` are adjacent.
+    fn contains(&self, a: u32, b: u32) -> bool {
+        self.lists[a as usize].binary_search(&b).is_ok()
+    }
+
+    fn insert(&mut self, a: u32, b: u32) {
+        let l = &mut self.lists[a as usize];
+        if let Err(p) = l.binary_search(&b) {
+            l.insert(p, b);
+            self.deg[a as usize] += 1;
+        }
+    }
+
+    /// Marks `v` eliminated; `nbrs` are its live neighbours.
+    fn kill(&mut self, v: u32, nbrs: &[u32]) {
+        self.alive[v as usize] = false;
+        for &u in nbrs {
+            let ui = u as usize;
+            self.deg[ui] -= 1;
+            if self.lists[ui].len() > 2 * self.deg[ui] + 8 {
+                let alive = &self.alive;
+                self.lists[ui].retain(|&w| alive[w as usize]);
+            }
+        }
+        self.lists[v as usize] = Vec::new();
+    }
+
+    /// Live common neighbours of `a` and `b`, into `out`.
+    fn common(&self, a: u32, b: u32, out: &mut Vec<u32>) {
+        out.clear();
+        let (small, large) = if self.lists[a as usize].len() <= self.lists[b as usize].len() {
+            (a, b)
+        } else {
+            (b, a)
+        };
+        out.extend(self.neighbors(small).filter(|&c| self.contains(large, c)));
+    }
+}
 
 /// The interaction graph under symbolic elimination, with incrementally maintained scores.
 struct Symbolic {
     heuristic: Option<OrderHeuristic>,
     cards: Vec<u128>,
-    adj: Vec<FxSet>,
-    alive: Vec<bool>,
+    adj: Adjacency,
     /// Number of edges among the neighbours of each vertex.
     edges_among: Vec<u128>,
     /// Σ card over neighbours, Σ card² over neighbours, Σ card(a)·card(b) over edges among them.
@@ -190,6 +256,8 @@ struct Symbolic {
     wedges: Vec<u128>,
     /// Vertices whose score changed in the last elimination.
     touched: Vec<u32>,
+    nbrs: Vec<u32>,
+    common: Vec<u32>,
     width: usize,
     entries: u128,
 }
@@ -198,50 +266,41 @@ impl Symbolic {
     fn new(graph: &CoordinationGraph, heuristic: Option<OrderHeuristic>) -> Self {
         let n = graph.num_vars();
         let cards: Vec<u128> = graph.cards().iter().map(|&c| c as u128).collect();
-        let mut adj: Vec<FxSet> = vec![FxSet::default(); n];
-        for f in graph.factors() {
-            for &a in f.scope() {
-                for &b in f.scope() {
-                    if a != b {
-                        adj[a.index()].insert(b.index() as u32);
-                    }
-                }
-            }
-        }
-        let mut sym = Symbolic {
-            heuristic,
-            cards,
-            adj,
-            alive: vec![true; n],
-            edges_among: vec![0; n],
-            w1: vec![0; n],
-            w2: vec![0; n],
-            wedges: vec![0; n],
-            touched: Vec::new(),
-            width: 0,
-            entries: 0,
-        };
-        let needs_fill = matches!(
+        let tracks_fill = matches!(
             heuristic,
             Some(OrderHeuristic::MinFill | OrderHeuristic::WeightedMinFill)
         );
-        if needs_fill {
+        let m = if tracks_fill { n } else { 0 };
+        let mut sym = Symbolic {
+            heuristic,
+            cards,
+            adj: Adjacency::new(graph),
+            edges_among: vec![0; m],
+            w1: vec![0; m],
+            w2: vec![0; m],
+            wedges: vec![0; m],
+            touched: Vec::new(),
+            nbrs: Vec::new(),
+            common: Vec::new(),
+            width: 0,
+            entries: 0,
+        };
+        if tracks_fill {
             let mut common = Vec::new();
             for a in 0..n as u32 {
-                let (ca, s1, s2) = sym.adj[a as usize]
-                    .iter()
-                    .fold((0, 0, 0), |(k, s1, s2), &b| {
-                        let c = sym.cards[b as usize];
-                        (k + 1, s1 + c, s2 + c * c)
-                    });
-                let _ = ca;
-                sym.w1[a as usize] = s1;
-                sym.w2[a as usize] = s2;
-                let mut nbrs: Vec<u32> = sym.adj[a as usize].iter().copied().collect();
-                nbrs.sort_unstable();
-                for b in nbrs.into_iter().filter(|&b| b > a) {
-                    sym.common_neighbors(a, b, &mut common);
-                    let wab = sym.cards[a as usize] * sym.cards[b as usize];
+                let ai = a as usize;
+                for b in sym.adj.neighbors(a) {
+                    let c = sym.cards[b as usize];
+                    sym.w1[ai] += c;
+                    sym.w2[ai] += c * c;
+                }
+                for bi in 0..sym.adj.lists[ai].len() {
+                    let b = sym.adj.lists[ai][bi];
+                    if b < a {
+                        continue;
+                    }
+                    sym.adj.common(a, b, &mut common);
+                    let wab = sym.cards[ai] * sym.cards[b as usize];
                     for &c in &common {
                         sym.edges_among[c as usize] += 1;
                         sym.wedges[c as usize] += wab;
@@ -252,10 +311,14 @@ impl Symbolic {
         sym
     }
 
+    fn alive(&self, v: u32) -> bool {
+        self.adj.alive[v as usize]
+    }
+
     /// The heuristic's score of `v` (0 when no heuristic is in use).
     fn score(&self, v: u32) -> u128 {
         let v = v as usize;
-        let d = self.adj[v].len() as u128;
+        let d = self.adj.deg[v] as u128;
         match self.heuristic {
             Some(OrderHeuristic::MinFill) => d * d.saturating_sub(1) / 2 - self.edges_among[v],
             Some(OrderHeuristic::MinDegree) => d,
@@ -266,21 +329,13 @@ impl Symbolic {
         }
     }
 
-    fn common_neighbors(&self, a: u32, b: u32, out: &mut Vec<u32>) {
-        out.clear();
-        let (small, large) = if self.adj[a as usize].len() <= self.adj[b as usize].len() {
-            (&self.adj[a as usize], &self.adj[b as usize])
-        } else {
-            (&self.adj[b as usize], &self.adj[a as usize])
-        };
-        out.extend(small.iter().copied().filter(|c| large.contains(c)));
-    }
-
     /// Eliminates `v`: counts its combined table, connects its neighbours, updates scores.
     fn eliminate(&mut self, v: u32, max_entries: u64) -> Result<()> {
         let vi = v as usize;
-        let mut nbrs: Vec<u32> = self.adj[vi].iter().copied().collect();
-        nbrs.sort_unstable();
+        let mut nbrs = std::mem::take(&mut self.nbrs);
+        let mut common = std::mem::take(&mut self.common);
+        nbrs.clear();
+        nbrs.extend(self.adj.neighbors(v));
         self.width = self.width.max(nbrs.len());
         let clique = nbrs.iter().try_fold(self.cards[vi], |acc, &u| {
             acc.checked_mul(self.cards[u as usize])
@@ -295,18 +350,13 @@ impl Symbolic {
                 width: self.width,
             });
         }
-        self.alive[vi] = false;
         self.touched.clear();
-        let track = matches!(
-            self.heuristic,
-            Some(OrderHeuristic::MinFill | OrderHeuristic::WeightedMinFill)
-        );
-        let mut common = Vec::new();
+        let track = !self.edges_among.is_empty();
         let cv = self.cards[vi];
-        // Remove v from its neighbours' lists, forgetting the edges (v, w) that lay among them.
-        for &u in &nbrs {
-            if track {
-                self.common_neighbors(u, v, &mut common);
+        // Forget the edges (v, w) that lay among each neighbour's neighbours, then v itself.
+        if track {
+            for &u in &nbrs {
+                self.adj.common(u, v, &mut common);
                 let ui = u as usize;
                 self.edges_among[ui] -= common.len() as u128;
                 let ws: u128 = common.iter().map(|&w| self.cards[w as usize]).sum();
@@ -314,19 +364,18 @@ impl Symbolic {
                 self.w1[ui] -= cv;
                 self.w2[ui] -= cv * cv;
             }
-            self.adj[u as usize].remove(&v);
-            self.touched.push(u);
         }
-        self.adj[vi].clear();
+        self.adj.kill(v, &nbrs);
+        self.touched.extend_from_slice(&nbrs);
         // Connect the neighbours pairwise (the fill edges).
         for (i, &a) in nbrs.iter().enumerate() {
             for &b in &nbrs[i + 1..] {
-                if self.adj[a as usize].contains(&b) {
+                if self.adj.contains(a, b) {
                     continue;
                 }
                 let (ai, bi) = (a as usize, b as usize);
                 if track {
-                    self.common_neighbors(a, b, &mut common);
+                    self.adj.common(a, b, &mut common);
                     let (ca, cb) = (self.cards[ai], self.cards[bi]);
                     let ws: u128 = common.iter().map(|&w| self.cards[w as usize]).sum();
                     for &c in &common {
@@ -343,10 +392,12 @@ impl Symbolic {
                     self.w1[bi] += ca;
                     self.w2[bi] += ca * ca;
                 }
-                self.adj[ai].insert(b);
-                self.adj[bi].insert(a);
+                self.adj.insert(a, b);
+                self.adj.insert(b, a);
             }
         }
+        self.nbrs = nbrs;
+        self.common = common;
         Ok(())
     }
 }
@@ -391,15 +442,15 @@ mod tests {
             for v in [4u32, 0, 6, 2] {
                 sym.eliminate(v, u64::MAX).unwrap();
                 for u in 0..8u32 {
-                    if !sym.alive[u as usize] {
+                    if !sym.alive(u) {
                         continue;
                     }
-                    let nb: Vec<u32> = sym.adj[u as usize].iter().copied().collect();
+                    let nb: Vec<u32> = sym.adj.neighbors(u).collect();
                     let mut fill = 0u128;
                     let mut wfill = 0u128;
                     for (i, &a) in nb.iter().enumerate() {
                         for &b in &nb[i + 1..] {
-                            if !sym.adj[a as usize].contains(&b) {
+                            if !sym.adj.contains(a, b) {
                                 fill += 1;
                                 wfill += 9;
                             }

@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 
 use super::order::{EliminationOrder, OrderHeuristic};
 use crate::error::{Error, Result};
-use crate::factor::{VarId, row_major_strides};
+use crate::factor::VarId;
 use crate::graph::{CoordinationGraph, FactorId};
 
 /// Default cap on the table entries one elimination pass may create (2²⁸ ≈ 268 million).
@@ -131,14 +131,6 @@ pub struct EliminationPlan {
 
 static NEXT_PLAN_ID: AtomicU64 = AtomicU64::new(1);
 
-/// Table location during compilation: its scope (sorted variable indices) and arena offset.
-struct Table {
-    scope: Vec<usize>,
-    offset: usize,
-    len: usize,
-    is_message: bool,
-}
-
 impl EliminationPlan {
     /// Compiles the elimination structure of `graph`.
     ///
@@ -169,87 +161,59 @@ impl EliminationPlan {
                 EliminationOrder::with_heuristic(graph, options.heuristic, options.max_entries)?
             }
         };
-        Self::compile(graph, order, options.max_entries)
+        Ok(Self::compile(graph, order))
     }
 
-    fn compile(graph: &CoordinationGraph, order: EliminationOrder, cap: u64) -> Result<Self> {
+    /// Lays out the plan for a validated order (whose total size already passed the cap).
+    fn compile(graph: &CoordinationGraph, order: EliminationOrder) -> Self {
+        const NONE: u32 = u32::MAX;
         let n = graph.num_vars();
         let cards = graph.cards().to_vec();
         let mut pos = vec![0usize; n];
         for (p, v) in order.vars().iter().enumerate() {
             pos[v.index()] = p;
         }
-        // Inputs first: the arena prefix holds the factor tables in factor order.
-        let mut tables: Vec<Table> = Vec::with_capacity(graph.num_factors() + n);
+        // Every table (factor or message): its scope in `scope_vars[scope_at[t]..scope_at[t+1]]`,
+        // its arena offset and length. Buckets are linked lists through `next`, kept in
+        // insertion order so inputs appear factors-first, by index.
+        let num_tables = graph.num_factors() + n;
+        let mut scope_vars: Vec<usize> = Vec::new();
+        let mut scope_at: Vec<usize> = Vec::with_capacity(num_tables + 1);
+        let mut table_offset: Vec<usize> = Vec::with_capacity(num_tables);
+        let mut table_len: Vec<usize> = Vec::with_capacity(num_tables);
+        let mut next: Vec<u32> = Vec::with_capacity(num_tables);
+        let mut head = vec![NONE; n];
+        let mut tail = vec![NONE; n];
+        let push = |bucket: usize, t: u32, head: &mut [u32], tail: &mut [u32], next: &mut [u32]| {
+            if tail[bucket] == NONE {
+                head[bucket] = t;
+            } else {
+                next[tail[bucket] as usize] = t;
+            }
+            tail[bucket] = t;
+        };
+        scope_at.push(0);
         let mut factor_offsets = Vec::with_capacity(graph.num_factors());
         let mut factor_lens = Vec::with_capacity(graph.num_factors());
         let mut constants = Vec::new();
         let mut initial = Vec::new();
-        let mut buckets: Vec<Vec<usize>> = vec![Vec::new(); n];
-        for f in graph.factors() {
+        for (k, f) in graph.factors().iter().enumerate() {
             let offset = initial.len();
             factor_offsets.push(offset);
             factor_lens.push(f.num_entries());
             initial.extend_from_slice(f.values());
-            let scope: Vec<usize> = f.scope().iter().map(|v| v.index()).collect();
-            match scope.iter().min_by_key(|&&v| pos[v]) {
-                Some(&first) => buckets[first].push(tables.len()),
+            scope_vars.extend(f.scope().iter().map(|v| v.index()));
+            scope_at.push(scope_vars.len());
+            table_offset.push(offset);
+            table_len.push(f.num_entries());
+            next.push(NONE);
+            match f.scope().iter().map(|v| v.index()).min_by_key(|&v| pos[v]) {
+                Some(first) => push(first, k as u32, &mut head, &mut tail, &mut next),
                 None => constants.push(offset),
             }
-            tables.push(Table {
-                scope,
-                offset,
-                len: f.num_entries(),
-                is_message: false,
-            });
         }
         let input_len = initial.len();
 
-        // Symbolic pass: scopes and sizes only, checked against the cap before allocating.
-        let mut clique_scopes: Vec<Vec<usize>> = Vec::with_capacity(n);
-        let mut combined: u128 = 0;
-        let mut msg_total: usize = 0;
-        {
-            let mut sym_buckets: Vec<Vec<Vec<usize>>> = buckets
-                .iter()
-                .map(|b| b.iter().map(|&t| tables[t].scope.clone()).collect())
-                .collect();
-            let mut width = 0;
-            for v in order.vars() {
-                let v = v.index();
-                let mut outer: Vec<usize> = sym_buckets[v]
-                    .iter()
-                    .flatten()
-                    .copied()
-                    .filter(|&u| u != v)
-                    .collect();
-                outer.sort_unstable();
-                outer.dedup();
-                width = width.max(outer.len());
-                let msg = outer
-                    .iter()
-                    .try_fold(1u128, |acc, &u| acc.checked_mul(cards[u] as u128));
-                let clique = msg.and_then(|m| m.checked_mul(cards[v] as u128));
-                combined = clique
-                    .and_then(|c| combined.checked_add(c))
-                    .unwrap_or(u128::MAX);
-                if combined > cap as u128 {
-                    return Err(Error::TableTooLarge {
-                        entries: combined,
-                        cap,
-                        width,
-                    });
-                }
-                msg_total += msg.unwrap_or(0) as usize; // bounded by the cap check above
-                sym_buckets[v].clear();
-                if let Some(&first) = outer.iter().min_by_key(|&&u| pos[u]) {
-                    sym_buckets[first].push(outer.clone());
-                }
-                clique_scopes.push(outer);
-            }
-        }
-
-        // Layout pass.
         let mut steps = Vec::with_capacity(n);
         let mut inputs = Vec::new();
         let mut outer_vars = Vec::new();
@@ -259,71 +223,106 @@ impl EliminationPlan {
         let mut rewinds = Vec::new();
         let mut roots = Vec::new();
         let mut next_offset = input_len;
+        let mut combined: u128 = 0;
         let (mut max_card, mut max_width, mut max_inputs, mut max_clique) = (1, 0, 0, 1);
-        for (s, (v, outer)) in order.vars().iter().zip(clique_scopes).enumerate() {
+        let mut outer: Vec<usize> = Vec::new();
+        let mut bucket: Vec<usize> = Vec::new();
+        let mut own: Vec<usize> = Vec::new();
+        for (s, v) in order.vars().iter().enumerate() {
             let v = v.index();
-            let ocards: Vec<usize> = outer.iter().map(|&u| cards[u]).collect();
+            bucket.clear();
+            let mut t = head[v];
+            while t != NONE {
+                bucket.push(t as usize);
+                t = next[t as usize];
+            }
+            outer.clear();
+            for &t in &bucket {
+                outer.extend(
+                    scope_vars[scope_at[t]..scope_at[t + 1]]
+                        .iter()
+                        .filter(|&&u| u != v),
+                );
+            }
+            outer.sort_unstable();
+            outer.dedup();
+            let outer_start = outer_vars.len();
+            outer_vars.extend_from_slice(&outer);
+            outer_cards.extend(outer.iter().map(|&u| cards[u]));
+            let ocards = &outer_cards[outer_start..];
             let msg_len: usize = ocards.iter().product();
-            let bucket = std::mem::take(&mut buckets[v]);
-            let inputs_start = inputs.len();
+            let mut acc = 1;
+            let ostr_start = outer_strides.len();
+            outer_strides.resize(ostr_start + outer.len(), 0);
+            for (st, &c) in outer_strides[ostr_start..].iter_mut().zip(ocards).rev() {
+                *st = acc;
+                acc *= c;
+            }
+            // Strides of each input over (outer…, v): a merge of two sorted scopes.
             let strides_start = strides.len();
-            let table_strides: Vec<Vec<usize>> = bucket
-                .iter()
-                .map(|&t| {
-                    let sc = &tables[t].scope;
-                    let own = row_major_strides(&sc.iter().map(|&u| cards[u]).collect::<Vec<_>>());
-                    let stride_of =
-                        |u: usize| sc.iter().position(|&w| w == u).map_or(0, |p| own[p]);
-                    let mut st: Vec<usize> = outer.iter().map(|&u| stride_of(u)).collect();
-                    st.push(stride_of(v));
-                    st
-                })
-                .collect();
-            for (&t, st) in bucket.iter().zip(&table_strides) {
+            strides.resize(strides_start + outer.len() * bucket.len(), 0);
+            rewinds.resize(strides.len(), 0);
+            let m = bucket.len();
+            let inputs_start = inputs.len();
+            for (k, &t) in bucket.iter().enumerate() {
+                let sc = &scope_vars[scope_at[t]..scope_at[t + 1]];
+                own.clear();
+                own.resize(sc.len(), 0);
+                let mut a = 1;
+                for (st, &u) in own.iter_mut().zip(sc).rev() {
+                    *st = a;
+                    a *= cards[u];
+                }
+                let mut stride_v = 0;
+                let mut j = 0;
+                for (&u, &st) in sc.iter().zip(&own) {
+                    if u == v {
+                        stride_v = st;
+                        continue;
+                    }
+                    while outer[j] != u {
+                        j += 1;
+                    }
+                    strides[strides_start + j * m + k] = st;
+                    rewinds[strides_start + j * m + k] = st * (ocards[j] - 1);
+                }
                 inputs.push(Input {
-                    offset: tables[t].offset,
-                    len: tables[t].len,
-                    stride_v: st[outer.len()],
-                    is_message: tables[t].is_message,
+                    offset: table_offset[t],
+                    len: table_len[t],
+                    stride_v,
+                    is_message: t >= graph.num_factors(),
                 });
             }
-            for j in 0..outer.len() {
-                for st in &table_strides {
-                    strides.push(st[j]);
-                    rewinds.push(st[j] * (ocards[j] - 1));
-                }
-            }
+            combined += (msg_len * cards[v]) as u128;
             max_card = max_card.max(cards[v]);
             max_width = max_width.max(outer.len());
-            max_inputs = max_inputs.max(bucket.len());
+            max_inputs = max_inputs.max(m);
             max_clique = max_clique.max(msg_len * cards[v]);
             steps.push(Step {
                 var: v,
                 card: cards[v],
                 msg_offset: next_offset,
                 msg_len,
-                outer_start: outer_vars.len(),
+                outer_start,
                 width: outer.len(),
                 inputs_start,
-                num_inputs: bucket.len(),
+                num_inputs: m,
                 strides_start,
             });
-            outer_strides.extend(row_major_strides(&ocards));
-            outer_cards.extend_from_slice(&ocards);
-            outer_vars.extend_from_slice(&outer);
-            match outer.iter().min_by_key(|&&u| pos[u]) {
-                Some(&first) => buckets[first].push(tables.len()),
+            // This step's message becomes table `graph.num_factors() + s`.
+            let t = (graph.num_factors() + s) as u32;
+            scope_vars.extend_from_slice(&outer);
+            scope_at.push(scope_vars.len());
+            table_offset.push(next_offset);
+            table_len.push(msg_len);
+            next.push(NONE);
+            match outer.iter().copied().min_by_key(|&u| pos[u]) {
+                Some(first) => push(first, t, &mut head, &mut tail, &mut next),
                 None => roots.push(s),
             }
-            tables.push(Table {
-                scope: outer,
-                offset: next_offset,
-                len: msg_len,
-                is_message: true,
-            });
             next_offset += msg_len;
         }
-        debug_assert_eq!(next_offset, input_len + msg_total);
+        debug_assert_eq!(combined, order.total_entries());
         let mut var_offsets = Vec::with_capacity(n + 1);
         let mut acc = 0;
         for &c in &cards {
@@ -331,7 +330,7 @@ impl EliminationPlan {
             acc += c;
         }
         var_offsets.push(acc);
-        Ok(EliminationPlan {
+        EliminationPlan {
             id: NEXT_PLAN_ID.fetch_add(1, Ordering::Relaxed),
             cards,
             order,
@@ -355,7 +354,7 @@ impl EliminationPlan {
             max_inputs,
             max_clique,
             combined_entries: combined,
-        })
+        }
     }
 
     /// A workspace for this plan, holding a copy of the graph's factor values.
