@@ -149,6 +149,19 @@ pub enum Error {
         /// What was expected.
         reason: String,
     },
+    /// A finite log-value whose exponential, the potential a file would hold, is not a positive
+    /// finite `f64` (it overflows to ∞ or underflows to 0).
+    #[error(
+        "factor {factor}, entry {entry}: log-value {value} cannot be written as a potential (its exponential is not a positive finite f64)"
+    )]
+    PotentialOutOfRange {
+        /// Index of the factor.
+        factor: usize,
+        /// Flat index of the entry (row-major over the sorted scope).
+        entry: usize,
+        /// The log-value.
+        value: f64,
+    },
 
     // ----- models and environments -----
     /// An invalid parameter value.
