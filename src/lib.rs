@@ -1,8 +1,64 @@
 //! # coordinated-rl
 //!
-//! Cooperative multiagent reinforcement learning on coordination graphs.
+//! Cooperative multiagent reinforcement learning on coordination graphs, after *Coordinated
+//! Reinforcement Learning* (Guestrin, Lagoudakis & Parr, 2002) and the SysAdmin benchmark of
+//! *Multiagent Planning with Factored MDPs* (Guestrin, Koller & Parr, 2001).
 //!
-//! *(crate docs are completed with the elimination engine)*
+//! The team's value is a sum of local functions, each over a few agents' actions:
+//! Q(a) = Σ_k f_k(a). The joint action space is exponential in the number of agents, but
+//! variable elimination on the coordination graph maximises, sums and samples over it at a cost
+//! exponential only in the induced width of the graph and linear in the number of agents.
+//!
+//! ```
+//! use coordinated_rl::{CoordinationGraph, Factor, VarId};
+//! use coordinated_rl::elimination::{EliminationPlan, PlanOptions};
+//! use rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
+//!
+//! // A ring of 100 agents with 2 actions each: neighbours score 1 when they agree.
+//! let n = 100;
+//! let agree = |i: usize| {
+//!     Factor::new(vec![VarId::new(i), VarId::new((i + 1) % n)], vec![2, 2], vec![1., 0., 0., 1.])
+//! };
+//! let factors = (0..n).map(agree).collect::<Result<Vec<_>, _>>()?;
+//! let graph = CoordinationGraph::new(vec![2; n], factors)?;
+//!
+//! // Compile once (order, intermediate scopes, index maps), then query without allocating.
+//! let plan = EliminationPlan::new(&graph, &PlanOptions::default())?;
+//! assert_eq!(plan.induced_width(), 2);
+//! let mut ws = plan.workspace();
+//!
+//! // Max pass: the best joint action and its value.
+//! assert_eq!(plan.max(&mut ws)?, 100.0);
+//!
+//! // Sum pass: ln Z of the softmax policy exp(β Q) and the marginal of every agent.
+//! let ln_z = plan.marginals(&mut ws, 1.0)?;
+//! assert!(ln_z > 100.0);
+//! assert!((ws.var_marginal(VarId::new(7))[0] - 0.5).abs() < 1e-12);
+//!
+//! // Sample pass: an exact draw from the softmax policy, reproducible from a seed.
+//! let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
+//! let joint_action = plan.sample(&mut ws, 1.0, &mut rng)?.to_vec();
+//! assert_eq!(joint_action.len(), n);
+//!
+//! // Same structure, new values (a new state): refill in place and query again. Agents 0 and 1
+//! // now earn 5 for disagreeing (0, 1): worth breaking one other edge of the ring for.
+//! ws.factor_values_mut(coordinated_rl::FactorId::new(0)).copy_from_slice(&[0., 5., 0., 0.]);
+//! assert_eq!(plan.max(&mut ws)?, 5.0 + 98.0);
+//! assert_eq!(&ws.assignment()[..2], &[0, 1]);
+//! # Ok::<(), coordinated_rl::Error>(())
+//! ```
+//!
+//! ## Modules
+//! - [`factor`]: variables and dense log-space tables, with their reference arithmetic.
+//! - [`graph`]: the coordination graph (variables and factors) and its interaction structure.
+//! - [`elimination`]: ordering heuristics, the compiled plan and the max, sum and sample passes.
+//! - [`uai`]: the UAI inference-competition file format (models and evidence).
+//! - [`mdp`], [`env`]: factored MDPs, simulators and the SysAdmin benchmark.
+//!
+//! ## Conventions
+//! Every fallible function returns [`Result`] with the crate's [`Error`]; every stochastic
+//! function takes the random-number generator as an argument (`rng: &mut R` with
+//! `R: rand::Rng + ?Sized`), and the library never seeds one itself.
 #![warn(missing_docs)]
 
 pub mod elimination;
@@ -16,3 +72,8 @@ pub mod uai;
 pub use error::{Error, Result};
 pub use factor::{Factor, MaxOut, VarId};
 pub use graph::{CoordinationGraph, FactorId};
+
+/// The README's code example, compiled and run as a doctest.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+struct ReadmeDoctests;
