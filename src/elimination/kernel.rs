@@ -15,9 +15,12 @@ pub(super) struct StepView<'p> {
     pub outer_cards: &'p [usize],
     pub strides: &'p [usize],
     pub rewinds: &'p [usize],
+    /// Input offsets at every outer index (`msg_len × inputs`), when the step has a map.
+    pub map: Option<&'p [u32]>,
 }
 
 impl EliminationPlan {
+    #[inline(always)]
     pub(super) fn view(&self, s: &Step) -> StepView<'_> {
         let m = s.num_inputs;
         let block = s.strides_start..s.strides_start + s.width * m;
@@ -28,6 +31,8 @@ impl EliminationPlan {
             outer_cards: &self.outer_cards[s.outer_start..s.outer_start + s.width],
             strides: &self.strides[block.clone()],
             rewinds: &self.rewinds[block],
+            map: (s.map_start != usize::MAX)
+                .then(|| &self.maps[s.map_start..s.map_start + s.msg_len * m]),
         }
     }
 }
@@ -92,7 +97,23 @@ fn sweep_fixed<const M: usize>(
         bases[k] = view.inputs[k].offset;
         sv[k] = view.inputs[k].stride_v;
     }
-    odometer(view, counters, &mut bases, &sv, row);
+    match view.map {
+        Some(map) => {
+            for (o, offs) in map.chunks_exact(M.max(1)).take(view.msg_len).enumerate() {
+                for k in 0..M {
+                    bases[k] = offs[k] as usize;
+                }
+                row(o, &bases, &sv);
+            }
+            if M == 0 {
+                // chunks_exact(1) over an empty map yields nothing: a step without inputs.
+                for o in 0..view.msg_len {
+                    row(o, &bases, &sv);
+                }
+            }
+        }
+        None => odometer(view, counters, &mut bases, &sv, row),
+    }
 }
 
 #[inline(always)]

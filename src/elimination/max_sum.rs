@@ -47,10 +47,10 @@ impl EliminationPlan {
                     for (&b, &s) in bases.iter().zip(sv) {
                         acc += at(read, b + x * s);
                     }
-                    if acc > best {
-                        best = acc;
-                        best_x = x as u32;
-                    }
+                    // Branch-free select: random Q-values make this branch unpredictable.
+                    let better = acc > best;
+                    best_x = if better { x as u32 } else { best_x };
+                    best = if better { acc } else { best };
                 }
                 *at_mut(msg, o) = best;
                 *at_mut(args, o) = best_x;

@@ -20,6 +20,11 @@ use crate::error::{Error, Result};
 use crate::factor::VarId;
 use crate::graph::{CoordinationGraph, FactorId};
 
+/// Largest index map (outer entries × inputs) one step gets; larger steps use the odometer.
+const MAP_STEP_LIMIT: usize = 1 << 16;
+/// Largest total of index-map entries per plan (64 MiB of u32 offsets).
+const MAP_TOTAL_LIMIT: usize = 1 << 24;
+
 /// Default cap on the table entries one elimination pass may create (2²⁸ ≈ 268 million).
 pub const DEFAULT_MAX_ENTRIES: u64 = 1 << 28;
 
@@ -59,6 +64,8 @@ pub(super) struct Input {
     pub stride_v: usize,
     /// True for a message from an earlier step, false for a user factor.
     pub is_message: bool,
+    /// The step that produced this message (unused for factors).
+    pub step: u32,
 }
 
 /// One elimination step: combine the inputs over (outer scope, v), reduce over v.
@@ -82,6 +89,9 @@ pub(super) struct Step {
     pub num_inputs: usize,
     /// Start of this step's `width × num_inputs` block in `strides` and `rewinds`.
     pub strides_start: usize,
+    /// Start of this step's index map in `maps` (`msg_len × num_inputs` offsets), or
+    /// `usize::MAX` when the step is too large to map and runs the odometer instead.
+    pub map_start: usize,
 }
 
 /// A compiled elimination structure: order, intermediate scopes and index maps.
@@ -117,6 +127,8 @@ pub struct EliminationPlan {
     pub(super) strides: Vec<usize>,
     /// `rewinds[..] = strides[..] * (card_j − 1)`: what to subtract when counter j wraps.
     pub(super) rewinds: Vec<usize>,
+    /// Index maps of the small steps (see [`Step::map_start`]).
+    pub(super) maps: Vec<u32>,
     /// Steps whose message has an empty scope (one per connected component).
     pub(super) roots: Vec<usize>,
     /// Offsets of each variable's marginal in the workspace's marginal buffer.
@@ -214,7 +226,8 @@ impl EliminationPlan {
         }
         let input_len = initial.len();
 
-        let mut steps = Vec::with_capacity(n);
+        let mut steps: Vec<Step> = Vec::with_capacity(n);
+        let mut maps: Vec<u32> = Vec::new();
         let mut inputs = Vec::new();
         let mut outer_vars = Vec::new();
         let mut outer_cards = Vec::new();
@@ -291,6 +304,7 @@ impl EliminationPlan {
                     len: table_len[t],
                     stride_v,
                     is_message: t >= graph.num_factors(),
+                    step: t.saturating_sub(graph.num_factors()) as u32,
                 });
             }
             combined += (msg_len * cards[v]) as u128;
@@ -308,7 +322,34 @@ impl EliminationPlan {
                 inputs_start,
                 num_inputs: m,
                 strides_start,
+                map_start: usize::MAX,
             });
+            // Small steps get an index map: the input offsets at every outer assignment,
+            // computed once here so queries need no odometer.
+            let map_len = msg_len * m;
+            if map_len <= MAP_STEP_LIMIT && maps.len() + map_len <= MAP_TOTAL_LIMIT {
+                let step = steps.last_mut().expect("just pushed");
+                step.map_start = maps.len();
+                let bs = &strides[strides_start..];
+                let mut counter = vec![0usize; outer.len()];
+                for _ in 0..msg_len {
+                    for (k, inp) in inputs[inputs_start..].iter().enumerate() {
+                        let off: usize = counter
+                            .iter()
+                            .enumerate()
+                            .map(|(j, &x)| x * bs[j * m + k])
+                            .sum();
+                        maps.push((inp.offset + off) as u32);
+                    }
+                    for j in (0..outer.len()).rev() {
+                        counter[j] += 1;
+                        if counter[j] < ocards[j] {
+                            break;
+                        }
+                        counter[j] = 0;
+                    }
+                }
+            }
             // This step's message becomes table `graph.num_factors() + s`.
             let t = (graph.num_factors() + s) as u32;
             scope_vars.extend_from_slice(&outer);
@@ -346,6 +387,7 @@ impl EliminationPlan {
             outer_strides,
             strides,
             rewinds,
+            maps,
             roots,
             var_offsets,
             initial,
@@ -370,6 +412,7 @@ impl EliminationPlan {
             arena,
             argmax: vec![0; msgs],
             sum_arena: vec![0.0; self.arena_len],
+            scale_exp: vec![0; self.steps.len()],
             dual: vec![0.0; self.arena_len],
             var_marginals: vec![0.0; *self.var_offsets.last().unwrap_or(&0)],
             assignment: vec![0; self.cards.len()],
@@ -454,6 +497,8 @@ pub struct Workspace {
     pub(super) argmax: Vec<u32>,
     /// Sum-pass arena (linear or log space, see `sum_state`).
     pub(super) sum_arena: Vec<f64>,
+    /// Per step, the power of two its linear-space message was divided by.
+    pub(super) scale_exp: Vec<i32>,
     /// Same layout: factor marginals in the prefix, downward messages after.
     pub(super) dual: Vec<f64>,
     pub(super) var_marginals: Vec<f64>,

@@ -33,6 +33,16 @@ fn check_beta(beta: f64) -> Result<()> {
     }
 }
 
+/// The e with x = m·2^e, m in [0.5, 1), for a positive normal `x`.
+fn exponent(x: f64) -> i32 {
+    ((x.to_bits() >> 52) & 0x7ff) as i32 - 1022
+}
+
+/// 2^e exactly, for e in the normal range.
+fn pow2(e: i32) -> f64 {
+    f64::from_bits(((1023 + e) as u64) << 52)
+}
+
 fn normalize_sum(xs: &mut [f64]) {
     let s: f64 = xs.iter().sum();
     let inv = 1.0 / s;
@@ -131,6 +141,7 @@ impl EliminationPlan {
         let Workspace {
             arena,
             sum_arena,
+            scale_exp,
             counters,
             bases,
             ..
@@ -147,11 +158,13 @@ impl EliminationPlan {
             }
             ln_z += beta * m;
         }
-        for s in &self.steps {
+        let mut total_exp: i64 = 0;
+        for (s, e) in self.steps.iter().zip(scale_exp.iter_mut()) {
             let view = self.view(s);
             let (read, write) = sum_arena.split_at_mut(s.msg_offset);
             let msg = &mut write[..s.msg_len];
             let card = view.card;
+            let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
             sweep(&view, counters, bases, |o, bases, sv| {
                 let mut acc = 0.0;
                 for x in 0..card {
@@ -161,19 +174,27 @@ impl EliminationPlan {
                     }
                     acc += p;
                 }
+                lo = lo.min(acc);
+                hi = hi.max(acc);
                 *at_mut(msg, o) = acc;
             });
-            let (lo, hi) = msg.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), &x| {
-                (lo.min(x), hi.max(x))
-            });
-            if lo < UNDERFLOW_GUARD {
+            if lo < UNDERFLOW_GUARD || hi.is_nan() {
                 return None;
             }
-            let inv = 1.0 / hi;
-            msg.iter_mut().for_each(|x| *x *= inv);
-            ln_z += hi.ln();
+            // Rescale by an exact power of two so the largest entry lies in [0.5, 1): products
+            // of messages can then never overflow, and the rescaling adds no rounding.
+            *e = exponent(hi);
+            let scale = pow2(-*e);
+            msg.iter_mut().for_each(|x| *x *= scale);
+            total_exp += *e as i64;
         }
-        Some(ln_z)
+        // Each root message is a single number: what is left of Z after the rescalings.
+        let roots: f64 = self
+            .roots
+            .iter()
+            .map(|&r| sum_arena[self.steps[r].msg_offset].ln())
+            .sum();
+        Some(ln_z + total_exp as f64 * std::f64::consts::LN_2 + roots)
     }
 
     /// Log-space forward pass (exact for any dynamic range and for −∞ entries).
@@ -226,12 +247,18 @@ impl EliminationPlan {
 
     /// Zeroes the marginal targets of step `s`: its inputs' regions of `dual` and its
     /// variable's marginal.
+    #[inline(always)]
     fn clear_targets(&self, s: &super::plan::Step, dual: &mut [f64], var_marginals: &mut [f64]) {
+        // Plain loops: these regions hold a handful of entries, too few for a memset call.
         for inp in self.step_inputs(s) {
-            dual[inp.offset..inp.offset + inp.len].fill(0.0);
+            for d in &mut dual[inp.offset..inp.offset + inp.len] {
+                *d = 0.0;
+            }
         }
         let vo = self.var_offsets[s.var];
-        var_marginals[vo..vo + s.card].fill(0.0);
+        for d in &mut var_marginals[vo..vo + s.card] {
+            *d = 0.0;
+        }
     }
 
     /// Turns accumulated projections into results: a factor input's projection is normalised
@@ -259,9 +286,14 @@ impl EliminationPlan {
         normalize_sum(&mut var_marginals[vo..vo + s.card]);
     }
 
+    /// Linear-space backward pass. Every belief is kept in probability units: the message sent
+    /// down to step i is δ_i(s) = P(S_i = s) / raw_i(s), where raw_i = 2^e_i · m̃_i is step i's
+    /// unscaled upward message, so that Σ_v (inputs of i)(s, v) · δ_i(s) = P(S_i = s). Factor and
+    /// variable projections are then marginals as they stand, without a normalising pass.
     fn downward_linear(&self, ws: &mut Workspace) {
         let Workspace {
             sum_arena,
+            scale_exp,
             dual,
             var_marginals,
             counters,
@@ -269,7 +301,8 @@ impl EliminationPlan {
             ..
         } = ws;
         for &r in &self.roots {
-            dual[self.steps[r].msg_offset] = 1.0;
+            let off = self.steps[r].msg_offset;
+            dual[off] = pow2(-scale_exp[r]) / sum_arena[off];
         }
         for s in self.steps.iter().rev() {
             self.clear_targets(s, dual, var_marginals);
@@ -296,14 +329,11 @@ impl EliminationPlan {
                     *vmx += p;
                 }
             });
-            self.finish_targets(s, dual, sum_arena, var_marginals, |num, m| num / m);
-            // Keep the downward messages at unit scale so that deep trees cannot underflow.
             for inp in self.step_inputs(s).iter().filter(|i| i.is_message) {
-                let r = &mut dual[inp.offset..inp.offset + inp.len];
-                let hi = r.iter().copied().fold(0.0, f64::max);
-                if hi > 0.0 {
-                    let inv = 1.0 / hi;
-                    r.iter_mut().for_each(|x| *x *= inv);
+                let r = inp.offset..inp.offset + inp.len;
+                let scale = pow2(-scale_exp[inp.step as usize]);
+                for (d, &m) in dual[r.clone()].iter_mut().zip(&sum_arena[r]) {
+                    *d = *d * scale / m;
                 }
             }
         }
