@@ -1,0 +1,112 @@
+//! Queries on a compiled plan must not touch the heap: a counting global allocator checks it.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use coordinated_rl::elimination::{EliminationPlan, PlanOptions};
+use coordinated_rl::{CoordinationGraph, Factor, FactorId, VarId};
+use rand::SeedableRng;
+use rand::rngs::Xoshiro256PlusPlus;
+
+struct Counting;
+
+static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+
+thread_local! {
+    static ARMED: Cell<bool> = const { Cell::new(false) };
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if ARMED.with(|a| a.get()) {
+            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        }
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if ARMED.with(|a| a.get()) {
+            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        }
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+/// Allocations made by `f` on this thread.
+fn count(f: impl FnOnce()) -> usize {
+    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    ARMED.with(|a| a.set(true));
+    f();
+    ARMED.with(|a| a.set(false));
+    ALLOCATIONS.load(Ordering::Relaxed) - before
+}
+
+fn graph(with_zeros: bool) -> CoordinationGraph {
+    // A ring of 50 ternary agents plus a factor over three of them (steps with 1–4 inputs).
+    // With zeros, agent 4 may never take action 2: whole message rows become exact zeros,
+    // which sends the sum pass to log space.
+    let n = 50;
+    let mut factors: Vec<Factor> = (0..n)
+        .map(|i| {
+            Factor::from_fn(
+                vec![VarId::new(i), VarId::new((i + 1) % n)],
+                vec![3, 3],
+                |a| {
+                    if with_zeros && i == 3 && a[1] == 2 {
+                        f64::NEG_INFINITY
+                    } else {
+                        ((a[0] * 7 + a[1] * 3 + i) % 5) as f64 * 0.3
+                    }
+                },
+            )
+            .unwrap()
+        })
+        .collect();
+    factors.push(
+        Factor::from_fn(
+            vec![VarId::new(0), VarId::new(10), VarId::new(20)],
+            vec![3; 3],
+            |a| (a[0] + a[1] * a[2]) as f64 * 0.1,
+        )
+        .unwrap(),
+    );
+    CoordinationGraph::new(vec![3; n], factors).unwrap()
+}
+
+#[test]
+fn queries_do_not_allocate() {
+    // The counter itself works.
+    assert!(count(|| drop(std::hint::black_box(vec![1u8; 10]))) > 0);
+    for with_zeros in [false, true] {
+        let g = graph(with_zeros);
+        let plan = EliminationPlan::new(&g, &PlanOptions::default()).unwrap();
+        let mut ws = plan.workspace();
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(3);
+        // Warm-up: the log-space fallback allocates its scratch table once per workspace.
+        plan.marginals(&mut ws, 1.0).unwrap();
+        let n = count(|| {
+            for step in 0..20 {
+                let values = ws.factor_values_mut(FactorId::new(step % 50));
+                values[0] += 0.25;
+                plan.max(&mut ws).unwrap();
+                plan.ln_partition(&mut ws, 1.5).unwrap();
+                plan.marginals(&mut ws, 1.0).unwrap();
+                plan.sample(&mut ws, 0.5, &mut rng).unwrap();
+                plan.sample(&mut ws, 0.5, &mut rng).unwrap();
+            }
+        });
+        assert_eq!(
+            n, 0,
+            "{n} heap allocations during queries (with_zeros = {with_zeros})"
+        );
+        // The log-space path really was exercised in the second graph.
+        plan.ln_partition(&mut ws, 1.0).unwrap();
+        assert_eq!(ws.sum_in_log_space(), with_zeros);
+    }
+}
