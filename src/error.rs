@@ -161,4 +161,78 @@ pub enum Error {
         /// Why it is invalid.
         reason: String,
     },
+    /// A factored-MDP model that is structurally invalid (no state variables, a missing or
+    /// duplicated transition table, a wrong initial state, ...).
+    #[error("invalid factored MDP: {reason}")]
+    InvalidModel {
+        /// What was wrong.
+        reason: String,
+    },
+    /// A model component refers to a state variable or agent that does not exist.
+    #[error("{context} refers to {kind} {index}, but the model has only {count}")]
+    UnknownModelIndex {
+        /// Which component (e.g. "transition of state variable 3").
+        context: String,
+        /// "state variable" or "agent".
+        kind: &'static str,
+        /// The index used.
+        index: usize,
+        /// How many the model has.
+        count: usize,
+    },
+    /// A transition table (CPT) whose shape is wrong: duplicated parents or a table length
+    /// that does not match the parents' cardinalities.
+    #[error("transition table of state variable {var}: {reason}")]
+    InvalidCpt {
+        /// Index of the next-state variable.
+        var: usize,
+        /// What was wrong.
+        reason: String,
+    },
+    /// A CPT row that is not a probability distribution (negative or NaN entry, or a sum that
+    /// differs from 1 by more than 1e-9).
+    #[error("transition table of state variable {var}, row {row}: {reason}")]
+    InvalidCptRow {
+        /// Index of the next-state variable.
+        var: usize,
+        /// Row index (the parent assignment, row-major over the listed parents).
+        row: usize,
+        /// What was wrong.
+        reason: String,
+    },
+    /// A local reward function whose scope or table is invalid.
+    #[error("local reward {index}: {reason}")]
+    InvalidReward {
+        /// Position of the reward in the model.
+        index: usize,
+        /// What was wrong.
+        reason: String,
+    },
+    /// An exact (flat) solution was asked for a model whose flat state-action space is above
+    /// the configured cap.
+    #[error(
+        "flat state-action space has {states} states x {joint_actions} joint actions, above the cap of {cap} entries"
+    )]
+    FlatSpaceTooLarge {
+        /// Number of flat states.
+        states: u128,
+        /// Number of joint actions.
+        joint_actions: u128,
+        /// The cap on states x joint actions.
+        cap: u64,
+    },
+    /// An iterative solver stopped at its iteration limit before reaching its tolerance.
+    #[error("no convergence after {iterations} iterations (error bound {bound:e})")]
+    NotConverged {
+        /// Iterations performed.
+        iterations: usize,
+        /// The error bound reached.
+        bound: f64,
+    },
+    /// Reading or writing a serialised object failed.
+    #[error("serialisation failed: {reason}")]
+    Serialization {
+        /// The underlying message.
+        reason: String,
+    },
 }

@@ -13,6 +13,10 @@ pub mod graph;
 pub mod mdp;
 pub mod uai;
 
+pub use env::sysadmin::{SysAdmin, SysAdminParams, SysAdminPolicy, Topology};
 pub use error::{Error, Result};
 pub use factor::{Factor, MaxOut, VarId};
 pub use graph::{CoordinationGraph, FactorId};
+pub use mdp::{
+    AgentId, ExactConfig, ExactSolver, FactoredMdp, FactoredMdpBuilder, Simulator, StateVar,
+};

@@ -1,1 +1,5 @@
-//! Environments (in progress).
+//! Environments.
+//!
+//! - [`sysadmin`]: the SysAdmin network-administration benchmark (Guestrin, Koller & Parr 2001).
+
+pub mod sysadmin;

@@ -1,1 +1,29 @@
-//! Factored MDPs (in progress).
+//! Factored Markov decision processes: the model, the environment interface, samples, and an
+//! exact solver for small instances.
+//!
+//! - [`FactoredMdp`] (built with [`FactoredMdpBuilder`]): state variables with finite domains,
+//!   agents with finite action sets, one conditional probability table ([`Cpt`]) per next-state
+//!   variable over its parent scope, and [`LocalReward`]s. This is what the backprojected bases
+//!   and model-based baselines read.
+//! - [`Simulator`]: the environment interface of the learners (PettingZoo-parallel style, with
+//!   an explicit state and an injected RNG); every [`FactoredMdp`] implements it by sampling its
+//!   CPTs, and dedicated simulators such as [`SysAdmin`](crate::env::sysadmin::SysAdmin)
+//!   implement it directly.
+//! - [`Policy`], [`UniformRandomPolicy`], [`Sample`], [`SampleCorpus`] and
+//!   [`collect_samples`]: data collection.
+//! - [`ExactSolver`]: value iteration and policy evaluation over the flattened state space,
+//!   using the factored transition model for the expectations.
+
+mod exact;
+mod model;
+mod policy;
+mod sample;
+mod simulator;
+
+pub use exact::{ExactConfig, ExactSolution, ExactSolver, FlatSpace, PolicyEvaluation};
+pub use model::{
+    AgentId, CPT_ROW_SUM_TOLERANCE, Cpt, FactoredMdp, FactoredMdpBuilder, LocalReward, StateVar,
+};
+pub use policy::{Policy, UniformRandomPolicy};
+pub use sample::{Sample, SampleCorpus, collect_samples};
+pub use simulator::{Simulator, Step, StepStatus};

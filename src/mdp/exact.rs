@@ -1,0 +1,857 @@
+//! Exact solution of small factored MDPs by flattening the state space.
+//!
+//! The Bellman backup needs E[V(x') | x, a] for every (x, a). Because the next-state
+//! distribution factorises, P(x' | x, a) = Π_i P_i(x'_i | parents_i), this expectation is a sum
+//! over x' of a product of small tables, and it is computed here by eliminating the next-state
+//! variables one at a time: starting from V (a table over x'), each step multiplies in one CPT
+//! and sums its variable out, replacing x'_i by x'_i's parents. What is left is a table over the
+//! current-state variables and actions that the expectation depends on, broadcast into Q(x, a).
+//! No |S| × |S| matrix is ever formed; a sweep costs O(Σ intermediate table sizes × domain
+//! size), which for SysAdmin is a small multiple of |S|·|A| (instead of |S|²·|A|).
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::mdp::model::{FactoredMdp, check_values};
+
+/// Settings of the [`ExactSolver`].
+///
+/// Defaults: `tolerance = 1e-10`, `max_iterations = 100_000`, `max_entries = 2^24`
+/// (16,777,216: SysAdmin with 5 machines has 59,049 × 32 = 1,889,568 state-action pairs, 6
+/// machines 34 million).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct ExactConfig {
+    /// Iterations stop once the guaranteed sup-norm error of the value function is at most this.
+    pub tolerance: f64,
+    /// Iteration limit of value iteration and policy evaluation.
+    pub max_iterations: usize,
+    /// Cap on |S|·|A| and on the size of every intermediate table of the expectation.
+    pub max_entries: u64,
+}
+
+impl Default for ExactConfig {
+    fn default() -> Self {
+        ExactConfig {
+            tolerance: 1e-10,
+            max_iterations: 100_000,
+            max_entries: 1 << 24,
+        }
+    }
+}
+
+impl ExactConfig {
+    /// Checks the settings.
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] for a tolerance that is not positive and finite, or a zero
+    /// iteration limit or cap.
+    pub fn validate(&self) -> Result<()> {
+        if !(self.tolerance > 0.0 && self.tolerance.is_finite()) {
+            return Err(Error::InvalidParameter {
+                name: "tolerance".into(),
+                value: self.tolerance.to_string(),
+                reason: "must be positive and finite".into(),
+            });
+        }
+        if self.max_iterations == 0 || self.max_entries == 0 {
+            return Err(Error::InvalidParameter {
+                name: "max_iterations / max_entries".into(),
+                value: format!("{} / {}", self.max_iterations, self.max_entries),
+                reason: "must be positive".into(),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// Mixed-radix numbering of the flat states and joint actions of a model: state variable 0 and
+/// agent 0 vary slowest (row-major, as [`Factor`](crate::Factor) tables).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct FlatSpace {
+    state_cards: Vec<usize>,
+    action_counts: Vec<usize>,
+    state_strides: Vec<usize>,
+    action_strides: Vec<usize>,
+    num_states: usize,
+    num_joint_actions: usize,
+}
+
+fn strides(cards: &[usize]) -> (Vec<usize>, usize) {
+    let mut st = vec![0; cards.len()];
+    let mut s = 1;
+    for (x, &c) in st.iter_mut().zip(cards).rev() {
+        *x = s;
+        s *= c;
+    }
+    (st, s)
+}
+
+fn encode(values: &[usize], cards: &[usize], strides: &[usize], what: &str) -> Result<usize> {
+    check_values(values, cards, what)?;
+    Ok(values.iter().zip(strides).map(|(x, s)| x * s).sum())
+}
+
+fn decode(
+    index: usize,
+    total: usize,
+    cards: &[usize],
+    strides: &[usize],
+    out: &mut [usize],
+) -> Result<()> {
+    if index >= total || out.len() != cards.len() {
+        return Err(Error::InvalidAssignment {
+            reason: format!(
+                "flat index {index} of {total}, into a buffer of {} (needs {})",
+                out.len(),
+                cards.len()
+            ),
+        });
+    }
+    for ((o, &c), &s) in out.iter_mut().zip(cards).zip(strides) {
+        *o = (index / s) % c;
+    }
+    Ok(())
+}
+
+impl FlatSpace {
+    /// The flat space of `mdp`, refusing when |S|·|A| exceeds `max_entries`.
+    ///
+    /// # Errors
+    /// [`Error::FlatSpaceTooLarge`].
+    pub fn new(mdp: &FactoredMdp, max_entries: u64) -> Result<Self> {
+        let states: u128 = mdp
+            .state_cards()
+            .iter()
+            .try_fold(1u128, |a, &c| a.checked_mul(c as u128))
+            .unwrap_or(u128::MAX);
+        let actions: u128 = mdp
+            .action_counts()
+            .iter()
+            .try_fold(1u128, |a, &c| a.checked_mul(c as u128))
+            .unwrap_or(u128::MAX);
+        if states.saturating_mul(actions) > max_entries as u128 {
+            return Err(Error::FlatSpaceTooLarge {
+                states,
+                joint_actions: actions,
+                cap: max_entries,
+            });
+        }
+        let (state_strides, num_states) = strides(mdp.state_cards());
+        let (action_strides, num_joint_actions) = strides(mdp.action_counts());
+        Ok(FlatSpace {
+            state_cards: mdp.state_cards().to_vec(),
+            action_counts: mdp.action_counts().to_vec(),
+            state_strides,
+            action_strides,
+            num_states,
+            num_joint_actions,
+        })
+    }
+
+    /// |S|.
+    pub fn num_states(&self) -> usize {
+        self.num_states
+    }
+
+    /// |A|.
+    pub fn num_joint_actions(&self) -> usize {
+        self.num_joint_actions
+    }
+
+    /// Flat index of a state.
+    ///
+    /// # Errors
+    /// [`Error::InvalidAssignment`] for an invalid state.
+    pub fn state_index(&self, state: &[usize]) -> Result<usize> {
+        encode(state, &self.state_cards, &self.state_strides, "state")
+    }
+
+    /// Flat index of a joint action.
+    ///
+    /// # Errors
+    /// [`Error::InvalidAssignment`] for an invalid joint action.
+    pub fn joint_action_index(&self, joint_action: &[usize]) -> Result<usize> {
+        encode(
+            joint_action,
+            &self.action_counts,
+            &self.action_strides,
+            "joint action",
+        )
+    }
+
+    /// Writes the state with flat index `index` into `out`.
+    ///
+    /// # Errors
+    /// [`Error::InvalidAssignment`] when out of range or `out` has the wrong length.
+    pub fn state_into(&self, index: usize, out: &mut [usize]) -> Result<()> {
+        decode(
+            index,
+            self.num_states,
+            &self.state_cards,
+            &self.state_strides,
+            out,
+        )
+    }
+
+    /// Writes the joint action with flat index `index` into `out`.
+    ///
+    /// # Errors
+    /// [`Error::InvalidAssignment`] when out of range or `out` has the wrong length.
+    pub fn joint_action_into(&self, index: usize, out: &mut [usize]) -> Result<()> {
+        decode(
+            index,
+            self.num_joint_actions,
+            &self.action_counts,
+            &self.action_strides,
+            out,
+        )
+    }
+
+    /// The state with flat index `index`.
+    ///
+    /// # Errors
+    /// [`Error::InvalidAssignment`] when out of range.
+    pub fn state(&self, index: usize) -> Result<Vec<usize>> {
+        let mut out = vec![0; self.state_cards.len()];
+        self.state_into(index, &mut out)?;
+        Ok(out)
+    }
+
+    /// The joint action with flat index `index`.
+    ///
+    /// # Errors
+    /// [`Error::InvalidAssignment`] when out of range.
+    pub fn joint_action(&self, index: usize) -> Result<Vec<usize>> {
+        let mut out = vec![0; self.action_counts.len()];
+        self.joint_action_into(index, &mut out)?;
+        Ok(out)
+    }
+}
+
+/// V*, a greedy optimal policy and convergence information, from [`ExactSolver::solve`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct ExactSolution {
+    /// V*(x) per flat state (within `tolerance`).
+    pub values: Vec<f64>,
+    /// Flat joint-action index of a greedy optimal action per flat state (lowest index on ties).
+    pub policy: Vec<usize>,
+    /// Value-iteration sweeps performed.
+    pub iterations: usize,
+    /// max_x |(T V)(x) − V(x)| of the returned values.
+    pub bellman_residual: f64,
+}
+
+/// V^π and convergence information, from the `evaluate_*` methods of [`ExactSolver`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct PolicyEvaluation {
+    /// V^π(x) per flat state (within `tolerance`).
+    pub values: Vec<f64>,
+    /// Sweeps performed.
+    pub iterations: usize,
+}
+
+/// One elimination of a next-state variable: out[z] = Σ_v P_i(v | pa(z)) · T[z, v].
+#[derive(Clone, Debug)]
+struct Contraction {
+    cpt: usize,
+    card: usize,
+    out_cards: Vec<usize>,
+    out_size: usize,
+    t_strides: Vec<usize>,
+    p_strides: Vec<usize>,
+    t_stride_v: usize,
+}
+
+/// How a policy picks actions, per flat state.
+enum PolicyTable<'p> {
+    Deterministic(&'p [usize]),
+    Stochastic(&'p [f64]),
+}
+
+/// Exact dynamic programming over the flattened state space of a small [`FactoredMdp`].
+///
+/// Value iteration with Puterman's (MacQueen's) bounds: after each sweep V* is bracketed by
+/// V_{k+1} + γ/(1−γ)·[min Δ, max Δ], Δ = V_{k+1} − V_k; iteration stops once that bracket is
+/// narrower than `2 · tolerance` and returns its midpoint. Policies are evaluated the same way.
+///
+/// # Complexity
+/// Per sweep, O(Σ_steps |intermediate table| · |domain|) + O(|S|·|A|) time and
+/// O(max intermediate + |S|·|A|) memory; for SysAdmin each intermediate is at most a few times
+/// |S|·|A| = 18^n.
+///
+/// # Examples
+/// ```
+/// use coordinated_rl::env::sysadmin::{SysAdmin, SysAdminParams, Topology};
+/// use coordinated_rl::mdp::{ExactConfig, ExactSolver};
+/// let env = SysAdmin::new(Topology::Star { n: 2 }, SysAdminParams::default())?;
+/// let mdp = env.to_factored_mdp()?;
+/// let solver = ExactSolver::new(&mdp, ExactConfig::default())?;
+/// let sol = solver.solve()?;
+/// let x0 = solver.space().state_index(mdp.initial_state())?;
+/// assert!(sol.bellman_residual < 1e-9);
+/// assert!(sol.values[x0] > 0.0);
+/// # Ok::<(), coordinated_rl::Error>(())
+/// ```
+#[derive(Clone, Debug)]
+pub struct ExactSolver {
+    config: ExactConfig,
+    space: FlatSpace,
+    discount: f64,
+    cpt_probs: Vec<Vec<f64>>,
+    plan: Vec<Contraction>,
+    /// Stride into the last contraction's output of each (state variable, agent) axis.
+    final_strides: Vec<usize>,
+    /// Cardinalities of the (state variable, agent) axes.
+    sa_cards: Vec<usize>,
+    /// R(x, a), state-major.
+    rewards: Vec<f64>,
+    buffer_len: usize,
+}
+
+/// Calls `f(flat, offset)` for every assignment of `cards` in row-major order, where `offset`
+/// is Σ assignment_j · strides_j.
+#[inline]
+fn for_each_offset(cards: &[usize], strides: &[usize], mut f: impl FnMut(usize, usize)) {
+    let r = cards.len();
+    if r == 0 {
+        f(0, 0);
+        return;
+    }
+    let inner_card = cards[r - 1];
+    let inner_stride = strides[r - 1];
+    let total: usize = cards.iter().product();
+    let mut idx = vec![0usize; r - 1];
+    let mut off = 0usize;
+    let mut flat = 0usize;
+    while flat < total {
+        for j in 0..inner_card {
+            f(flat + j, off + j * inner_stride);
+        }
+        flat += inner_card;
+        for ax in (0..r - 1).rev() {
+            idx[ax] += 1;
+            off += strides[ax];
+            if idx[ax] < cards[ax] {
+                break;
+            }
+            off -= strides[ax] * cards[ax];
+            idx[ax] = 0;
+        }
+    }
+}
+
+impl ExactSolver {
+    /// Prepares the flat space, the elimination plan of the expectation and R(x, a).
+    ///
+    /// The next-state variables are eliminated greedily, each time the one whose elimination
+    /// creates the smallest table.
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] for an invalid `config`; [`Error::FlatSpaceTooLarge`] when
+    /// |S|·|A| exceeds `config.max_entries`; [`Error::TableTooLarge`] when an intermediate table
+    /// would (its `width` is the number of variables in that table).
+    pub fn new(mdp: &FactoredMdp, config: ExactConfig) -> Result<Self> {
+        config.validate()?;
+        let space = FlatSpace::new(mdp, config.max_entries)?;
+        let m = mdp.num_state_vars();
+        let k = mdp.num_agents();
+        // Variable ids: current state vars 0..m, agents m..m+k, next state vars m+k..2m+k.
+        let mut id_cards: Vec<usize> = mdp.state_cards().to_vec();
+        id_cards.extend_from_slice(mdp.action_counts());
+        id_cards.extend_from_slice(mdp.state_cards());
+        let parent_ids: Vec<Vec<usize>> = mdp
+            .transitions()
+            .iter()
+            .map(|c| {
+                c.state_parents()
+                    .iter()
+                    .map(|p| p.index())
+                    .chain(c.agent_parents().iter().map(|a| m + a.index()))
+                    .collect()
+            })
+            .collect();
+
+        let mut scope: Vec<usize> = (m + k..2 * m + k).collect();
+        let mut remaining: Vec<usize> = (0..m).collect();
+        let mut plan = Vec::with_capacity(m);
+        let mut buffer_len = 1usize;
+        let out_scope_of = |scope: &[usize], i: usize| -> Vec<usize> {
+            let mut s: Vec<usize> = scope
+                .iter()
+                .copied()
+                .filter(|&v| v != m + k + i)
+                .chain(parent_ids[i].iter().copied())
+                .collect();
+            s.sort_unstable();
+            s.dedup();
+            s
+        };
+        let size_of = |s: &[usize]| -> u128 {
+            s.iter()
+                .fold(1u128, |a, &v| a.saturating_mul(id_cards[v] as u128))
+        };
+        while !remaining.is_empty() {
+            let (pos, best_scope, best_size) = remaining
+                .iter()
+                .enumerate()
+                .map(|(pos, &i)| {
+                    let s = out_scope_of(&scope, i);
+                    let size = size_of(&s);
+                    (pos, s, size)
+                })
+                .min_by_key(|(_, _, size)| *size)
+                .expect("remaining is not empty");
+            if best_size > config.max_entries as u128 {
+                return Err(Error::TableTooLarge {
+                    entries: best_size,
+                    cap: config.max_entries,
+                    width: best_scope.len(),
+                });
+            }
+            let i = remaining.remove(pos);
+            let cpt = &mdp.transitions()[i];
+            let card = cpt.card();
+            let t_cards: Vec<usize> = scope.iter().map(|&v| id_cards[v]).collect();
+            let (t_str, _) = strides(&t_cards);
+            let stride_in_t = |id: usize| scope.iter().position(|&v| v == id).map(|p| t_str[p]);
+            let (row_str, _) = strides(cpt.parent_cards());
+            let stride_in_p = |id: usize| {
+                parent_ids[i]
+                    .iter()
+                    .position(|&v| v == id)
+                    .map(|p| row_str[p] * card)
+            };
+            let out_cards: Vec<usize> = best_scope.iter().map(|&v| id_cards[v]).collect();
+            let out_size = best_size as usize;
+            buffer_len = buffer_len.max(out_size);
+            plan.push(Contraction {
+                cpt: i,
+                card,
+                t_strides: best_scope
+                    .iter()
+                    .map(|&v| stride_in_t(v).unwrap_or(0))
+                    .collect(),
+                p_strides: best_scope
+                    .iter()
+                    .map(|&v| stride_in_p(v).unwrap_or(0))
+                    .collect(),
+                t_stride_v: stride_in_t(m + k + i).expect("x'_i is in the table until eliminated"),
+                out_cards,
+                out_size,
+            });
+            scope = best_scope;
+        }
+        let (f_str, _) = strides(&scope.iter().map(|&v| id_cards[v]).collect::<Vec<_>>());
+        let final_strides: Vec<usize> = (0..m + k)
+            .map(|id| {
+                scope
+                    .iter()
+                    .position(|&v| v == id)
+                    .map(|p| f_str[p])
+                    .unwrap_or(0)
+            })
+            .collect();
+        let sa_cards: Vec<usize> = id_cards[..m + k].to_vec();
+
+        // R(x, a): each local reward broadcast over the (state, action) axes.
+        let sa_len = space.num_states() * space.num_joint_actions();
+        let mut rewards = vec![0.0; sa_len];
+        for r in mdp.rewards() {
+            let ids: Vec<usize> = r
+                .state_scope()
+                .iter()
+                .map(|p| p.index())
+                .chain(r.agent_scope().iter().map(|a| m + a.index()))
+                .collect();
+            let (r_str, _) = strides(r.cards());
+            let mut st = vec![0; m + k];
+            for (&id, &s) in ids.iter().zip(&r_str) {
+                st[id] = s;
+            }
+            let vals = r.values();
+            for_each_offset(&sa_cards, &st, |flat, off| rewards[flat] += vals[off]);
+        }
+
+        Ok(ExactSolver {
+            config,
+            space,
+            discount: mdp.discount(),
+            cpt_probs: mdp
+                .transitions()
+                .iter()
+                .map(|c| c.probs().to_vec())
+                .collect(),
+            plan,
+            final_strides,
+            sa_cards,
+            rewards,
+            buffer_len,
+        })
+    }
+
+    /// The numbering of flat states and joint actions.
+    pub fn space(&self) -> &FlatSpace {
+        &self.space
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &ExactConfig {
+        &self.config
+    }
+
+    /// R(x, a) per flat (state, joint action), state-major.
+    pub fn rewards(&self) -> &[f64] {
+        &self.rewards
+    }
+
+    /// Q(x, a) = R(x, a) + γ E[v(x') | x, a] into `q` (state-major).
+    fn q_into(&self, v: &[f64], bufs: &mut [Vec<f64>; 2], q: &mut [f64]) {
+        let [a, b] = bufs;
+        for (j, c) in self.plan.iter().enumerate() {
+            let (src, dst): (&[f64], &mut [f64]) = if j == 0 {
+                (v, &mut a[..])
+            } else if j % 2 == 1 {
+                (&a[..], &mut b[..])
+            } else {
+                (&b[..], &mut a[..])
+            };
+            contract(c, src, &self.cpt_probs[c.cpt], &mut dst[..c.out_size]);
+        }
+        let src: &[f64] = match self.plan.len() {
+            0 => v,
+            l if l % 2 == 1 => a,
+            _ => b,
+        };
+        let g = self.discount;
+        let r = &self.rewards;
+        for_each_offset(&self.sa_cards, &self.final_strides, |flat, off| {
+            q[flat] = r[flat] + g * src[off];
+        });
+    }
+
+    fn workspace(&self) -> ([Vec<f64>; 2], Vec<f64>) {
+        let sa = self.space.num_states() * self.space.num_joint_actions();
+        (
+            [vec![0.0; self.buffer_len], vec![0.0; self.buffer_len]],
+            vec![0.0; sa],
+        )
+    }
+
+    fn check_values_len(&self, v: &[f64]) -> Result<()> {
+        if v.len() != self.space.num_states() {
+            return Err(Error::InvalidAssignment {
+                reason: format!(
+                    "value function of length {} for {} states",
+                    v.len(),
+                    self.space.num_states()
+                ),
+            });
+        }
+        Ok(())
+    }
+
+    /// Q(x, a) = R(x, a) + γ Σ_x' P(x' | x, a) v(x') for every flat (state, joint action),
+    /// state-major (index `x · |A| + a`).
+    ///
+    /// # Errors
+    /// [`Error::InvalidAssignment`] when `v` does not have one entry per state.
+    pub fn q_values(&self, v: &[f64]) -> Result<Vec<f64>> {
+        self.check_values_len(v)?;
+        let (mut bufs, mut q) = self.workspace();
+        self.q_into(v, &mut bufs, &mut q);
+        Ok(q)
+    }
+
+    /// max_x |max_a Q_v(x, a) − v(x)|, the Bellman residual of `v`.
+    ///
+    /// # Errors
+    /// [`Error::InvalidAssignment`] when `v` does not have one entry per state.
+    pub fn bellman_residual(&self, v: &[f64]) -> Result<f64> {
+        let q = self.q_values(v)?;
+        let na = self.space.num_joint_actions();
+        Ok(q.chunks_exact(na)
+            .zip(v)
+            .map(|(row, &vx)| (row.iter().copied().fold(f64::NEG_INFINITY, f64::max) - vx).abs())
+            .fold(0.0, f64::max))
+    }
+
+    /// Runs `backup` (q ↦ new values) to the bounded fixed point.
+    fn iterate(&self, mut backup: impl FnMut(&[f64], &mut [f64])) -> Result<(Vec<f64>, usize)> {
+        let ns = self.space.num_states();
+        let (mut bufs, mut q) = self.workspace();
+        let mut v = vec![0.0; ns];
+        let mut next = vec![0.0; ns];
+        let g = self.discount;
+        let factor = if g > 0.0 { g / (1.0 - g) } else { 0.0 };
+        let mut bound = f64::INFINITY;
+        for it in 1..=self.config.max_iterations {
+            self.q_into(&v, &mut bufs, &mut q);
+            backup(&q, &mut next);
+            let (lo, hi) = v
+                .iter()
+                .zip(&next)
+                .map(|(a, b)| b - a)
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), d| {
+                    (lo.min(d), hi.max(d))
+                });
+            bound = factor * (hi - lo) / 2.0;
+            std::mem::swap(&mut v, &mut next);
+            if bound <= self.config.tolerance {
+                let shift = factor * (hi + lo) / 2.0;
+                v.iter_mut().for_each(|x| *x += shift);
+                return Ok((v, it));
+            }
+        }
+        Err(Error::NotConverged {
+            iterations: self.config.max_iterations,
+            bound,
+        })
+    }
+
+    /// Value iteration to V* and a greedy optimal policy.
+    ///
+    /// # Errors
+    /// [`Error::NotConverged`] when `max_iterations` sweeps do not reach `tolerance`.
+    pub fn solve(&self) -> Result<ExactSolution> {
+        let na = self.space.num_joint_actions();
+        let (values, iterations) = self.iterate(|q, out| {
+            for (o, row) in out.iter_mut().zip(q.chunks_exact(na)) {
+                *o = row.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            }
+        })?;
+        let q = self.q_values(&values)?;
+        let mut policy = Vec::with_capacity(values.len());
+        let mut residual = 0.0f64;
+        for (row, &vx) in q.chunks_exact(na).zip(&values) {
+            let (best, qmax) =
+                row.iter()
+                    .enumerate()
+                    .fold((0, f64::NEG_INFINITY), |(bi, bq), (i, &x)| {
+                        if x > bq { (i, x) } else { (bi, bq) }
+                    });
+            policy.push(best);
+            residual = residual.max((qmax - vx).abs());
+        }
+        Ok(ExactSolution {
+            values,
+            policy,
+            iterations,
+            bellman_residual: residual,
+        })
+    }
+
+    fn select(&self, policy: &PolicyTable<'_>, q: &[f64], out: &mut [f64]) {
+        let na = self.space.num_joint_actions();
+        match policy {
+            PolicyTable::Deterministic(p) => {
+                for ((o, row), &a) in out.iter_mut().zip(q.chunks_exact(na)).zip(p.iter()) {
+                    *o = row[a];
+                }
+            }
+            PolicyTable::Stochastic(w) => {
+                for ((o, row), wr) in out
+                    .iter_mut()
+                    .zip(q.chunks_exact(na))
+                    .zip(w.chunks_exact(na))
+                {
+                    *o = row.iter().zip(wr).map(|(q, w)| q * w).sum();
+                }
+            }
+        }
+    }
+
+    fn check_table_policy(&self, policy: &[usize]) -> Result<()> {
+        if policy.len() != self.space.num_states() {
+            return Err(Error::InvalidAssignment {
+                reason: format!(
+                    "policy of length {} for {} states",
+                    policy.len(),
+                    self.space.num_states()
+                ),
+            });
+        }
+        if let Some((x, &a)) = policy
+            .iter()
+            .enumerate()
+            .find(|(_, a)| **a >= self.space.num_joint_actions())
+        {
+            return Err(Error::InvalidAssignment {
+                reason: format!(
+                    "policy picks joint action {a} in state {x}, there are {}",
+                    self.space.num_joint_actions()
+                ),
+            });
+        }
+        Ok(())
+    }
+
+    fn tabulate(&self, mut policy: impl FnMut(&[usize], &mut [usize])) -> Result<Vec<usize>> {
+        let mut x = vec![0; self.space.state_cards.len()];
+        let mut a = vec![0; self.space.action_counts.len()];
+        (0..self.space.num_states())
+            .map(|i| {
+                self.space.state_into(i, &mut x)?;
+                a.fill(0);
+                policy(&x, &mut a);
+                self.space.joint_action_index(&a)
+            })
+            .collect()
+    }
+
+    fn tabulate_stochastic(
+        &self,
+        mut policy: impl FnMut(&[usize], &mut [f64]),
+    ) -> Result<Vec<f64>> {
+        let na = self.space.num_joint_actions();
+        let mut x = vec![0; self.space.state_cards.len()];
+        let mut w = vec![0.0; self.space.num_states() * na];
+        for (i, row) in w.chunks_exact_mut(na).enumerate() {
+            self.space.state_into(i, &mut x)?;
+            policy(&x, row);
+            let sum: f64 = row.iter().sum();
+            if row.iter().any(|p| p.is_nan() || *p < 0.0)
+                || (sum - 1.0).abs() > 1e-9
+                || sum.is_nan()
+            {
+                return Err(Error::InvalidAssignment {
+                    reason: format!(
+                        "policy probabilities in state {x:?} are not a distribution (sum {sum})"
+                    ),
+                });
+            }
+        }
+        Ok(w)
+    }
+
+    fn evaluate_table(&self, policy: PolicyTable<'_>) -> Result<PolicyEvaluation> {
+        let (values, iterations) = self.iterate(|q, out| self.select(&policy, q, out))?;
+        Ok(PolicyEvaluation { values, iterations })
+    }
+
+    fn horizon_table(&self, policy: PolicyTable<'_>, horizon: usize) -> Vec<f64> {
+        let (mut bufs, mut q) = self.workspace();
+        let mut v = vec![0.0; self.space.num_states()];
+        for _ in 0..horizon {
+            self.q_into(&v, &mut bufs, &mut q);
+            self.select(&policy, &q, &mut v);
+        }
+        v
+    }
+
+    /// V^π of a deterministic policy given as a function from a state to a joint action
+    /// (written into its second argument, which starts zeroed).
+    ///
+    /// # Errors
+    /// [`Error::InvalidAssignment`] when the policy writes an invalid joint action;
+    /// [`Error::NotConverged`].
+    pub fn evaluate_policy(
+        &self,
+        policy: impl FnMut(&[usize], &mut [usize]),
+    ) -> Result<PolicyEvaluation> {
+        let table = self.tabulate(policy)?;
+        self.evaluate_table(PolicyTable::Deterministic(&table))
+    }
+
+    /// V^π of a deterministic policy given as a flat joint-action index per flat state (e.g.
+    /// [`ExactSolution::policy`]).
+    ///
+    /// # Errors
+    /// [`Error::InvalidAssignment`] for a wrong length or index; [`Error::NotConverged`].
+    pub fn evaluate_table_policy(&self, policy: &[usize]) -> Result<PolicyEvaluation> {
+        self.check_table_policy(policy)?;
+        self.evaluate_table(PolicyTable::Deterministic(policy))
+    }
+
+    /// V^π of a stochastic policy: `policy(state, probs)` writes π(a | state) for every flat
+    /// joint action `a` (see [`FlatSpace::joint_action`]); `probs` starts zeroed.
+    ///
+    /// # Errors
+    /// [`Error::InvalidAssignment`] when a row is not a distribution; [`Error::NotConverged`].
+    pub fn evaluate_stochastic_policy(
+        &self,
+        policy: impl FnMut(&[usize], &mut [f64]),
+    ) -> Result<PolicyEvaluation> {
+        let w = self.tabulate_stochastic(policy)?;
+        self.evaluate_table(PolicyTable::Stochastic(&w))
+    }
+
+    /// The exact finite-horizon discounted value Σ_{t=0}^{H−1} γ^t E[R_t] of a deterministic
+    /// stationary policy from every state, by backward recursion
+    /// (V_0 = 0, V_{h+1}(x) = R(x, π(x)) + γ E[V_h(x')]).
+    ///
+    /// # Errors
+    /// [`Error::InvalidAssignment`] when the policy writes an invalid joint action.
+    pub fn evaluate_policy_horizon(
+        &self,
+        policy: impl FnMut(&[usize], &mut [usize]),
+        horizon: usize,
+    ) -> Result<Vec<f64>> {
+        let table = self.tabulate(policy)?;
+        Ok(self.horizon_table(PolicyTable::Deterministic(&table), horizon))
+    }
+
+    /// As [`ExactSolver::evaluate_policy_horizon`] for a flat policy table.
+    ///
+    /// # Errors
+    /// [`Error::InvalidAssignment`] for a wrong length or index.
+    pub fn evaluate_table_policy_horizon(
+        &self,
+        policy: &[usize],
+        horizon: usize,
+    ) -> Result<Vec<f64>> {
+        self.check_table_policy(policy)?;
+        Ok(self.horizon_table(PolicyTable::Deterministic(policy), horizon))
+    }
+
+    /// As [`ExactSolver::evaluate_policy_horizon`] for a stochastic policy (as in
+    /// [`ExactSolver::evaluate_stochastic_policy`]).
+    ///
+    /// # Errors
+    /// [`Error::InvalidAssignment`] when a row is not a distribution.
+    pub fn evaluate_stochastic_policy_horizon(
+        &self,
+        policy: impl FnMut(&[usize], &mut [f64]),
+        horizon: usize,
+    ) -> Result<Vec<f64>> {
+        let w = self.tabulate_stochastic(policy)?;
+        Ok(self.horizon_table(PolicyTable::Stochastic(&w), horizon))
+    }
+}
+
+/// out[z] = Σ_v probs[p_off(z) + v] · t[t_off(z) + v · t_stride_v].
+fn contract(c: &Contraction, t: &[f64], probs: &[f64], out: &mut [f64]) {
+    let r = c.out_cards.len();
+    let d = c.card;
+    let sv = c.t_stride_v;
+    if r == 0 {
+        out[0] = (0..d).map(|v| probs[v] * t[v * sv]).sum();
+        return;
+    }
+    let inner_card = c.out_cards[r - 1];
+    let (its, ips) = (c.t_strides[r - 1], c.p_strides[r - 1]);
+    let mut idx = vec![0usize; r - 1];
+    let (mut ot, mut op) = (0usize, 0usize);
+    for chunk in out.chunks_exact_mut(inner_card) {
+        for (j, slot) in chunk.iter_mut().enumerate() {
+            let bt = ot + j * its;
+            let p = &probs[op + j * ips..op + j * ips + d];
+            let mut acc = 0.0;
+            for (v, &pv) in p.iter().enumerate() {
+                acc += pv * t[bt + v * sv];
+            }
+            *slot = acc;
+        }
+        for ax in (0..r - 1).rev() {
+            idx[ax] += 1;
+            ot += c.t_strides[ax];
+            op += c.p_strides[ax];
+            if idx[ax] < c.out_cards[ax] {
+                break;
+            }
+            ot -= c.t_strides[ax] * c.out_cards[ax];
+            op -= c.p_strides[ax] * c.out_cards[ax];
+            idx[ax] = 0;
+        }
+    }
+}

@@ -1,0 +1,213 @@
+//! Transition samples (x, a, r, x') and corpora of them.
+
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::mdp::policy::Policy;
+use crate::mdp::simulator::Simulator;
+
+/// One transition: state, joint action, per-agent rewards, next state and episode signals.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Sample<S> {
+    /// x.
+    pub state: S,
+    /// a, one action per agent.
+    pub joint_action: Vec<usize>,
+    /// r, one reward per agent (the global reward is their sum, [`Sample::reward`]).
+    pub rewards: Vec<f64>,
+    /// x'.
+    pub next_state: S,
+    /// x' is terminal.
+    #[serde(default)]
+    pub terminated: bool,
+    /// The episode stopped after this step without x' being terminal (a time limit).
+    #[serde(default)]
+    pub truncated: bool,
+}
+
+impl<S> Sample<S> {
+    /// The global reward Σ_i r_i.
+    pub fn reward(&self) -> f64 {
+        self.rewards.iter().sum()
+    }
+}
+
+/// A collection of samples, collected once and reused (LSPI passes over the same corpus at
+/// every iteration; logged data can be loaded into one).
+///
+/// Serialises with serde; [`SampleCorpus::to_json`] and [`SampleCorpus::from_json`] are the
+/// JSON shorthands.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(bound(serialize = "S: Serialize", deserialize = "S: Deserialize<'de>"))]
+pub struct SampleCorpus<S> {
+    samples: Vec<Sample<S>>,
+}
+
+impl<S> Default for SampleCorpus<S> {
+    fn default() -> Self {
+        SampleCorpus {
+            samples: Vec::new(),
+        }
+    }
+}
+
+impl<S> SampleCorpus<S> {
+    /// An empty corpus.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// A corpus holding `samples`.
+    pub fn from_samples(samples: Vec<Sample<S>>) -> Self {
+        SampleCorpus { samples }
+    }
+
+    /// Appends a sample.
+    pub fn push(&mut self, sample: Sample<S>) {
+        self.samples.push(sample);
+    }
+
+    /// Appends the samples of another corpus.
+    pub fn extend(&mut self, other: SampleCorpus<S>) {
+        self.samples.extend(other.samples);
+    }
+
+    /// The samples.
+    pub fn samples(&self) -> &[Sample<S>] {
+        &self.samples
+    }
+
+    /// Iterates over the samples.
+    pub fn iter(&self) -> std::slice::Iter<'_, Sample<S>> {
+        self.samples.iter()
+    }
+
+    /// Number of samples.
+    pub fn len(&self) -> usize {
+        self.samples.len()
+    }
+
+    /// Whether the corpus is empty.
+    pub fn is_empty(&self) -> bool {
+        self.samples.is_empty()
+    }
+
+    /// The samples, by value.
+    pub fn into_samples(self) -> Vec<Sample<S>> {
+        self.samples
+    }
+}
+
+impl<S: Serialize> SampleCorpus<S> {
+    /// The corpus as a JSON string.
+    ///
+    /// # Errors
+    /// [`Error::Serialization`] if a state fails to serialise.
+    pub fn to_json(&self) -> Result<String> {
+        serde_json::to_string(self).map_err(|e| Error::Serialization {
+            reason: e.to_string(),
+        })
+    }
+
+    /// Writes the corpus as JSON.
+    ///
+    /// # Errors
+    /// [`Error::Serialization`] on a write or serialisation failure.
+    pub fn write_json<W: std::io::Write>(&self, writer: W) -> Result<()> {
+        serde_json::to_writer(writer, self).map_err(|e| Error::Serialization {
+            reason: e.to_string(),
+        })
+    }
+}
+
+impl<S: for<'de> Deserialize<'de>> SampleCorpus<S> {
+    /// Reads a corpus from a JSON string.
+    ///
+    /// # Errors
+    /// [`Error::Serialization`] on malformed input.
+    pub fn from_json(json: &str) -> Result<Self> {
+        serde_json::from_str(json).map_err(|e| Error::Serialization {
+            reason: e.to_string(),
+        })
+    }
+
+    /// Reads a corpus as JSON.
+    ///
+    /// # Errors
+    /// [`Error::Serialization`] on a read failure or malformed input.
+    pub fn read_json<Rd: std::io::Read>(reader: Rd) -> Result<Self> {
+        serde_json::from_reader(reader).map_err(|e| Error::Serialization {
+            reason: e.to_string(),
+        })
+    }
+}
+
+impl<'a, S> IntoIterator for &'a SampleCorpus<S> {
+    type Item = &'a Sample<S>;
+    type IntoIter = std::slice::Iter<'a, Sample<S>>;
+    fn into_iter(self) -> Self::IntoIter {
+        self.samples.iter()
+    }
+}
+
+/// Collects `episodes` episodes of at most `episode_length` steps, each from
+/// [`Simulator::reset`], acting with `policy` — the protocol of the papers' training sets (e.g.
+/// SysAdmin: 40·n episodes of 15 steps under the uniformly random policy).
+///
+/// An episode stops early when a step reports `terminated` or `truncated`; the last sample of
+/// an episode that reaches `episode_length` is marked `truncated`.
+///
+/// # Errors
+/// Whatever the simulator's `step` reports (e.g. a policy writing an out-of-range action).
+///
+/// # Examples
+/// ```
+/// use coordinated_rl::env::sysadmin::{SysAdmin, SysAdminParams, Topology};
+/// use coordinated_rl::mdp::{UniformRandomPolicy, Simulator, collect_samples};
+/// use rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
+/// let env = SysAdmin::new(Topology::Ring { n: 4 }, SysAdminParams::default())?;
+/// let pi = UniformRandomPolicy::new(env.action_counts().to_vec())?;
+/// let mut rng = Xoshiro256PlusPlus::seed_from_u64(0);
+/// let corpus = collect_samples(&env, &pi, 40 * 4, 15, &mut rng)?;
+/// assert_eq!(corpus.len(), 600 * 4);
+/// # Ok::<(), coordinated_rl::Error>(())
+/// ```
+pub fn collect_samples<E, P, R>(
+    env: &E,
+    policy: &P,
+    episodes: usize,
+    episode_length: usize,
+    rng: &mut R,
+) -> Result<SampleCorpus<E::State>>
+where
+    E: Simulator,
+    P: Policy<E::State>,
+    R: Rng + ?Sized,
+{
+    let mut corpus = SampleCorpus {
+        samples: Vec::with_capacity(episodes.saturating_mul(episode_length).min(1 << 24)),
+    };
+    let mut joint_action = vec![0; env.num_agents()];
+    for _ in 0..episodes {
+        let mut state = env.reset(rng);
+        for t in 0..episode_length {
+            policy.act(&state, &mut joint_action, rng);
+            let step = env.step(&state, &joint_action, rng)?;
+            let end = step.terminated || step.truncated;
+            corpus.samples.push(Sample {
+                state,
+                joint_action: joint_action.clone(),
+                rewards: step.rewards,
+                next_state: step.next_state.clone(),
+                terminated: step.terminated,
+                truncated: step.truncated || (t + 1 == episode_length && !step.terminated),
+            });
+            if end {
+                break;
+            }
+            state = step.next_state;
+        }
+    }
+    Ok(corpus)
+}
