@@ -453,13 +453,34 @@ pub struct SysAdmin {
     topology: Topology,
     params: SysAdminParams,
     parents: Vec<Vec<AgentId>>,
-    parent_offsets: Vec<usize>,
+    /// Per machine: where its parents' status slots are in `parent_flat`, and its table.
+    machines: Vec<MachineInfo>,
+    /// State positions (2p) of every machine's parents, concatenated.
     parent_flat: Vec<usize>,
     action_counts: Vec<usize>,
-    /// For k ≤ MAX_TABLED_PARENTS parents: P(status advances) indexed by (S_i, nF, nD).
-    status_advance: Vec<Vec<f64>>,
-    /// P(load advances) indexed by (L_i, S_i) under Noop.
-    load_advance: [f64; 9],
+    /// For k ≤ MAX_TABLED_PARENTS parents: P(status advances) indexed by (S_i, nF, nD),
+    /// the tables for k = 0, 1, … concatenated.
+    status_advance: Vec<u64>,
+    /// P(load advances) indexed by (L_i, S_i) under Noop, as a threshold.
+    load_advance: [u64; 9],
+}
+
+/// What the simulator's inner loop needs about one machine, in one place.
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+struct MachineInfo {
+    pa_start: usize,
+    pa_end: usize,
+    /// Offset of its (S_i, nF, nD) table in `status_advance`, or `usize::MAX` past
+    /// `MAX_TABLED_PARENTS` parents.
+    table: usize,
+}
+
+/// The integer form of the test `u < p` for rand's uniform f64 `u = (x >> 11) · 2^-53`:
+/// `u < p` exactly when `x >> 11 < ceil(p · 2^53)` (p · 2^53 is exact in f64). Comparing
+/// integers saves a conversion per draw and draws exactly the same outcomes.
+#[inline]
+fn threshold(p: f64) -> u64 {
+    (p * (1u64 << 53) as f64).ceil() as u64
 }
 
 /// In-degrees up to which the status probabilities are tabulated.
@@ -474,37 +495,40 @@ impl SysAdmin {
     pub fn new(topology: Topology, params: SysAdminParams) -> Result<Self> {
         params.validate()?;
         let parents = topology.parent_sets()?;
-        let mut parent_offsets = Vec::with_capacity(parents.len() + 1);
-        let mut parent_flat = Vec::new();
-        parent_offsets.push(0);
-        for pa in &parents {
-            parent_flat.extend(pa.iter().map(|p| 2 * p.index()));
-            parent_offsets.push(parent_flat.len());
-        }
         // The tables hold the values of the same functions the CPTs are built from, so the
         // simulator and the factored model agree to the last bit.
-        let status_advance = (0..=MAX_TABLED_PARENTS)
-            .map(|k| {
-                let mut t = Vec::with_capacity(3 * (k + 1) * (k + 1));
-                for s in [GOOD, FAULTY, DEAD] {
-                    for nf in 0..=k {
-                        for nd in 0..=k {
-                            t.push(Self::advance_prob(&params, s, nf, nd, k));
-                        }
+        let mut status_advance = Vec::new();
+        let mut table_offsets = Vec::with_capacity(MAX_TABLED_PARENTS + 1);
+        for k in 0..=MAX_TABLED_PARENTS {
+            table_offsets.push(status_advance.len());
+            for s in [GOOD, FAULTY, DEAD] {
+                for nf in 0..=k {
+                    for nd in 0..=k {
+                        status_advance.push(threshold(Self::advance_prob(&params, s, nf, nd, k)));
                     }
                 }
-                t
-            })
-            .collect();
-        let mut load_advance = [0.0; 9];
+            }
+        }
+        let mut machines = Vec::with_capacity(parents.len());
+        let mut parent_flat = Vec::new();
+        for pa in &parents {
+            let pa_start = parent_flat.len();
+            parent_flat.extend(pa.iter().map(|p| 2 * p.index()));
+            machines.push(MachineInfo {
+                pa_start,
+                pa_end: parent_flat.len(),
+                table: table_offsets.get(pa.len()).copied().unwrap_or(usize::MAX),
+            });
+        }
+        let mut load_advance = [0u64; 9];
         for l in [Load::Idle, Load::Loaded, Load::Success] {
             for st in [Status::Good, Status::Faulty, Status::Dead] {
                 let d = params.load_distribution(l, st, NOOP);
-                load_advance[3 * l as usize + st as usize] = match l {
+                load_advance[3 * l as usize + st as usize] = threshold(match l {
                     Load::Idle => d[1],
                     Load::Loaded => d[2],
                     Load::Success => 0.0,
-                };
+                });
             }
         }
         Ok(SysAdmin {
@@ -514,7 +538,7 @@ impl SysAdmin {
             topology,
             params,
             parents,
-            parent_offsets,
+            machines,
             parent_flat,
         })
     }
@@ -716,24 +740,21 @@ impl SysAdmin {
     }
 
     #[inline]
-    fn status_advance_prob(&self, i: usize, s: usize, state: &[usize]) -> f64 {
-        let (nf, nd, k) = self.parent_counts(i, state);
-        match self.status_advance.get(k) {
-            Some(t) => t[(s * (k + 1) + nf) * (k + 1) + nd],
-            None => Self::advance_prob(&self.params, s, nf, nd, k),
-        }
-    }
-
-    #[inline]
-    fn parent_counts(&self, i: usize, state: &[usize]) -> (usize, usize, usize) {
-        let pa = &self.parent_flat[self.parent_offsets[i]..self.parent_offsets[i + 1]];
+    fn status_advance_threshold(&self, m: &MachineInfo, s: usize, state: &[usize]) -> u64 {
         let (mut nf, mut nd) = (0, 0);
-        for &q in pa {
-            let s = state[q];
-            nf += (s == FAULTY) as usize;
-            nd += (s == DEAD) as usize;
+        for &q in &self.parent_flat[m.pa_start..m.pa_end] {
+            let ps = state[q];
+            nf += (ps == FAULTY) as usize;
+            nd += (ps == DEAD) as usize;
         }
-        (nf, nd, pa.len())
+        let k = m.pa_end - m.pa_start;
+        match self
+            .status_advance
+            .get(m.table + (s * (k + 1) + nf) * (k + 1) + nd)
+        {
+            Some(&p) if m.table != usize::MAX => p,
+            _ => threshold(Self::advance_prob(&self.params, s, nf, nd, k)),
+        }
     }
 }
 
@@ -782,8 +803,9 @@ impl Simulator for SysAdmin {
             .chunks_exact(2)
             .zip(next_state.chunks_exact_mut(2))
             .zip(joint_action.iter().zip(rewards.iter_mut()))
+            .zip(&self.machines)
             .enumerate();
-        for (i, ((x, y), (&a, r))) in iter {
+        for (i, (((x, y), (&a, r)), m)) in iter {
             let (s, l) = (x[0], x[1]);
             if s > DEAD || l > SUCCESS || a > REBOOT {
                 return Err(invalid(format!(
@@ -794,10 +816,10 @@ impl Simulator for SysAdmin {
             // Two uniforms per machine whatever happens, and the outcome computed without
             // data-dependent branches: the random comparisons are unpredictable, and a
             // mispredicted branch costs more than a draw.
-            let u_status: f64 = rng.random();
-            let u_load: f64 = rng.random();
+            let u_status = rng.next_u64() >> 11;
+            let u_load = rng.next_u64() >> 11;
             let noop = (a == NOOP) as usize;
-            let p_status = self.status_advance_prob(i, s, state);
+            let p_status = self.status_advance_threshold(m, s, state);
             // Good -> Faulty and Faulty -> Dead both advance the status by one; Dead (whose
             // advance probability is 0) stays.
             y[0] = noop * (s + (u_status < p_status) as usize);
