@@ -21,8 +21,8 @@
 //! `state[2i + 1]` is L_i ([`Load`]); state variable `StateVar(2i)` is S_i and `StateVar(2i+1)`
 //! is L_i in [`SysAdmin::to_factored_mdp`]. Action 0 is Noop, 1 is Reboot.
 //!
-//! [`SysAdmin`] is a dedicated [`Simulator`] (about an order of magnitude faster than sampling
-//! the CPTs of the equivalent [`FactoredMdp`], and equal to it in distribution).
+//! [`SysAdmin`] is a dedicated [`Simulator`] (3–4 times faster than sampling the CPTs
+//! of the equivalent [`FactoredMdp`], and equal to it in distribution).
 
 use rand::{Rng, RngExt};
 use serde::{Deserialize, Serialize};
