@@ -420,6 +420,7 @@ impl EliminationPlan {
             counters: vec![0; self.max_width + 1],
             bases: vec![0; 2 * self.max_inputs + 1], // offsets, then strides of v
             row: vec![0.0; self.max_card],
+            prefix: vec![0.0; self.max_inputs],
             clique: Vec::new(),
             sum_state: SumState::Stale,
             marginals_ready: false,
@@ -507,6 +508,8 @@ pub struct Workspace {
     pub(super) counters: Vec<usize>,
     pub(super) bases: Vec<usize>,
     pub(super) row: Vec<f64>,
+    /// Prefix products over one step's inputs (backward pass).
+    pub(super) prefix: Vec<f64>,
     /// Scratch for one combined table, allocated on the first log-space downward pass.
     pub(super) clique: Vec<f64>,
     pub(super) sum_state: SumState,

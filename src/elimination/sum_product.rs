@@ -286,10 +286,12 @@ impl EliminationPlan {
         normalize_sum(&mut var_marginals[vo..vo + s.card]);
     }
 
-    /// Linear-space backward pass. Every belief is kept in probability units: the message sent
-    /// down to step i is δ_i(s) = P(S_i = s) / raw_i(s), where raw_i = 2^e_i · m̃_i is step i's
-    /// unscaled upward message, so that Σ_v (inputs of i)(s, v) · δ_i(s) = P(S_i = s). Factor and
-    /// variable projections are then marginals as they stand, without a normalising pass.
+    /// Linear-space backward pass, division-free. Beliefs are kept in probability units: the
+    /// message sent down to step i is δ_i(s) = P(S_i = s) / raw_i(s), where raw_i = 2^e_i · m̃_i
+    /// is step i's unscaled upward message. For every clique entry the pass scatters, to each
+    /// input, the product of δ and all the *other* inputs (prefix × suffix products); summed,
+    /// that is δ_i · 2^e_i for a message input, and a factor's marginal divided by the factor
+    /// for a factor input, so one multiplication per entry finishes either.
     fn downward_linear(&self, ws: &mut Workspace) {
         let Workspace {
             sum_arena,
@@ -298,6 +300,7 @@ impl EliminationPlan {
             var_marginals,
             counters,
             bases,
+            prefix,
             ..
         } = ws;
         for &r in &self.roots {
@@ -313,27 +316,37 @@ impl EliminationPlan {
             let vo = self.var_offsets[s.var];
             let vm = &mut var_marginals[vo..vo + card];
             let sa = &sum_arena[..];
+            let pre = &mut prefix[..];
             sweep(&view, counters, bases, |o, bases, sv| {
                 let d = at(down, o);
                 if d == 0.0 {
                     return;
                 }
+                let m = bases.len();
                 for (x, vmx) in vm.iter_mut().enumerate() {
-                    let mut p = d;
-                    for (&b, &s) in bases.iter().zip(sv) {
-                        p *= at(sa, b + x * s);
+                    let mut acc = d;
+                    for k in 0..m {
+                        *at_mut(pre, k) = acc;
+                        acc *= at(sa, at(bases, k) + x * at(sv, k));
                     }
-                    for (&b, &s) in bases.iter().zip(sv) {
-                        *at_mut(targets, b + x * s) += p;
+                    *vmx += acc;
+                    let mut suffix = 1.0;
+                    for k in (0..m).rev() {
+                        let i = at(bases, k) + x * at(sv, k);
+                        *at_mut(targets, i) += at(pre, k) * suffix;
+                        suffix *= at(sa, i);
                     }
-                    *vmx += p;
                 }
             });
-            for inp in self.step_inputs(s).iter().filter(|i| i.is_message) {
+            for inp in self.step_inputs(s) {
                 let r = inp.offset..inp.offset + inp.len;
-                let scale = pow2(-scale_exp[inp.step as usize]);
-                for (d, &m) in dual[r.clone()].iter_mut().zip(&sum_arena[r]) {
-                    *d = *d * scale / m;
+                if inp.is_message {
+                    let scale = pow2(-scale_exp[inp.step as usize]);
+                    dual[r].iter_mut().for_each(|d| *d *= scale);
+                } else {
+                    for (d, &f) in dual[r.clone()].iter_mut().zip(&sum_arena[r]) {
+                        *d *= f;
+                    }
                 }
             }
         }
