@@ -54,6 +54,8 @@
 //! - [`elimination`]: ordering heuristics, the compiled plan and the max, sum and sample passes.
 //! - [`uai`]: the UAI inference-competition file format (models and evidence).
 //! - [`mdp`], [`env`]: factored MDPs, simulators and the SysAdmin benchmark.
+//! - [`basis`]: basis functions with scopes (indicators, tables, closures, backprojections).
+//! - [`qfunction`]: linear factored Q-functions; greedy and softmax queries through the engine.
 //!
 //! ## Conventions
 //! Every fallible function returns [`Result`] with the crate's [`Error`]; every stochastic
@@ -61,12 +63,14 @@
 //! `R: rand::Rng + ?Sized`), and the library never seeds one itself.
 #![warn(missing_docs)]
 
+pub mod basis;
 pub mod elimination;
 pub mod env;
 pub mod error;
 pub mod factor;
 pub mod graph;
 pub mod mdp;
+pub mod qfunction;
 pub mod uai;
 
 pub use env::sysadmin::{SysAdmin, SysAdminParams, SysAdminPolicy, Topology};

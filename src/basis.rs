@@ -1,0 +1,687 @@
+//! Basis functions with declared scopes: the features of linear local Q-functions.
+//!
+//! A [`Basis`] is a list of [`FeatureBlock`]s. Each block reads a few state variables and a few
+//! agents' actions (its *scope*), provides one or more features, and is owned by one agent (the
+//! local term Q_j it belongs to). Blocks come in three kinds:
+//! - **indicator**: one feature per joint value of the scope, exactly one of them 1 (stored
+//!   sparsely: one active index per (x, a));
+//! - **tables**: real-valued tables over the scope — backprojections, local rewards, a constant;
+//! - **custom**: a user closure with a declared scope and feature count.
+//!
+//! Tables over a scope are laid out row-major over the state scope (in the order given) and then
+//! the agent scope (sorted), and for several features, feature-minor:
+//! `values[(state_index · |A| + action_index) · k + feature]`.
+//!
+//! The **backprojection** of a state function h over next-state variables X'_h is
+//! g_h(x, a) = Σ_{x'_h} P(x'_h | x, a) h(x'_h) = Σ_{x'_h} Π_{i ∈ h} P(x'_i | pa_i) h(x'_h),
+//! computed exactly from the CPTs over the union of the parents of X'_h (never the full state).
+
+use std::collections::BTreeSet;
+use std::fmt;
+use std::sync::Arc;
+
+use crate::env::sysadmin::SysAdmin;
+use crate::error::{Error, Result};
+use crate::factor::table_size;
+use crate::mdp::{AgentId, FactoredMdp, StateVar};
+
+/// Largest table a basis block may hold (entries × features).
+pub const MAX_BLOCK_ENTRIES: usize = 1 << 24;
+
+/// The closure type behind [`CustomFeatures`].
+pub type FeatureFn = dyn Fn(&[usize], &[usize], &mut [f64]) + Send + Sync;
+
+/// A user-supplied feature function: `f(state_values, action_values, out)` writes the block's
+/// features for the values of its state scope and agent scope (in scope order).
+#[derive(Clone)]
+pub struct CustomFeatures(pub(crate) Arc<FeatureFn>);
+
+impl CustomFeatures {
+    /// Wraps a closure.
+    pub fn new(f: impl Fn(&[usize], &[usize], &mut [f64]) + Send + Sync + 'static) -> Self {
+        CustomFeatures(Arc::new(f))
+    }
+}
+
+impl fmt::Debug for CustomFeatures {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str("CustomFeatures(..)")
+    }
+}
+
+/// How a block computes its features.
+#[derive(Clone, Debug)]
+#[non_exhaustive]
+pub enum BlockKind {
+    /// One feature per joint value of the scope; the active one is 1, the others 0.
+    Indicator,
+    /// `num_features` tables over the scope, feature-minor.
+    Tables {
+        /// Features per scope entry.
+        num_features: usize,
+        /// `values[(state_index · |A| + action_index) · num_features + f]`.
+        values: Vec<f64>,
+    },
+    /// A closure.
+    Custom {
+        /// Features it writes.
+        num_features: usize,
+        /// The function.
+        f: CustomFeatures,
+    },
+}
+
+/// A group of features over one scope, owned by one agent.
+#[derive(Clone, Debug)]
+pub struct FeatureBlock {
+    name: String,
+    owner: AgentId,
+    state_scope: Vec<StateVar>,
+    agent_scope: Vec<AgentId>,
+    state_cards: Vec<usize>,
+    action_cards: Vec<usize>,
+    state_strides: Vec<usize>,
+    action_strides: Vec<usize>,
+    state_entries: usize,
+    action_entries: usize,
+    kind: BlockKind,
+}
+
+impl FeatureBlock {
+    /// Its name (for inspection and for matching saved files).
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// The agent whose local Q-function owns these features.
+    pub fn owner(&self) -> AgentId {
+        self.owner
+    }
+
+    /// State variables read, in layout order.
+    pub fn state_scope(&self) -> &[StateVar] {
+        &self.state_scope
+    }
+
+    /// Cardinalities of the state scope.
+    pub fn state_cards(&self) -> &[usize] {
+        &self.state_cards
+    }
+
+    /// Agents whose actions are read, sorted.
+    pub fn agent_scope(&self) -> &[AgentId] {
+        &self.agent_scope
+    }
+
+    /// The kind and its data.
+    pub fn kind(&self) -> &BlockKind {
+        &self.kind
+    }
+
+    /// Number of joint values of the state scope.
+    pub fn state_entries(&self) -> usize {
+        self.state_entries
+    }
+
+    /// Number of joint actions of the agent scope.
+    pub fn action_entries(&self) -> usize {
+        self.action_entries
+    }
+
+    /// Number of features.
+    pub fn num_features(&self) -> usize {
+        match &self.kind {
+            BlockKind::Indicator => self.state_entries * self.action_entries,
+            BlockKind::Tables { num_features, .. } | BlockKind::Custom { num_features, .. } => {
+                *num_features
+            }
+        }
+    }
+
+    /// Index of the state scope's values in a full (validated) state.
+    #[inline]
+    pub(crate) fn state_index(&self, state: &[usize]) -> usize {
+        self.state_scope
+            .iter()
+            .zip(&self.state_strides)
+            .map(|(v, s)| state[v.index()] * s)
+            .sum()
+    }
+
+    /// Index of the agent scope's actions in a full (validated) joint action.
+    #[inline]
+    pub(crate) fn action_index(&self, action: &[usize]) -> usize {
+        self.agent_scope
+            .iter()
+            .zip(&self.action_strides)
+            .map(|(a, s)| action[a.index()] * s)
+            .sum()
+    }
+
+    /// Calls `f(action_index, action_values)` for every joint action of the agent scope.
+    pub(crate) fn for_each_action(&self, buf: &mut [usize], mut f: impl FnMut(usize, &[usize])) {
+        let buf = &mut buf[..self.agent_scope.len()];
+        buf.fill(0);
+        for idx in 0..self.action_entries {
+            f(idx, buf);
+            for j in (0..buf.len()).rev() {
+                buf[j] += 1;
+                if buf[j] < self.action_cards[j] {
+                    break;
+                }
+                buf[j] = 0;
+            }
+        }
+    }
+
+    /// Gathers the values of the state scope from a full state.
+    pub(crate) fn gather_state(&self, state: &[usize], out: &mut [usize]) {
+        for (o, v) in out.iter_mut().zip(&self.state_scope) {
+            *o = state[v.index()];
+        }
+    }
+
+    /// Gathers the agent scope's actions from a full joint action.
+    pub(crate) fn gather_action(&self, action: &[usize], out: &mut [usize]) {
+        for (o, a) in out.iter_mut().zip(&self.agent_scope) {
+            *o = action[a.index()];
+        }
+    }
+}
+
+/// A set of feature blocks over the variables of one model.
+#[derive(Clone, Debug)]
+pub struct Basis {
+    state_cards: Vec<usize>,
+    action_counts: Vec<usize>,
+    blocks: Vec<FeatureBlock>,
+}
+
+impl Basis {
+    /// An empty basis over states with `state_cards` and agents with `action_counts`.
+    ///
+    /// # Errors
+    /// [`Error::ZeroCardinality`] for a zero entry.
+    pub fn new(state_cards: Vec<usize>, action_counts: Vec<usize>) -> Result<Self> {
+        for (var, &c) in state_cards.iter().chain(&action_counts).enumerate() {
+            if c == 0 {
+                return Err(Error::ZeroCardinality { var });
+            }
+        }
+        Ok(Basis {
+            state_cards,
+            action_counts,
+            blocks: Vec::new(),
+        })
+    }
+
+    /// An empty basis over the variables of `mdp`.
+    pub fn for_mdp(mdp: &FactoredMdp) -> Self {
+        Basis {
+            state_cards: mdp.state_cards().to_vec(),
+            action_counts: mdp.action_counts().to_vec(),
+            blocks: Vec::new(),
+        }
+    }
+
+    /// State cardinalities.
+    pub fn state_cards(&self) -> &[usize] {
+        &self.state_cards
+    }
+
+    /// Actions per agent.
+    pub fn action_counts(&self) -> &[usize] {
+        &self.action_counts
+    }
+
+    /// The blocks, in the order added (their features are numbered in that order).
+    pub fn blocks(&self) -> &[FeatureBlock] {
+        &self.blocks
+    }
+
+    /// Total number of features.
+    pub fn num_features(&self) -> usize {
+        self.blocks.iter().map(FeatureBlock::num_features).sum()
+    }
+
+    /// Validates a scope and builds the block skeleton; agent scope sorted, with the permutation
+    /// that maps the given agent order to the sorted one.
+    fn skeleton(
+        &self,
+        name: String,
+        owner: AgentId,
+        state_scope: Vec<StateVar>,
+        agent_scope: Vec<AgentId>,
+        kind: BlockKind,
+    ) -> Result<(FeatureBlock, Vec<usize>)> {
+        let bad = |reason: String| Error::InvalidParameter {
+            name: format!("basis block {name:?}"),
+            value: String::new(),
+            reason,
+        };
+        if owner.index() >= self.action_counts.len() {
+            return Err(bad(format!("owner {owner} does not exist")));
+        }
+        let mut state_cards = Vec::with_capacity(state_scope.len());
+        for v in &state_scope {
+            state_cards.push(
+                *self
+                    .state_cards
+                    .get(v.index())
+                    .ok_or_else(|| bad(format!("state variable {v} does not exist")))?,
+            );
+        }
+        if state_scope.iter().collect::<BTreeSet<_>>().len() != state_scope.len() {
+            return Err(bad("a state variable is listed twice".into()));
+        }
+        let mut perm: Vec<usize> = (0..agent_scope.len()).collect();
+        perm.sort_by_key(|&i| agent_scope[i]);
+        let sorted: Vec<AgentId> = perm.iter().map(|&i| agent_scope[i]).collect();
+        if sorted.windows(2).any(|w| w[0] == w[1]) {
+            return Err(bad("an agent is listed twice".into()));
+        }
+        let mut action_cards = Vec::with_capacity(sorted.len());
+        for a in &sorted {
+            action_cards.push(
+                *self
+                    .action_counts
+                    .get(a.index())
+                    .ok_or_else(|| bad(format!("{a} does not exist")))?,
+            );
+        }
+        let raw: Vec<usize> = (0..state_cards.len() + action_cards.len()).collect();
+        let all: Vec<usize> = state_cards.iter().chain(&action_cards).copied().collect();
+        let size = table_size(&raw, &all)?;
+        if size > MAX_BLOCK_ENTRIES {
+            return Err(bad(format!(
+                "its scope has {size} joint values, above {MAX_BLOCK_ENTRIES}"
+            )));
+        }
+        let strides = crate::factor::row_major_strides(&all);
+        let ns = state_cards.len();
+        let action_entries: usize = action_cards.iter().product();
+        let block = FeatureBlock {
+            name,
+            owner,
+            state_scope,
+            agent_scope: sorted,
+            state_entries: size / action_entries,
+            action_entries,
+            state_strides: strides[..ns].iter().map(|s| s / action_entries).collect(),
+            action_strides: strides[ns..].to_vec(),
+            state_cards,
+            action_cards,
+            kind,
+        };
+        Ok((block, perm))
+    }
+
+    /// Adds an indicator block: one feature per joint value of (state scope, agent scope).
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] for unknown or repeated variables, an unknown owner, or a
+    /// scope above [`MAX_BLOCK_ENTRIES`] values.
+    pub fn add_indicator(
+        &mut self,
+        name: impl Into<String>,
+        owner: AgentId,
+        state_scope: Vec<StateVar>,
+        agent_scope: Vec<AgentId>,
+    ) -> Result<&mut Self> {
+        let mut agent_scope = agent_scope;
+        agent_scope.sort_unstable();
+        let (block, _) = self.skeleton(
+            name.into(),
+            owner,
+            state_scope,
+            agent_scope,
+            BlockKind::Indicator,
+        )?;
+        self.blocks.push(block);
+        Ok(self)
+    }
+
+    /// Adds `num_features` real-valued tables over the scope, laid out over the state scope
+    /// then the agent scope *in the orders given* (last fastest), feature-minor.
+    ///
+    /// # Errors
+    /// As [`Basis::add_indicator`], plus [`Error::TableLength`] and [`Error::InvalidEntry`]
+    /// (entries must be finite).
+    pub fn add_tables(
+        &mut self,
+        name: impl Into<String>,
+        owner: AgentId,
+        state_scope: Vec<StateVar>,
+        agent_scope: Vec<AgentId>,
+        num_features: usize,
+        values: Vec<f64>,
+    ) -> Result<&mut Self> {
+        let given_agents = agent_scope.clone();
+        let (mut block, perm) = self.skeleton(
+            name.into(),
+            owner,
+            state_scope,
+            agent_scope,
+            BlockKind::Indicator,
+        )?;
+        let entries = block.state_entries * block.action_entries;
+        if values.len() != entries * num_features {
+            return Err(Error::TableLength {
+                scope: block.state_scope.iter().map(|v| v.index()).collect(),
+                expected: entries * num_features,
+                got: values.len(),
+            });
+        }
+        if let Some(entry) = values.iter().position(|v| !v.is_finite()) {
+            return Err(Error::InvalidEntry {
+                entry,
+                value: values[entry],
+            });
+        }
+        // Reorder the action part from the given agent order to the sorted one.
+        let values = if perm.iter().enumerate().all(|(i, &p)| i == p) {
+            values
+        } else {
+            let given_cards: Vec<usize> = given_agents
+                .iter()
+                .map(|a| self.action_counts[a.index()])
+                .collect();
+            let mut sorted_stride_of_given = vec![0; perm.len()];
+            for (pos, &i) in perm.iter().enumerate() {
+                sorted_stride_of_given[i] = block.action_strides[pos];
+            }
+            let mut out = vec![0.0; values.len()];
+            let k = num_features;
+            for s in 0..block.state_entries {
+                crate::factor::for_each_assignment(&given_cards, |given_idx, a| {
+                    let sorted_idx: usize = a
+                        .iter()
+                        .zip(&sorted_stride_of_given)
+                        .map(|(x, st)| x * st)
+                        .sum();
+                    let src = (s * block.action_entries + given_idx) * k;
+                    let dst = (s * block.action_entries + sorted_idx) * k;
+                    out[dst..dst + k].copy_from_slice(&values[src..src + k]);
+                });
+            }
+            out
+        };
+        block.kind = BlockKind::Tables {
+            num_features,
+            values,
+        };
+        self.blocks.push(block);
+        Ok(self)
+    }
+
+    /// Adds a block computed by a closure `f(state_values, action_values, out)` (values in
+    /// scope order, agents sorted), writing `num_features` features.
+    ///
+    /// # Errors
+    /// As [`Basis::add_indicator`].
+    pub fn add_custom(
+        &mut self,
+        name: impl Into<String>,
+        owner: AgentId,
+        state_scope: Vec<StateVar>,
+        agent_scope: Vec<AgentId>,
+        num_features: usize,
+        f: CustomFeatures,
+    ) -> Result<&mut Self> {
+        let mut agent_scope = agent_scope;
+        agent_scope.sort_unstable();
+        let (block, _) = self.skeleton(
+            name.into(),
+            owner,
+            state_scope,
+            agent_scope,
+            BlockKind::Custom { num_features, f },
+        )?;
+        self.blocks.push(block);
+        Ok(self)
+    }
+
+    /// Adds the constant feature 1 (owned by `owner`).
+    ///
+    /// # Errors
+    /// As [`Basis::add_tables`].
+    pub fn add_constant(&mut self, name: impl Into<String>, owner: AgentId) -> Result<&mut Self> {
+        self.add_tables(name, owner, Vec::new(), Vec::new(), 1, vec![1.0])
+    }
+
+    /// Adds every local reward of `mdp` as a feature (owned by the reward's agent).
+    ///
+    /// # Errors
+    /// As [`Basis::add_tables`].
+    pub fn add_rewards(&mut self, mdp: &FactoredMdp) -> Result<&mut Self> {
+        for (k, r) in mdp.rewards().iter().enumerate() {
+            self.add_tables(
+                format!("reward[{k}]"),
+                r.agent(),
+                r.state_scope().to_vec(),
+                r.agent_scope().to_vec(),
+                1,
+                r.values().to_vec(),
+            )?;
+        }
+        Ok(self)
+    }
+
+    /// Adds the backprojections of the state functions `hs` (each a table over `h_scope` at
+    /// t + 1, row-major in the order given) through `mdp`, as one block of `hs.len()` features.
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] for unknown variables, [`Error::TableLength`] for a table of
+    /// the wrong size, and the errors of [`Basis::add_tables`].
+    pub fn add_backprojection(
+        &mut self,
+        name: impl Into<String>,
+        owner: AgentId,
+        mdp: &FactoredMdp,
+        h_scope: &[StateVar],
+        hs: &[Vec<f64>],
+    ) -> Result<&mut Self> {
+        let g = backproject(mdp, h_scope, hs)?;
+        self.add_tables(
+            name,
+            owner,
+            g.state_scope,
+            g.agent_scope,
+            hs.len(),
+            g.values,
+        )
+    }
+}
+
+/// The backprojection of state functions through a factored model: tables over the union of
+/// the parents of their scope (state variables, then agents, both sorted), feature-minor.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Backprojection {
+    /// Parent state variables (sorted).
+    pub state_scope: Vec<StateVar>,
+    /// Parent agents (sorted).
+    pub agent_scope: Vec<AgentId>,
+    /// `values[(state_index · |A| + action_index) · hs.len() + f]`.
+    pub values: Vec<f64>,
+}
+
+/// Computes g_h(x, a) = Σ_{x'_h} P(x'_h | x, a) h(x'_h) for each table h in `hs` (over
+/// `h_scope`, row-major in the given order), exactly, over the parents of `h_scope` only.
+///
+/// # Errors
+/// [`Error::InvalidParameter`] for an unknown or repeated variable or an oversized parent
+/// scope; [`Error::TableLength`] for a table of the wrong length.
+///
+/// # Complexity
+/// O(|parent scope values| × |h scope values| × (|h scope| + |hs|)).
+pub fn backproject(
+    mdp: &FactoredMdp,
+    h_scope: &[StateVar],
+    hs: &[Vec<f64>],
+) -> Result<Backprojection> {
+    let bad = |reason: String| Error::InvalidParameter {
+        name: "backprojection scope".into(),
+        value: format!("{h_scope:?}"),
+        reason,
+    };
+    let mut cpts = Vec::with_capacity(h_scope.len());
+    for v in h_scope {
+        cpts.push(
+            mdp.transition(*v)
+                .ok_or_else(|| bad(format!("{v} does not exist")))?,
+        );
+    }
+    if h_scope.iter().collect::<BTreeSet<_>>().len() != h_scope.len() {
+        return Err(bad("a variable is listed twice".into()));
+    }
+    let h_cards: Vec<usize> = cpts.iter().map(|c| c.card()).collect();
+    let h_size: usize = h_cards.iter().product();
+    for h in hs {
+        if h.len() != h_size {
+            return Err(Error::TableLength {
+                scope: h_scope.iter().map(|v| v.index()).collect(),
+                expected: h_size,
+                got: h.len(),
+            });
+        }
+    }
+    let state_scope: Vec<StateVar> = cpts
+        .iter()
+        .flat_map(|c| c.state_parents().iter().copied())
+        .collect::<BTreeSet<_>>()
+        .into_iter()
+        .collect();
+    let agent_scope: Vec<AgentId> = cpts
+        .iter()
+        .flat_map(|c| c.agent_parents().iter().copied())
+        .collect::<BTreeSet<_>>()
+        .into_iter()
+        .collect();
+    let scope_cards: Vec<usize> = state_scope
+        .iter()
+        .map(|v| mdp.state_cards()[v.index()])
+        .chain(agent_scope.iter().map(|a| mdp.action_counts()[a.index()]))
+        .collect();
+    let raw: Vec<usize> = (0..scope_cards.len()).collect();
+    let size = table_size(&raw, &scope_cards)?;
+    if size.saturating_mul(h_size.max(hs.len())) > MAX_BLOCK_ENTRIES {
+        return Err(bad(format!("the parent scope has {size} values")));
+    }
+    // Positions of each CPT's parents within the scope assignment.
+    let pos_state = |v: &StateVar| state_scope.binary_search(v).expect("collected above");
+    let pos_agent =
+        |a: &AgentId| state_scope.len() + agent_scope.binary_search(a).expect("collected above");
+    let parent_pos: Vec<Vec<usize>> = cpts
+        .iter()
+        .map(|c| {
+            c.state_parents()
+                .iter()
+                .map(pos_state)
+                .chain(c.agent_parents().iter().map(pos_agent))
+                .collect()
+        })
+        .collect();
+    let k = hs.len();
+    let mut values = vec![0.0; size * k];
+    let mut rows: Vec<&[f64]> = Vec::with_capacity(cpts.len());
+    let mut pv: Vec<usize> = Vec::new();
+    crate::factor::for_each_assignment(&scope_cards, |idx, a| {
+        rows.clear();
+        for (c, pp) in cpts.iter().zip(&parent_pos) {
+            pv.clear();
+            pv.extend(pp.iter().map(|&p| a[p]));
+            let ns = c.state_parents().len();
+            let row = c.row_index(&pv[..ns], &pv[ns..]).expect("values in range");
+            rows.push(c.row(row).expect("row exists"));
+        }
+        let out = &mut values[idx * k..(idx + 1) * k];
+        crate::factor::for_each_assignment(&h_cards, |hidx, xp| {
+            let p: f64 = rows.iter().zip(xp).map(|(r, &x)| r[x]).product();
+            if p != 0.0 {
+                for (o, h) in out.iter_mut().zip(hs) {
+                    *o += p * h[hidx];
+                }
+            }
+        });
+    });
+    Ok(Backprojection {
+        state_scope,
+        agent_scope,
+        values,
+    })
+}
+
+/// The two SysAdmin bases of the factored-LP approach.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+#[non_exhaustive]
+pub enum SysAdminBasis {
+    /// Per machine, indicators of (S_i, L_i).
+    Single,
+    /// Single, plus per network edge p → i, indicators of (S_p, S_i).
+    Pair,
+}
+
+impl std::str::FromStr for SysAdminBasis {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "single" => Ok(SysAdminBasis::Single),
+            "pair" => Ok(SysAdminBasis::Pair),
+            _ => Err(Error::InvalidParameter {
+                name: "basis".into(),
+                value: s.into(),
+                reason: "expected single or pair".into(),
+            }),
+        }
+    }
+}
+
+/// The SysAdmin basis for LSPI: backprojections of the spec's indicators plus the local rewards
+/// and one constant.
+///
+/// # Linear dependence
+/// The 9 indicators of (S_i, L_i) sum to 1, so their backprojections do too: with all of them,
+/// every machine would carry a copy of the constant and the LSTDQ matrix would be singular. We
+/// drop (Dead, Success) from each machine and add **one** constant feature (owned by agent 0).
+/// Likewise the pair indicators 1{S_p = s, S_i = s'} are, summed over s' (or s), indicators of a
+/// single status, already spanned by the single block; we keep only s, s' ∈ {Good, Faulty}
+/// (4 per edge), which together with the single indicators span every function of (S_p, S_i).
+///
+/// Each machine's block is owned by that machine; an edge p → i's block by i.
+///
+/// # Errors
+/// Errors of [`backproject`] (none for a valid SysAdmin model).
+pub fn sysadmin_basis(sys: &SysAdmin, mdp: &FactoredMdp, kind: SysAdminBasis) -> Result<Basis> {
+    let mut basis = Basis::for_mdp(mdp);
+    basis.add_constant("constant", AgentId::new(0))?;
+    basis.add_rewards(mdp)?;
+    let n = sys.num_machines();
+    let indicator = |size: usize, k: usize| {
+        let mut h = vec![0.0; size];
+        h[k] = 1.0;
+        h
+    };
+    // (s, l) pairs in row-major order over (S_i, L_i); the last, (Dead, Success), is dropped.
+    let singles: Vec<Vec<f64>> = (0..8).map(|k| indicator(9, k)).collect();
+    for i in 0..n {
+        let m = AgentId::new(i);
+        let scope = [SysAdmin::status_var(m), SysAdmin::load_var(m)];
+        basis.add_backprojection(format!("single[{i}]"), m, mdp, &scope, &singles)?;
+    }
+    if kind == SysAdminBasis::Pair {
+        // (s, s') with s, s' ∈ {Good, Faulty}: flat indices 0, 1, 3, 4 of the 3×3 table.
+        let pairs: Vec<Vec<f64>> = [0, 1, 3, 4].iter().map(|&k| indicator(9, k)).collect();
+        for (p, i) in sys.edges() {
+            let scope = [SysAdmin::status_var(p), SysAdmin::status_var(i)];
+            basis.add_backprojection(
+                format!("pair[{}->{}]", p.index(), i.index()),
+                i,
+                mdp,
+                &scope,
+                &pairs,
+            )?;
+        }
+    }
+    Ok(basis)
+}

@@ -1,0 +1,824 @@
+//! Linear factored Q-functions: Q(x, a) = Σ_j Q_j(x, a), Q_j = Σ_i w_ij φ_ij(x, a).
+//!
+//! Blocks of the [`Basis`] that read the same agents are grouped into one factor over those
+//! agents' actions; the coordination graph is the graph of these factors, compiled once into an
+//! [`EliminationPlan`]. Conditioning on a state x writes, for each factor, the table
+//! a ↦ Σ_{blocks} w · φ(x, a) straight into the plan's workspace, and a pass of the engine does
+//! the rest: greedy joint action (max), softmax log-partition and exact samples (sum, sample),
+//! and E_π[φ(x, ·)] from the factor marginals. Nothing loops over the joint action space, and
+//! per-state cost is linear in the number of agents for bounded induced width.
+
+use std::collections::BTreeMap;
+
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::basis::{Basis, BlockKind, FeatureBlock};
+use crate::elimination::{EliminationPlan, PlanOptions, Workspace};
+use crate::error::{Error, Result};
+use crate::factor::{Factor, VarId};
+use crate::graph::{CoordinationGraph, FactorId};
+use crate::mdp::AgentId;
+
+/// Version of the JSON layout written by [`LinearQFunction::to_json`].
+pub const QFUNCTION_FORMAT_VERSION: u32 = 1;
+
+/// A sparse feature vector: parallel lists of indices and values (indices may repeat only
+/// across blocks, never within one; zeros of table features are kept).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct SparseFeatures {
+    /// Feature indices.
+    pub indices: Vec<usize>,
+    /// Their values.
+    pub values: Vec<f64>,
+}
+
+impl SparseFeatures {
+    /// Empties the vector, keeping its capacity.
+    pub fn clear(&mut self) {
+        self.indices.clear();
+        self.values.clear();
+    }
+
+    /// Appends one entry.
+    pub fn push(&mut self, index: usize, value: f64) {
+        self.indices.push(index);
+        self.values.push(value);
+    }
+
+    /// Σ_k w[index_k] · value_k.
+    pub fn dot(&self, w: &[f64]) -> f64 {
+        self.indices
+            .iter()
+            .zip(&self.values)
+            .map(|(&i, &v)| w[i] * v)
+            .sum()
+    }
+
+    /// Number of stored entries.
+    pub fn len(&self) -> usize {
+        self.indices.len()
+    }
+
+    /// Whether it stores nothing.
+    pub fn is_empty(&self) -> bool {
+        self.indices.is_empty()
+    }
+}
+
+/// Blocks reading the same agents: one factor of the coordination graph.
+#[derive(Clone, Debug)]
+struct Group {
+    agents: Vec<AgentId>,
+    blocks: Vec<usize>,
+}
+
+/// A linear Q-function over a factored basis, with its compiled coordination graph.
+#[derive(Clone, Debug)]
+pub struct LinearQFunction {
+    basis: Basis,
+    offsets: Vec<usize>,
+    weights: Vec<f64>,
+    groups: Vec<Group>,
+    /// Blocks that read no action: a per-state constant.
+    state_only: Vec<usize>,
+    plan: EliminationPlan,
+    max_scope: usize,
+}
+
+/// Reusable buffers for queries on one [`LinearQFunction`].
+#[derive(Clone, Debug)]
+pub struct QWorkspace {
+    elim: Workspace,
+    state_buf: Vec<usize>,
+    action_buf: Vec<usize>,
+    feat_buf: Vec<f64>,
+    action: Vec<usize>,
+    /// The per-state constant of the last conditioned state.
+    constant: f64,
+}
+
+impl QWorkspace {
+    /// The joint action found by the last greedy query or drawn by the last sample.
+    pub fn action(&self) -> &[usize] {
+        &self.action
+    }
+
+    /// The elimination workspace (factor tables of the last conditioned state, marginals).
+    pub fn elimination(&self) -> &Workspace {
+        &self.elim
+    }
+}
+
+/// The serialised form of a Q-function.
+#[derive(Serialize, Deserialize)]
+struct QFile {
+    format_version: u32,
+    state_cards: Vec<usize>,
+    action_counts: Vec<usize>,
+    blocks: Vec<BlockSpec>,
+    weights: Vec<f64>,
+}
+
+#[derive(Serialize, Deserialize, PartialEq, Debug)]
+struct BlockSpec {
+    name: String,
+    owner: AgentId,
+    state_scope: Vec<crate::mdp::StateVar>,
+    agent_scope: Vec<AgentId>,
+    kind: String,
+    num_features: usize,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    values: Option<Vec<f64>>,
+}
+
+impl BlockSpec {
+    fn of(b: &FeatureBlock) -> Self {
+        let (kind, values) = match b.kind() {
+            BlockKind::Indicator => ("indicator", None),
+            BlockKind::Tables { values, .. } => ("tables", Some(values.clone())),
+            BlockKind::Custom { .. } => ("custom", None),
+        };
+        BlockSpec {
+            name: b.name().to_string(),
+            owner: b.owner(),
+            state_scope: b.state_scope().to_vec(),
+            agent_scope: b.agent_scope().to_vec(),
+            kind: kind.into(),
+            num_features: b.num_features(),
+            values,
+        }
+    }
+}
+
+fn format_error(reason: impl Into<String>) -> Error {
+    Error::InvalidParameter {
+        name: "Q-function file".into(),
+        value: String::new(),
+        reason: reason.into(),
+    }
+}
+
+impl LinearQFunction {
+    /// A Q-function with all weights 0, its coordination graph compiled with `options`.
+    ///
+    /// # Errors
+    /// [`Error::TableTooLarge`] when the coordination graph's elimination exceeds the cap.
+    ///
+    /// # Examples
+    /// ```
+    /// use coordinated_rl::basis::Basis;
+    /// use coordinated_rl::elimination::PlanOptions;
+    /// use coordinated_rl::mdp::{AgentId, StateVar};
+    /// use coordinated_rl::qfunction::LinearQFunction;
+    /// // One binary state variable, two agents with two actions, a pairwise indicator block.
+    /// let mut basis = Basis::new(vec![2], vec![2, 2])?;
+    /// basis.add_indicator("pair", AgentId::new(1), vec![StateVar::new(0)],
+    ///                     vec![AgentId::new(0), AgentId::new(1)])?;
+    /// let mut q = LinearQFunction::new(basis, &PlanOptions::default())?;
+    /// // Reward agreement in state 0: features (x = 0, a0 = a1) get weight 1.
+    /// q.set_weights(&[1., 0., 0., 1., 0., 0., 0., 0.])?;
+    /// let mut ws = q.workspace();
+    /// assert_eq!(q.greedy(&mut ws, &[0])?, 1.0);
+    /// assert_eq!(ws.action(), &[0, 0]);
+    /// # Ok::<(), coordinated_rl::Error>(())
+    /// ```
+    pub fn new(basis: Basis, options: &PlanOptions) -> Result<Self> {
+        let mut offsets = Vec::with_capacity(basis.blocks().len() + 1);
+        let mut acc = 0;
+        for b in basis.blocks() {
+            offsets.push(acc);
+            acc += b.num_features();
+        }
+        offsets.push(acc);
+        let mut by_scope: BTreeMap<Vec<AgentId>, usize> = BTreeMap::new();
+        let mut groups: Vec<Group> = Vec::new();
+        let mut state_only = Vec::new();
+        let mut max_scope = 0;
+        for (k, b) in basis.blocks().iter().enumerate() {
+            max_scope = max_scope
+                .max(b.state_scope().len())
+                .max(b.agent_scope().len());
+            if b.agent_scope().is_empty() {
+                state_only.push(k);
+                continue;
+            }
+            let g = *by_scope.entry(b.agent_scope().to_vec()).or_insert_with(|| {
+                groups.push(Group {
+                    agents: b.agent_scope().to_vec(),
+                    blocks: Vec::new(),
+                });
+                groups.len() - 1
+            });
+            groups[g].blocks.push(k);
+        }
+        let counts = basis.action_counts();
+        let factors = groups
+            .iter()
+            .map(|g| {
+                let scope: Vec<VarId> = g.agents.iter().map(|a| VarId::new(a.index())).collect();
+                let cards: Vec<usize> = g.agents.iter().map(|a| counts[a.index()]).collect();
+                let len = cards.iter().product();
+                Factor::new(scope, cards, vec![0.0; len])
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let graph = CoordinationGraph::new(counts.to_vec(), factors)?;
+        let plan = EliminationPlan::new(&graph, options)?;
+        Ok(LinearQFunction {
+            weights: vec![0.0; acc],
+            basis,
+            offsets,
+            groups,
+            state_only,
+            plan,
+            max_scope,
+        })
+    }
+
+    /// The basis.
+    pub fn basis(&self) -> &Basis {
+        &self.basis
+    }
+
+    /// Number of features (= number of weights).
+    pub fn num_features(&self) -> usize {
+        self.weights.len()
+    }
+
+    /// Index of the first feature of block `k` (and, at `k = blocks`, the total).
+    pub fn feature_offset(&self, block: usize) -> Option<usize> {
+        self.offsets.get(block).copied()
+    }
+
+    /// The weights.
+    pub fn weights(&self) -> &[f64] {
+        &self.weights
+    }
+
+    /// Replaces the weights.
+    ///
+    /// # Errors
+    /// [`Error::TableLength`] for a wrong length, [`Error::InvalidEntry`] for a non-finite
+    /// weight.
+    pub fn set_weights(&mut self, weights: &[f64]) -> Result<()> {
+        if weights.len() != self.weights.len() {
+            return Err(Error::TableLength {
+                scope: Vec::new(),
+                expected: self.weights.len(),
+                got: weights.len(),
+            });
+        }
+        if let Some(entry) = weights.iter().position(|w| !w.is_finite()) {
+            return Err(Error::InvalidEntry {
+                entry,
+                value: weights[entry],
+            });
+        }
+        self.weights.copy_from_slice(weights);
+        Ok(())
+    }
+
+    /// The compiled elimination plan of the coordination graph (its order, induced width…).
+    pub fn plan(&self) -> &EliminationPlan {
+        &self.plan
+    }
+
+    /// Induced width of the coordination graph under the plan's order.
+    pub fn induced_width(&self) -> usize {
+        self.plan.induced_width()
+    }
+
+    /// The coordination graph's edges: pairs of agents that share a feature block (i < j).
+    pub fn coordination_edges(&self) -> Vec<(AgentId, AgentId)> {
+        let mut edges = std::collections::BTreeSet::new();
+        for g in &self.groups {
+            for (i, &a) in g.agents.iter().enumerate() {
+                for &b in &g.agents[i + 1..] {
+                    edges.insert((a, b));
+                }
+            }
+        }
+        edges.into_iter().collect()
+    }
+
+    /// Factors of the coordination graph: each one's agents and the blocks it sums.
+    pub fn local_terms(&self) -> Vec<(Vec<AgentId>, Vec<usize>)> {
+        self.groups
+            .iter()
+            .map(|g| (g.agents.clone(), g.blocks.clone()))
+            .collect()
+    }
+
+    /// Buffers for queries.
+    pub fn workspace(&self) -> QWorkspace {
+        let max_k = self
+            .basis
+            .blocks()
+            .iter()
+            .map(FeatureBlock::num_features)
+            .max()
+            .unwrap_or(0);
+        QWorkspace {
+            elim: self.plan.workspace(),
+            state_buf: vec![0; self.max_scope],
+            action_buf: vec![0; self.max_scope],
+            feat_buf: vec![0.0; max_k],
+            action: vec![0; self.basis.action_counts().len()],
+            constant: 0.0,
+        }
+    }
+
+    fn check_state(&self, state: &[usize]) -> Result<()> {
+        let cards = self.basis.state_cards();
+        if state.len() != cards.len() {
+            return Err(Error::InvalidAssignment {
+                reason: format!(
+                    "state has {} values, the model {} variables",
+                    state.len(),
+                    cards.len()
+                ),
+            });
+        }
+        if let Some(i) = state.iter().zip(cards).position(|(x, c)| x >= c) {
+            return Err(Error::InvalidAssignment {
+                reason: format!(
+                    "state variable {i} = {} but its cardinality is {}",
+                    state[i], cards[i]
+                ),
+            });
+        }
+        Ok(())
+    }
+
+    fn check_action(&self, action: &[usize]) -> Result<()> {
+        let counts = self.basis.action_counts();
+        if action.len() != counts.len() {
+            return Err(Error::InvalidAssignment {
+                reason: format!(
+                    "joint action has {} values for {} agents",
+                    action.len(),
+                    counts.len()
+                ),
+            });
+        }
+        if let Some(i) = action.iter().zip(counts).position(|(x, c)| x >= c) {
+            return Err(Error::InvalidAssignment {
+                reason: format!("agent {i} takes action {} of {}", action[i], counts[i]),
+            });
+        }
+        Ok(())
+    }
+
+    /// w · φ for one block at scope entry `entry` (= state index · |A| + action index), using
+    /// the workspace buffers for custom blocks.
+    fn block_value(
+        &self,
+        k: usize,
+        state: &[usize],
+        entry: usize,
+        action_values: &[usize],
+        state_buf: &mut [usize],
+        feat_buf: &mut [f64],
+    ) -> f64 {
+        let b = &self.basis.blocks()[k];
+        let w = &self.weights[self.offsets[k]..self.offsets[k + 1]];
+        match b.kind() {
+            BlockKind::Indicator => w[entry],
+            BlockKind::Tables {
+                num_features,
+                values,
+            } => {
+                let start = entry * num_features;
+                w.iter()
+                    .zip(&values[start..start + num_features])
+                    .map(|(w, v)| w * v)
+                    .sum()
+            }
+            BlockKind::Custom { num_features, f } => {
+                let sb = &mut state_buf[..b.state_scope().len()];
+                b.gather_state(state, sb);
+                let out = &mut feat_buf[..*num_features];
+                (f.0)(sb, action_values, out);
+                w.iter().zip(out.iter()).map(|(w, v)| w * v).sum()
+            }
+        }
+    }
+
+    /// Writes the local tables of `state` into the plan's workspace and returns the per-state
+    /// constant (state-only blocks). The state must be valid.
+    fn condition(&self, ws: &mut QWorkspace, state: &[usize]) -> f64 {
+        let QWorkspace {
+            elim,
+            state_buf,
+            action_buf,
+            feat_buf,
+            ..
+        } = ws;
+        for (g, group) in self.groups.iter().enumerate() {
+            let table = elim.factor_values_mut(FactorId::new(g));
+            table.fill(0.0);
+            for &k in &group.blocks {
+                let b = &self.basis.blocks()[k];
+                let s = b.state_index(state);
+                let w = &self.weights[self.offsets[k]..self.offsets[k + 1]];
+                match b.kind() {
+                    // Contiguous weights: one slice per state value.
+                    BlockKind::Indicator => {
+                        let ae = b.action_entries();
+                        for (t, w) in table.iter_mut().zip(&w[s * ae..(s + 1) * ae]) {
+                            *t += w;
+                        }
+                    }
+                    BlockKind::Tables {
+                        num_features,
+                        values,
+                    } => {
+                        let ae = b.action_entries();
+                        let rows = &values[s * ae * num_features..(s + 1) * ae * num_features];
+                        for (t, row) in table.iter_mut().zip(rows.chunks_exact(*num_features)) {
+                            *t += w.iter().zip(row).map(|(w, v)| w * v).sum::<f64>();
+                        }
+                    }
+                    BlockKind::Custom { .. } => {
+                        let ae = b.action_entries();
+                        b.for_each_action(action_buf, |a, av| {
+                            table[a] +=
+                                self.block_value(k, state, s * ae + a, av, state_buf, feat_buf);
+                        });
+                    }
+                }
+            }
+        }
+        let mut constant = 0.0;
+        for &k in &self.state_only {
+            let s = self.basis.blocks()[k].state_index(state);
+            constant += self.block_value(k, state, s, &[], state_buf, feat_buf);
+        }
+        ws.constant = constant;
+        constant
+    }
+
+    /// Q(x, a).
+    ///
+    /// # Errors
+    /// [`Error::InvalidAssignment`] for an invalid state or joint action.
+    pub fn value(&self, state: &[usize], action: &[usize]) -> Result<f64> {
+        self.check_state(state)?;
+        self.check_action(action)?;
+        let mut state_buf = vec![0; self.max_scope];
+        let mut action_buf = vec![0; self.max_scope];
+        let mut feat_buf = vec![0.0; self.weights.len().min(1 << 16)];
+        let mut q = 0.0;
+        for (k, b) in self.basis.blocks().iter().enumerate() {
+            if feat_buf.len() < b.num_features() {
+                feat_buf.resize(b.num_features(), 0.0);
+            }
+            let s = b.state_index(state);
+            let a = b.action_index(action);
+            let av = &mut action_buf[..b.agent_scope().len()];
+            b.gather_action(action, av);
+            let entry = s * b.action_entries() + a;
+            q += self.block_value(k, state, entry, av, &mut state_buf, &mut feat_buf);
+        }
+        Ok(q)
+    }
+
+    /// The feature vector φ(x, a), sparse (indicator blocks contribute one entry).
+    ///
+    /// # Errors
+    /// [`Error::InvalidAssignment`] for an invalid state or joint action.
+    pub fn features(
+        &self,
+        state: &[usize],
+        action: &[usize],
+        out: &mut SparseFeatures,
+    ) -> Result<()> {
+        self.check_state(state)?;
+        self.check_action(action)?;
+        out.clear();
+        let mut state_buf = vec![0; self.max_scope];
+        let mut action_buf = vec![0; self.max_scope];
+        for (k, b) in self.basis.blocks().iter().enumerate() {
+            let off = self.offsets[k];
+            let s = b.state_index(state);
+            let a = b.action_index(action);
+            match b.kind() {
+                BlockKind::Indicator => out.push(off + s * b.action_entries() + a, 1.0),
+                BlockKind::Tables {
+                    num_features,
+                    values,
+                } => {
+                    let start = (s * b.action_entries() + a) * num_features;
+                    for (f, &v) in values[start..start + num_features].iter().enumerate() {
+                        out.push(off + f, v);
+                    }
+                }
+                BlockKind::Custom { num_features, f } => {
+                    let sb = &mut state_buf[..b.state_scope().len()];
+                    b.gather_state(state, sb);
+                    let av = &mut action_buf[..b.agent_scope().len()];
+                    b.gather_action(action, av);
+                    let mut buf = vec![0.0; *num_features];
+                    (f.0)(sb, av, &mut buf);
+                    for (j, v) in buf.into_iter().enumerate() {
+                        out.push(off + j, v);
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The greedy joint action argmax_a Q(x, a) (left in [`QWorkspace::action`]) and its value,
+    /// by the max pass. Ties break towards lower actions.
+    ///
+    /// # Errors
+    /// [`Error::InvalidAssignment`] for an invalid state; [`Error::WorkspaceMismatch`] for a
+    /// workspace of another Q-function structure.
+    ///
+    /// # Complexity
+    /// Conditioning O(Σ blocks × actions of their scope) plus one max pass; no joint-action
+    /// enumeration and no allocation.
+    pub fn greedy(&self, ws: &mut QWorkspace, state: &[usize]) -> Result<f64> {
+        self.check_state(state)?;
+        let c = self.condition(ws, state);
+        let v = self.plan.max(&mut ws.elim)?;
+        ws.action.copy_from_slice(ws.elim.assignment());
+        Ok(v + c)
+    }
+
+    /// ln Σ_a exp(β Q(x, a)), by the sum pass.
+    ///
+    /// # Errors
+    /// As [`LinearQFunction::greedy`], plus [`Error::InvalidBeta`].
+    pub fn ln_partition(&self, ws: &mut QWorkspace, state: &[usize], beta: f64) -> Result<f64> {
+        self.check_state(state)?;
+        let c = self.condition(ws, state);
+        Ok(self.plan.ln_partition(&mut ws.elim, beta)? + beta * c)
+    }
+
+    /// Draws a ~ π(·|x) ∝ exp(β Q(x, a)) exactly (left in [`QWorkspace::action`] and returned).
+    ///
+    /// # Errors
+    /// As [`LinearQFunction::ln_partition`].
+    pub fn sample_action<'w, R: Rng + ?Sized>(
+        &self,
+        ws: &'w mut QWorkspace,
+        state: &[usize],
+        beta: f64,
+        rng: &mut R,
+    ) -> Result<&'w [usize]> {
+        self.check_state(state)?;
+        self.condition(ws, state);
+        let a = self.plan.sample(&mut ws.elim, beta, rng)?;
+        ws.action.copy_from_slice(a);
+        Ok(&ws.action)
+    }
+
+    /// E_{a ~ π(·|x)}[φ(x, a)] for every feature (dense, into `out`), with π ∝ exp(β Q); returns
+    /// ln Z. With φ(x, a) this gives ∇_w ln π(a|x) = β (φ(x, a) − E_π[φ(x, ·)]).
+    ///
+    /// # Errors
+    /// As [`LinearQFunction::ln_partition`], plus [`Error::TableLength`] if `out` is not
+    /// [`num_features`](LinearQFunction::num_features) long.
+    pub fn expected_features(
+        &self,
+        ws: &mut QWorkspace,
+        state: &[usize],
+        beta: f64,
+        out: &mut [f64],
+    ) -> Result<f64> {
+        if out.len() != self.weights.len() {
+            return Err(Error::TableLength {
+                scope: Vec::new(),
+                expected: self.weights.len(),
+                got: out.len(),
+            });
+        }
+        self.check_state(state)?;
+        let c = self.condition(ws, state);
+        let ln_z = self.plan.marginals(&mut ws.elim, beta)? + beta * c;
+        out.fill(0.0);
+        let QWorkspace {
+            elim,
+            state_buf,
+            action_buf,
+            feat_buf,
+            ..
+        } = ws;
+        for (g, group) in self.groups.iter().enumerate() {
+            let p = elim.factor_marginal(FactorId::new(g));
+            for &k in &group.blocks {
+                let b = &self.basis.blocks()[k];
+                let off = self.offsets[k];
+                let s = b.state_index(state);
+                let ae = b.action_entries();
+                match b.kind() {
+                    BlockKind::Indicator => {
+                        out[off + s * ae..off + (s + 1) * ae].copy_from_slice(p);
+                    }
+                    BlockKind::Tables {
+                        num_features,
+                        values,
+                    } => {
+                        let rows = &values[s * ae * num_features..(s + 1) * ae * num_features];
+                        let o = &mut out[off..off + num_features];
+                        for (pa, row) in p.iter().zip(rows.chunks_exact(*num_features)) {
+                            for (o, v) in o.iter_mut().zip(row) {
+                                *o += pa * v;
+                            }
+                        }
+                    }
+                    BlockKind::Custom { num_features, f } => {
+                        let sb = &mut state_buf[..b.state_scope().len()];
+                        b.gather_state(state, sb);
+                        let fb = &mut feat_buf[..*num_features];
+                        b.for_each_action(action_buf, |a, av| {
+                            (f.0)(sb, av, fb);
+                            for (o, v) in out[off..off + num_features].iter_mut().zip(fb.iter()) {
+                                *o += p[a] * v;
+                            }
+                        });
+                    }
+                }
+            }
+        }
+        for &k in &self.state_only {
+            let b = &self.basis.blocks()[k];
+            let off = self.offsets[k];
+            let s = b.state_index(state);
+            match b.kind() {
+                BlockKind::Indicator => out[off + s] = 1.0,
+                BlockKind::Tables {
+                    num_features,
+                    values,
+                } => out[off..off + num_features]
+                    .copy_from_slice(&values[s * num_features..(s + 1) * num_features]),
+                BlockKind::Custom { num_features, f } => {
+                    let sb = &mut state_buf[..b.state_scope().len()];
+                    b.gather_state(state, sb);
+                    (f.0)(sb, &[], &mut out[off..off + num_features]);
+                }
+            }
+        }
+        Ok(ln_z)
+    }
+
+    /// Serialises structure (scopes, kinds, tables), weights and a format version as JSON.
+    /// Custom blocks are recorded by name and size; see [`LinearQFunction::load_weights_json`].
+    ///
+    /// # Errors
+    /// Never for a valid Q-function (serde_json cannot fail on these types).
+    pub fn to_json(&self) -> Result<String> {
+        let file = QFile {
+            format_version: QFUNCTION_FORMAT_VERSION,
+            state_cards: self.basis.state_cards().to_vec(),
+            action_counts: self.basis.action_counts().to_vec(),
+            blocks: self.basis.blocks().iter().map(BlockSpec::of).collect(),
+            weights: self.weights.clone(),
+        };
+        serde_json::to_string(&file).map_err(|e| format_error(e.to_string()))
+    }
+
+    fn parse_file(json: &str) -> Result<QFile> {
+        let file: QFile = serde_json::from_str(json).map_err(|e| format_error(e.to_string()))?;
+        if file.format_version != QFUNCTION_FORMAT_VERSION {
+            return Err(format_error(format!(
+                "format version {} (this build reads version {QFUNCTION_FORMAT_VERSION})",
+                file.format_version
+            )));
+        }
+        Ok(file)
+    }
+
+    /// Rebuilds a Q-function from [`to_json`](LinearQFunction::to_json) output.
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] for malformed JSON, another format version, or custom blocks
+    /// (closures cannot be saved: rebuild the basis and use
+    /// [`load_weights_json`](LinearQFunction::load_weights_json)); the basis errors otherwise.
+    pub fn from_json(json: &str, options: &PlanOptions) -> Result<Self> {
+        let file = Self::parse_file(json)?;
+        let mut basis = Basis::new(file.state_cards, file.action_counts)?;
+        for b in file.blocks {
+            match (b.kind.as_str(), b.values) {
+                ("indicator", None) => {
+                    basis.add_indicator(b.name, b.owner, b.state_scope, b.agent_scope)?;
+                }
+                ("tables", Some(values)) => {
+                    basis.add_tables(
+                        b.name,
+                        b.owner,
+                        b.state_scope,
+                        b.agent_scope,
+                        b.num_features,
+                        values,
+                    )?;
+                }
+                ("custom", _) => {
+                    return Err(format_error(format!(
+                        "block {:?} is a custom closure: rebuild the basis and call load_weights_json",
+                        b.name
+                    )));
+                }
+                (kind, _) => return Err(format_error(format!("unknown block kind {kind:?}"))),
+            }
+        }
+        let mut q = LinearQFunction::new(basis, options)?;
+        q.set_weights(&file.weights)?;
+        Ok(q)
+    }
+
+    /// Loads the weights of a file written for this very structure.
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] when the file's version, variables or blocks (names, owners,
+    /// scopes, kinds, sizes, tables) differ from this Q-function's.
+    pub fn load_weights_json(&mut self, json: &str) -> Result<()> {
+        let file = Self::parse_file(json)?;
+        if file.state_cards != self.basis.state_cards()
+            || file.action_counts != self.basis.action_counts()
+        {
+            return Err(format_error("the file is for other state or action spaces"));
+        }
+        let mine: Vec<BlockSpec> = self.basis.blocks().iter().map(BlockSpec::of).collect();
+        if file.blocks.len() != mine.len() {
+            return Err(format_error(format!(
+                "the file has {} blocks, this Q-function {}",
+                file.blocks.len(),
+                mine.len()
+            )));
+        }
+        if let Some((k, (a, _))) = file
+            .blocks
+            .iter()
+            .zip(&mine)
+            .enumerate()
+            .find(|(_, (a, b))| a != b)
+        {
+            return Err(format_error(format!(
+                "block {k} ({:?}) differs from this Q-function's",
+                a.name
+            )));
+        }
+        self.set_weights(&file.weights)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mdp::StateVar;
+
+    #[test]
+    fn groups_share_a_factor_per_agent_scope() {
+        let mut basis = Basis::new(vec![2, 3], vec![2, 2, 2]).unwrap();
+        let (a0, a1, a2) = (AgentId::new(0), AgentId::new(1), AgentId::new(2));
+        basis
+            .add_indicator("x", a0, vec![StateVar::new(0)], vec![a0, a1])
+            .unwrap()
+            .add_indicator("y", a1, vec![StateVar::new(1)], vec![a1, a0])
+            .unwrap()
+            .add_indicator("z", a2, vec![], vec![a2, a1])
+            .unwrap()
+            .add_constant("c", a0)
+            .unwrap();
+        let q = LinearQFunction::new(basis, &PlanOptions::default()).unwrap();
+        let terms = q.local_terms();
+        assert_eq!(terms.len(), 2);
+        assert_eq!(terms[0], (vec![a0, a1], vec![0, 1]));
+        assert_eq!(q.coordination_edges(), vec![(a0, a1), (a1, a2)]);
+        assert_eq!(q.num_features(), 8 + 12 + 4 + 1);
+    }
+
+    #[test]
+    fn bad_inputs_are_errors() {
+        let mut basis = Basis::new(vec![2], vec![2]).unwrap();
+        basis
+            .add_indicator(
+                "x",
+                AgentId::new(0),
+                vec![StateVar::new(0)],
+                vec![AgentId::new(0)],
+            )
+            .unwrap();
+        assert!(
+            basis
+                .add_indicator("bad", AgentId::new(3), vec![], vec![])
+                .is_err()
+        );
+        assert!(
+            basis
+                .add_indicator("bad", AgentId::new(0), vec![StateVar::new(4)], vec![])
+                .is_err()
+        );
+        let mut q = LinearQFunction::new(basis, &PlanOptions::default()).unwrap();
+        let mut ws = q.workspace();
+        assert!(q.greedy(&mut ws, &[2]).is_err());
+        assert!(q.greedy(&mut ws, &[0, 0]).is_err());
+        assert!(q.value(&[0], &[2]).is_err());
+        assert!(q.set_weights(&[0.0; 3]).is_err());
+        assert!(q.set_weights(&[0.0, f64::NAN, 0.0, 0.0]).is_err());
+        assert!(LinearQFunction::from_json("{}", &PlanOptions::default()).is_err());
+    }
+}

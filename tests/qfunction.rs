@@ -1,0 +1,241 @@
+//! Linear Q-functions against brute force over all joint actions, backprojections against
+//! brute-force sums over all next states, serialisation, and coordination-graph widths.
+
+mod common;
+
+use common::{assignments, close};
+use coordinated_rl::basis::{Basis, CustomFeatures, SysAdminBasis, sysadmin_basis};
+use coordinated_rl::elimination::PlanOptions;
+use coordinated_rl::mdp::{AgentId, FactoredMdp, StateVar};
+use coordinated_rl::qfunction::{LinearQFunction, SparseFeatures};
+use coordinated_rl::{SysAdmin, SysAdminParams, Topology};
+use rand::rngs::Xoshiro256PlusPlus;
+use rand::{Rng, SeedableRng};
+
+/// h(x', feature) behind a backprojected feature.
+type StateFn = dyn Fn(&[usize], usize) -> f64;
+
+fn uniform(rng: &mut impl Rng) -> f64 {
+    (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+}
+
+fn sysadmin(topology: Topology) -> (SysAdmin, FactoredMdp) {
+    let sys = SysAdmin::new(topology, SysAdminParams::default()).unwrap();
+    let mdp = sys.to_factored_mdp().unwrap();
+    (sys, mdp)
+}
+
+fn random_state(mdp: &FactoredMdp, rng: &mut impl Rng) -> Vec<usize> {
+    mdp.state_cards()
+        .iter()
+        .map(|&c| (rng.next_u64() % c as u64) as usize)
+        .collect()
+}
+
+fn random_q(sys: &SysAdmin, mdp: &FactoredMdp, kind: SysAdminBasis, seed: u64) -> LinearQFunction {
+    let basis = sysadmin_basis(sys, mdp, kind).unwrap();
+    let mut q = LinearQFunction::new(basis, &PlanOptions::default()).unwrap();
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
+    let w: Vec<f64> = (0..q.num_features())
+        .map(|_| 4.0 * uniform(&mut rng) - 2.0)
+        .collect();
+    q.set_weights(&w).unwrap();
+    q
+}
+
+/// Greedy action, value, ln Z and E_π[φ] against enumeration of every joint action.
+#[test]
+fn queries_match_brute_force() {
+    for topology in [
+        Topology::Ring { n: 4 },
+        Topology::Star { n: 4 },
+        Topology::Chain { n: 3 },
+    ] {
+        let (sys, mdp) = sysadmin(topology);
+        for kind in [SysAdminBasis::Single, SysAdminBasis::Pair] {
+            let q = random_q(&sys, &mdp, kind, 7);
+            let mut ws = q.workspace();
+            let mut rng = Xoshiro256PlusPlus::seed_from_u64(11);
+            let actions = assignments(mdp.action_counts());
+            for _ in 0..25 {
+                let x = random_state(&mdp, &mut rng);
+                let values: Vec<f64> = actions.iter().map(|a| q.value(&x, a).unwrap()).collect();
+                // Features agree with the value.
+                let mut phi = SparseFeatures::default();
+                for (a, v) in actions.iter().zip(&values) {
+                    q.features(&x, a, &mut phi).unwrap();
+                    assert!(close(phi.dot(q.weights()), *v, 1e-12));
+                }
+                let best = values.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+                let got = q.greedy(&mut ws, &x).unwrap();
+                assert!(close(got, best, 1e-12), "greedy {got} vs {best}");
+                assert!(close(q.value(&x, ws.action()).unwrap(), best, 1e-12));
+                let beta = 1.7;
+                let ln_z = values.iter().map(|v| (beta * v).exp()).sum::<f64>().ln();
+                assert!(close(
+                    q.ln_partition(&mut ws, &x, beta).unwrap(),
+                    ln_z,
+                    1e-12
+                ));
+                let mut expect = vec![0.0; q.num_features()];
+                for (a, v) in actions.iter().zip(&values) {
+                    let p = (beta * v - ln_z).exp();
+                    q.features(&x, a, &mut phi).unwrap();
+                    for (&i, &f) in phi.indices.iter().zip(&phi.values) {
+                        expect[i] += p * f;
+                    }
+                }
+                let mut got = vec![0.0; q.num_features()];
+                let lz = q.expected_features(&mut ws, &x, beta, &mut got).unwrap();
+                assert!(close(lz, ln_z, 1e-12));
+                for (i, (g, e)) in got.iter().zip(&expect).enumerate() {
+                    assert!((g - e).abs() < 1e-12, "feature {i}: {g} vs {e}");
+                }
+            }
+        }
+    }
+}
+
+/// Every backprojected feature equals Σ_{x'} P(x' | x, a) h(x') summed over all 729 next states.
+#[test]
+fn backprojections_match_brute_force() {
+    for topology in [Topology::Ring { n: 3 }, Topology::Star { n: 3 }] {
+        let (sys, mdp) = sysadmin(topology);
+        let q = random_q(&sys, &mdp, SysAdminBasis::Pair, 1);
+        let next_states = assignments(mdp.state_cards());
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(5);
+        let mut phi = SparseFeatures::default();
+        for _ in 0..12 {
+            let x = random_state(&mdp, &mut rng);
+            let a: Vec<usize> = (0..3).map(|_| (rng.next_u64() % 2) as usize).collect();
+            let probs: Vec<f64> = next_states
+                .iter()
+                .map(|y| mdp.transition_prob(&x, &a, y).unwrap())
+                .collect();
+            assert!((probs.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+            q.features(&x, &a, &mut phi).unwrap();
+            let feature = |i: usize| phi.values[phi.indices.iter().position(|&j| j == i).unwrap()];
+            for (k, b) in q.basis().blocks().iter().enumerate() {
+                let off = q.feature_offset(k).unwrap();
+                let name = b.name();
+                // The state function h(x') behind each feature, from the block's name.
+                let h: Box<StateFn> = if name.starts_with("single[") {
+                    let i: usize = name[7..name.len() - 1].parse().unwrap();
+                    Box::new(move |y: &[usize], f| {
+                        ((y[2 * i] * 3 + y[2 * i + 1]) == f) as u8 as f64
+                    })
+                } else if name.starts_with("pair[") {
+                    let (p, i) = name[5..name.len() - 1].split_once("->").unwrap();
+                    let (p, i): (usize, usize) = (p.parse().unwrap(), i.parse().unwrap());
+                    let kept = [0, 1, 3, 4];
+                    Box::new(move |y: &[usize], f| {
+                        ((y[2 * p] * 3 + y[2 * i]) == kept[f]) as u8 as f64
+                    })
+                } else {
+                    continue;
+                };
+                for f in 0..b.num_features() {
+                    let want: f64 = next_states
+                        .iter()
+                        .zip(&probs)
+                        .map(|(y, p)| p * h(y, f))
+                        .sum();
+                    let got = feature(off + f);
+                    assert!(
+                        (got - want).abs() < 1e-12,
+                        "{name} feature {f}: {got} vs {want}"
+                    );
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn json_round_trip_is_bit_identical() {
+    let (sys, mdp) = sysadmin(Topology::Ring { n: 5 });
+    let q = random_q(&sys, &mdp, SysAdminBasis::Pair, 3);
+    let json = q.to_json().unwrap();
+    let r = LinearQFunction::from_json(&json, &PlanOptions::default()).unwrap();
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(9);
+    for _ in 0..50 {
+        let x = random_state(&mdp, &mut rng);
+        let a: Vec<usize> = (0..5).map(|_| (rng.next_u64() % 2) as usize).collect();
+        assert_eq!(
+            q.value(&x, &a).unwrap().to_bits(),
+            r.value(&x, &a).unwrap().to_bits()
+        );
+    }
+    // Weights load into the same structure; another structure or version is refused.
+    let mut same = random_q(&sys, &mdp, SysAdminBasis::Pair, 4);
+    same.load_weights_json(&json).unwrap();
+    assert_eq!(same.weights(), q.weights());
+    let mut other = random_q(&sys, &mdp, SysAdminBasis::Single, 4);
+    let err = other.load_weights_json(&json).unwrap_err().to_string();
+    assert!(err.contains("blocks"), "{err}");
+    let v2 = json.replacen("\"format_version\":1", "\"format_version\":2", 1);
+    let err = LinearQFunction::from_json(&v2, &PlanOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("version 2"), "{err}");
+}
+
+#[test]
+fn pair_basis_induces_the_network() {
+    let (sys, mdp) = sysadmin(Topology::Star { n: 12 });
+    let q = random_q(&sys, &mdp, SysAdminBasis::Pair, 1);
+    assert_eq!(q.induced_width(), 1);
+    let edges = q.coordination_edges();
+    assert_eq!(edges.len(), 11);
+    assert!(edges.iter().all(|&(a, _)| a == AgentId::new(0)));
+    let (sys, mdp) = sysadmin(Topology::StarAndRing { n: 12 });
+    let q = random_q(&sys, &mdp, SysAdminBasis::Pair, 1);
+    assert!(q.induced_width() <= 3, "wheel width {}", q.induced_width());
+    // The single basis couples nobody.
+    let q = random_q(&sys, &mdp, SysAdminBasis::Single, 1);
+    assert!(q.coordination_edges().is_empty());
+}
+
+/// A closure block behaves exactly like the equivalent table block.
+#[test]
+fn custom_blocks_match_tables() {
+    let (a0, a1) = (AgentId::new(0), AgentId::new(1));
+    let table = |x: usize, u: usize, v: usize| (x as f64) * 0.5 - (u * 2 + v) as f64 * 0.25;
+    let mut values = Vec::new();
+    for x in 0..3 {
+        for u in 0..2 {
+            for v in 0..3 {
+                values.push(table(x, u, v));
+            }
+        }
+    }
+    let mut tb = Basis::new(vec![3], vec![2, 3]).unwrap();
+    tb.add_tables("t", a1, vec![StateVar::new(0)], vec![a0, a1], 1, values)
+        .unwrap();
+    let mut cb = Basis::new(vec![3], vec![2, 3]).unwrap();
+    cb.add_custom(
+        "c",
+        a1,
+        vec![StateVar::new(0)],
+        vec![a1, a0],
+        1,
+        CustomFeatures::new(move |s, a, out| out[0] = table(s[0], a[0], a[1])),
+    )
+    .unwrap();
+    let mut qt = LinearQFunction::new(tb, &PlanOptions::default()).unwrap();
+    let mut qc = LinearQFunction::new(cb, &PlanOptions::default()).unwrap();
+    qt.set_weights(&[1.3]).unwrap();
+    qc.set_weights(&[1.3]).unwrap();
+    let (mut wt, mut wc) = (qt.workspace(), qc.workspace());
+    for x in 0..3 {
+        assert_eq!(
+            qt.greedy(&mut wt, &[x]).unwrap(),
+            qc.greedy(&mut wc, &[x]).unwrap()
+        );
+        assert_eq!(wt.action(), wc.action());
+        let (mut et, mut ec) = (vec![0.0], vec![0.0]);
+        qt.expected_features(&mut wt, &[x], 0.9, &mut et).unwrap();
+        qc.expected_features(&mut wc, &[x], 0.9, &mut ec).unwrap();
+        assert!((et[0] - ec[0]).abs() < 1e-12);
+    }
+}
