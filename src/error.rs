@@ -138,6 +138,18 @@ pub enum Error {
     #[error("the model is infeasible: every assignment has -inf log-potential")]
     Infeasible,
 
+    // ----- learning -----
+    /// A linear system that could not be solved (singular or numerically singular matrix).
+    #[error(
+        "singular linear system: solution entry {k} is not finite (condition estimate {condition_estimate:e}); add a ridge term or check the basis for linear dependence"
+    )]
+    Singular {
+        /// First non-finite entry of the solution.
+        k: usize,
+        /// max/min |pivot| of the LU factor.
+        condition_estimate: f64,
+    },
+
     // ----- file formats -----
     /// A malformed input file.
     #[error("parse error at line {line}, token {token:?}: {reason}")]

@@ -23,8 +23,8 @@ use crate::mdp::AgentId;
 /// Version of the JSON layout written by [`LinearQFunction::to_json`].
 pub const QFUNCTION_FORMAT_VERSION: u32 = 1;
 
-/// A sparse feature vector: parallel lists of indices and values (indices may repeat only
-/// across blocks, never within one; zeros of table features are kept).
+/// A sparse feature vector: parallel lists of indices and values, indices strictly increasing;
+/// features that are exactly 0 are omitted.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct SparseFeatures {
     /// Feature indices.
@@ -487,8 +487,19 @@ impl LinearQFunction {
     ///
     /// # Errors
     /// [`Error::InvalidAssignment`] for an invalid state or joint action.
-    pub fn features(
+    pub fn features(&self, state: &[usize], action: &[usize], out: &mut SparseFeatures) -> Result<()> {
+        let mut ws = self.workspace();
+        self.features_into(&mut ws, state, action, out)
+    }
+
+    /// [`features`](LinearQFunction::features) using the workspace's buffers: no allocation
+    /// once `out` has grown to size.
+    ///
+    /// # Errors
+    /// [`Error::InvalidAssignment`] for an invalid state or joint action.
+    pub fn features_into(
         &self,
+        ws: &mut QWorkspace,
         state: &[usize],
         action: &[usize],
         out: &mut SparseFeatures,
@@ -496,8 +507,12 @@ impl LinearQFunction {
         self.check_state(state)?;
         self.check_action(action)?;
         out.clear();
-        let mut state_buf = vec![0; self.max_scope];
-        let mut action_buf = vec![0; self.max_scope];
+        let QWorkspace {
+            state_buf,
+            action_buf,
+            feat_buf,
+            ..
+        } = ws;
         for (k, b) in self.basis.blocks().iter().enumerate() {
             let off = self.offsets[k];
             let s = b.state_index(state);
@@ -510,7 +525,9 @@ impl LinearQFunction {
                 } => {
                     let start = (s * b.action_entries() + a) * num_features;
                     for (f, &v) in values[start..start + num_features].iter().enumerate() {
-                        out.push(off + f, v);
+                        if v != 0.0 {
+                            out.push(off + f, v);
+                        }
                     }
                 }
                 BlockKind::Custom { num_features, f } => {
@@ -518,10 +535,12 @@ impl LinearQFunction {
                     b.gather_state(state, sb);
                     let av = &mut action_buf[..b.agent_scope().len()];
                     b.gather_action(action, av);
-                    let mut buf = vec![0.0; *num_features];
-                    (f.0)(sb, av, &mut buf);
-                    for (j, v) in buf.into_iter().enumerate() {
-                        out.push(off + j, v);
+                    let buf = &mut feat_buf[..*num_features];
+                    (f.0)(sb, av, buf);
+                    for (j, &v) in buf.iter().enumerate() {
+                        if v != 0.0 {
+                            out.push(off + j, v);
+                        }
                     }
                 }
             }
