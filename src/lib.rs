@@ -54,6 +54,9 @@
 //! - [`elimination`]: ordering heuristics, the compiled plan and the max, sum and sample passes.
 //! - [`uai`]: the UAI inference-competition file format (models and evidence).
 //! - [`mdp`], [`env`]: factored MDPs, simulators and the SysAdmin benchmark.
+//! - [`eval`]: the Monte-Carlo evaluation protocol (deterministic in parallel) and the spec's
+//!   sample protocol.
+//! - [`learn`]: learners; for now the distributed baselines DR and DVF.
 //!
 //! ## Conventions
 //! Every fallible function returns [`Result`] with the crate's [`Error`]; every stochastic
@@ -64,8 +67,10 @@
 pub mod elimination;
 pub mod env;
 pub mod error;
+pub mod eval;
 pub mod factor;
 pub mod graph;
+pub mod learn;
 pub mod mdp;
 pub mod uai;
 

@@ -1,0 +1,337 @@
+//! The Monte-Carlo evaluation protocol of the papers' figures, and the spec's sample protocol.
+//!
+//! **Estimated value per agent** of a policy π in an environment with n agents:
+//!
+//! V̂ = (1/n) · (1/R) Σ_{k=0}^{R−1} Σ_{t=0}^{H−1} γ^t r_t^{(k)},
+//!
+//! where run k starts from [`Simulator::reset`], follows π for H steps and r_t^{(k)} = Σ_i r_{i,t}
+//! is the team reward of its step t (SysAdmin pays at step t the reward of the state x_t). The
+//! defaults R = 20 runs, H = 100 steps and γ = 0.95 are the spec's ([`EvalConfig`]).
+//!
+//! # Determinism
+//! The runs are independent and evaluated in parallel (rayon). Run k draws its randomness from
+//! its own generator, `Xoshiro256PlusPlus::seed_from_u64(derive_seed(seed, k))`
+//! ([`derive_seed`], [`stream_rng`]), and the per-run values are reduced in run order, so the
+//! result is bit-identical whatever the number of threads. Learners that parallelise over tasks
+//! (sample sets, sizes) derive their task seeds the same way.
+//!
+//! # Sample protocol
+//! [`collect_protocol_samples`]: the spec's LSPI training set, 40·n episodes of 15 steps, each from
+//! the initial state under the uniformly random joint policy (600·n samples).
+
+use rand::rngs::Xoshiro256PlusPlus;
+use rand::{Rng, SeedableRng};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::mdp::{Policy, SampleCorpus, Simulator, UniformRandomPolicy, collect_samples};
+
+/// Episodes per agent of the spec's sample protocol (40·n episodes).
+pub const PROTOCOL_EPISODES_PER_AGENT: usize = 40;
+
+/// Steps per episode of the spec's sample protocol.
+pub const PROTOCOL_EPISODE_LENGTH: usize = 15;
+
+/// SplitMix64's increment (2^64 / φ, odd).
+const GOLDEN_GAMMA: u64 = 0x9E37_79B9_7F4A_7C15;
+
+/// The SplitMix64 output function (Steele, Lea & Flood 2014): a bijection of `u64` with good
+/// avalanche.
+#[inline]
+fn splitmix64_mix(mut z: u64) -> u64 {
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// A sub-seed for task (or stream) `stream` of a computation seeded with `seed`.
+///
+/// It is output number `stream` (counting from 0) of the SplitMix64 generator started from state
+/// `seed`: `mix(seed + (stream + 1) · 0x9E3779B97F4A7C15)` with wrapping arithmetic and SplitMix64's
+/// output mix. Distinct streams of one seed give distinct sub-seeds (the map is a bijection in
+/// `stream` for a fixed `seed`), so parallel tasks seeded by `(seed, task_index)` are
+/// reproducible and do not depend on the scheduling.
+///
+/// # Examples
+/// ```
+/// use coordinated_rl::eval::derive_seed;
+/// // SplitMix64 from state 0: its first output.
+/// assert_eq!(derive_seed(0, 0), 0xE220_A839_7B1D_CDAF);
+/// assert_ne!(derive_seed(7, 0), derive_seed(7, 1));
+/// ```
+pub fn derive_seed(seed: u64, stream: u64) -> u64 {
+    splitmix64_mix(seed.wrapping_add(stream.wrapping_add(1).wrapping_mul(GOLDEN_GAMMA)))
+}
+
+/// The generator of stream `stream` of `seed`:
+/// `Xoshiro256PlusPlus::seed_from_u64(derive_seed(seed, stream))`.
+pub fn stream_rng(seed: u64, stream: u64) -> Xoshiro256PlusPlus {
+    Xoshiro256PlusPlus::seed_from_u64(derive_seed(seed, stream))
+}
+
+/// Settings of the Monte-Carlo evaluation protocol.
+///
+/// Defaults (the spec's): `runs = 20`, `horizon = 100`, `discount = 0.95`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct EvalConfig {
+    /// Number of independent runs R (20).
+    pub runs: usize,
+    /// Steps per run H; rewards of steps 0..H−1 count (100).
+    pub horizon: usize,
+    /// Discount factor γ of the return (0.95, SysAdmin's).
+    pub discount: f64,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        EvalConfig {
+            runs: 20,
+            horizon: 100,
+            discount: 0.95,
+        }
+    }
+}
+
+impl EvalConfig {
+    /// Checks the settings.
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] for zero runs, a zero horizon, or a discount outside [0, 1].
+    pub fn validate(&self) -> Result<()> {
+        if self.runs == 0 || self.horizon == 0 {
+            return Err(Error::InvalidParameter {
+                name: "runs / horizon".into(),
+                value: format!("{} / {}", self.runs, self.horizon),
+                reason: "must be at least 1".into(),
+            });
+        }
+        if !(0.0..=1.0).contains(&self.discount) {
+            return Err(Error::InvalidParameter {
+                name: "discount".into(),
+                value: self.discount.to_string(),
+                reason: "must lie in [0, 1]".into(),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// The outcome of [`evaluate`]: per-agent discounted returns of every run and their statistics.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvalResult {
+    /// The estimated value per agent: the mean of `run_values`.
+    pub mean: f64,
+    /// Sample standard deviation of `run_values` (denominator R − 1; 0 for a single run).
+    pub std: f64,
+    /// Standard error of the mean, `std / √R`.
+    pub std_error: f64,
+    /// (1/n) Σ_t γ^t r_t of each run, in run order.
+    pub run_values: Vec<f64>,
+}
+
+impl EvalResult {
+    /// Statistics of per-run values (given in run order; summed in that order).
+    fn from_runs(run_values: Vec<f64>) -> Self {
+        let r = run_values.len() as f64;
+        let mean = run_values.iter().sum::<f64>() / r;
+        let std = if run_values.len() > 1 {
+            (run_values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (r - 1.0)).sqrt()
+        } else {
+            0.0
+        };
+        EvalResult {
+            mean,
+            std,
+            std_error: std / r.sqrt(),
+            run_values,
+        }
+    }
+}
+
+/// The per-agent discounted return of one run of `horizon` steps from [`Simulator::reset`].
+///
+/// A run ends early when a step reports `terminated` or `truncated` (later rewards count as 0).
+///
+/// # Errors
+/// Whatever the simulator's `step_into` reports (e.g. a policy writing an out-of-range action).
+pub fn run_return<E, P, R>(env: &E, policy: &P, config: &EvalConfig, rng: &mut R) -> Result<f64>
+where
+    E: Simulator,
+    P: Policy<E::State>,
+    R: Rng + ?Sized,
+{
+    let n = env.num_agents();
+    let mut state = env.reset(rng);
+    let mut next = state.clone();
+    let mut rewards = vec![0.0; n];
+    let mut joint_action = vec![0; n];
+    let (mut total, mut discount) = (0.0, 1.0);
+    for _ in 0..config.horizon {
+        policy.act(&state, &mut joint_action, rng);
+        let status = env.step_into(&state, &joint_action, &mut next, &mut rewards, rng)?;
+        total += discount * rewards.iter().sum::<f64>();
+        discount *= config.discount;
+        if status.terminated || status.truncated {
+            break;
+        }
+        std::mem::swap(&mut state, &mut next);
+    }
+    Ok(total / n as f64)
+}
+
+/// The estimated value per agent of `policy`, run k seeded with [`stream_rng`]`(seed, k)`.
+///
+/// The runs are evaluated in parallel on rayon's current thread pool; the result is
+/// bit-identical for any number of threads (see the module docs).
+///
+/// # Errors
+/// [`Error::InvalidParameter`] for an invalid `config` or an environment without agents;
+/// otherwise the error of the lowest-numbered run that failed in the simulator.
+///
+/// # Complexity
+/// O(runs · horizon · cost of one step and one action), spread over the pool's threads.
+///
+/// # Examples
+/// ```
+/// use coordinated_rl::env::sysadmin::{SysAdmin, SysAdminParams, SysAdminPolicy, Topology};
+/// use coordinated_rl::eval::{EvalConfig, evaluate_with_seed};
+/// let env = SysAdmin::new(Topology::Star { n: 3 }, SysAdminParams::default())?;
+/// let res = evaluate_with_seed(&env, &SysAdminPolicy::RebootWhenDead, &EvalConfig::default(), 7)?;
+/// assert_eq!(res.run_values.len(), 20);
+/// assert!(res.mean > 0.0 && res.mean < env.utopic_value_per_agent());
+/// // The same seed, the same estimate, to the last bit.
+/// let again = evaluate_with_seed(&env, &SysAdminPolicy::RebootWhenDead, &EvalConfig::default(), 7)?;
+/// assert_eq!(res, again);
+/// # Ok::<(), coordinated_rl::Error>(())
+/// ```
+pub fn evaluate_with_seed<E, P>(
+    env: &E,
+    policy: &P,
+    config: &EvalConfig,
+    seed: u64,
+) -> Result<EvalResult>
+where
+    E: Simulator + Sync,
+    P: Policy<E::State> + Sync,
+{
+    config.validate()?;
+    if env.num_agents() == 0 {
+        return Err(Error::InvalidParameter {
+            name: "env".into(),
+            value: "0 agents".into(),
+            reason: "the value per agent needs at least one agent".into(),
+        });
+    }
+    let runs: Vec<Result<f64>> = (0..config.runs)
+        .into_par_iter()
+        .map(|k| run_return(env, policy, config, &mut stream_rng(seed, k as u64)))
+        .collect();
+    let values = runs.into_iter().collect::<Result<Vec<f64>>>()?;
+    Ok(EvalResult::from_runs(values))
+}
+
+/// As [`evaluate_with_seed`], with the seed drawn from `rng` (one `next_u64`).
+///
+/// # Errors
+/// As [`evaluate_with_seed`].
+pub fn evaluate<E, P, R>(
+    env: &E,
+    policy: &P,
+    config: &EvalConfig,
+    rng: &mut R,
+) -> Result<EvalResult>
+where
+    E: Simulator + Sync,
+    P: Policy<E::State> + Sync,
+    R: Rng + ?Sized,
+{
+    evaluate_with_seed(env, policy, config, rng.next_u64())
+}
+
+/// The spec's training set: [`PROTOCOL_EPISODES_PER_AGENT`]·n episodes of
+/// [`PROTOCOL_EPISODE_LENGTH`] steps, each from [`Simulator::reset`] (SysAdmin: every machine
+/// Good with a completed job), under the uniformly random joint policy — 600·n samples when no
+/// episode ends early. A thin wrapper over [`collect_samples`].
+///
+/// # Errors
+/// [`Error::InvalidParameter`] when an agent has no action; whatever the simulator reports.
+///
+/// # Examples
+/// ```
+/// use coordinated_rl::env::sysadmin::{SysAdmin, SysAdminParams, Topology};
+/// use coordinated_rl::eval::collect_protocol_samples;
+/// use rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
+/// let env = SysAdmin::new(Topology::Star { n: 5 }, SysAdminParams::default())?;
+/// let corpus = collect_protocol_samples(&env, &mut Xoshiro256PlusPlus::seed_from_u64(3))?;
+/// assert_eq!(corpus.len(), 600 * 5);
+/// # Ok::<(), coordinated_rl::Error>(())
+/// ```
+pub fn collect_protocol_samples<E, R>(env: &E, rng: &mut R) -> Result<SampleCorpus<E::State>>
+where
+    E: Simulator,
+    R: Rng + ?Sized,
+{
+    let policy = UniformRandomPolicy::new(env.action_counts().to_vec())?;
+    let episodes = PROTOCOL_EPISODES_PER_AGENT.saturating_mul(env.num_agents());
+    collect_samples(env, &policy, episodes, PROTOCOL_EPISODE_LENGTH, rng)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Reference outputs of SplitMix64 seeded with 1234567 (Vigna's `splitmix64.c`).
+    #[test]
+    fn derive_seed_is_splitmix64() {
+        let expected = [
+            6457827717110365317u64,
+            3203168211198807973,
+            9817491932198370423,
+            4593380528125082431,
+            16408922859458223821,
+        ];
+        for (k, &e) in expected.iter().enumerate() {
+            assert_eq!(derive_seed(1234567, k as u64), e);
+        }
+    }
+
+    #[test]
+    fn config_validation() {
+        EvalConfig::default().validate().unwrap();
+        for bad in [
+            EvalConfig {
+                runs: 0,
+                ..EvalConfig::default()
+            },
+            EvalConfig {
+                horizon: 0,
+                ..EvalConfig::default()
+            },
+            EvalConfig {
+                discount: f64::NAN,
+                ..EvalConfig::default()
+            },
+            EvalConfig {
+                discount: 1.5,
+                ..EvalConfig::default()
+            },
+        ] {
+            assert!(matches!(
+                bad.validate(),
+                Err(Error::InvalidParameter { .. })
+            ));
+        }
+    }
+
+    #[test]
+    fn statistics() {
+        let r = EvalResult::from_runs(vec![1.0, 2.0, 3.0, 6.0]);
+        assert_eq!(r.mean, 3.0);
+        let std = (14.0f64 / 3.0).sqrt();
+        assert!((r.std - std).abs() < 1e-15);
+        assert!((r.std_error - std / 2.0).abs() < 1e-15);
+        assert_eq!(EvalResult::from_runs(vec![5.0]).std, 0.0);
+    }
+}

@@ -1,0 +1,7 @@
+//! Learners.
+//!
+//! - [`baselines`]: the distributed baselines of Schneider, Wong, Moore & Riedmiller (1999),
+//!   DR (distributed reward) and DVF (distributed value function): local tabular Q-learning per
+//!   agent, coupled to its neighbours through rewards or values.
+
+pub mod baselines;
