@@ -56,6 +56,10 @@
 //! - [`mdp`], [`env`]: factored MDPs, simulators and the SysAdmin benchmark.
 //! - [`basis`]: basis functions with scopes (indicators, tables, closures, backprojections).
 //! - [`qfunction`]: linear factored Q-functions; greedy and softmax queries through the engine.
+//! - [`learn`]: multiagent LSPI, coordinated Q-learning, softmax policy gradient, and the
+//!   distributed baselines DR and DVF.
+//! - [`eval`]: the Monte-Carlo evaluation protocol (deterministic in parallel) and the spec's
+//!   sample protocol.
 //!
 //! ## Conventions
 //! Every fallible function returns [`Result`] with the crate's [`Error`]; every stochastic
@@ -67,8 +71,10 @@ pub mod basis;
 pub mod elimination;
 pub mod env;
 pub mod error;
+pub mod eval;
 pub mod factor;
 pub mod graph;
+pub mod learn;
 pub mod mdp;
 pub mod qfunction;
 pub mod uai;
