@@ -663,7 +663,12 @@ pub fn sysadmin_basis(sys: &SysAdmin, mdp: &FactoredMdp, kind: SysAdminBasis) ->
         h
     };
     // (s, l) pairs in row-major order over (S_i, L_i); the last, (Dead, Success), is dropped.
-    let singles: Vec<Vec<f64>> = (0..8).map(|k| indicator(9, k)).collect();
+
+    const DROP: usize = 8;
+    let singles: Vec<Vec<f64>> = (0..9)
+        .filter(|&k| k != DROP)
+        .map(|k| indicator(9, k))
+        .collect();
     for i in 0..n {
         let m = AgentId::new(i);
         let scope = [SysAdmin::status_var(m), SysAdmin::load_var(m)];

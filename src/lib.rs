@@ -75,6 +75,7 @@ pub mod eval;
 pub mod factor;
 pub mod graph;
 pub mod learn;
+mod linalg;
 pub mod mdp;
 pub mod qfunction;
 pub mod uai;

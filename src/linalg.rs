@@ -39,9 +39,18 @@ pub(crate) fn solve(a: &[f64], b: &[f64], ridge: f64) -> Result<Solution> {
         lo = lo.min(d);
         hi = hi.max(d);
     }
-    let condition_estimate = if n == 0 { 1.0 } else if lo > 0.0 { hi / lo } else { f64::INFINITY };
+    let condition_estimate = if n == 0 {
+        1.0
+    } else if lo > 0.0 {
+        hi / lo
+    } else {
+        f64::INFINITY
+    };
     if let Some(k) = x.iter().position(|v| !v.is_finite()) {
-        return Err(Error::Singular { k, condition_estimate });
+        return Err(Error::Singular {
+            k,
+            condition_estimate,
+        });
     }
     let mut r2 = 0.0;
     for i in 0..n {
@@ -74,7 +83,10 @@ mod tests {
     #[test]
     fn singular_is_an_error_and_ridge_fixes_it() {
         let a = [1.0, 1.0, 1.0, 1.0];
-        assert!(matches!(solve(&a, &[1.0, 2.0], 0.0), Err(Error::Singular { .. })));
+        assert!(matches!(
+            solve(&a, &[1.0, 2.0], 0.0),
+            Err(Error::Singular { .. })
+        ));
         let s = solve(&a, &[1.0, 1.0], 1e-6).unwrap();
         assert!(s.x.iter().all(|v| v.is_finite()));
     }

@@ -487,7 +487,12 @@ impl LinearQFunction {
     ///
     /// # Errors
     /// [`Error::InvalidAssignment`] for an invalid state or joint action.
-    pub fn features(&self, state: &[usize], action: &[usize], out: &mut SparseFeatures) -> Result<()> {
+    pub fn features(
+        &self,
+        state: &[usize],
+        action: &[usize],
+        out: &mut SparseFeatures,
+    ) -> Result<()> {
         let mut ws = self.workspace();
         self.features_into(&mut ws, state, action, out)
     }
@@ -839,5 +844,59 @@ mod tests {
         assert!(q.set_weights(&[0.0; 3]).is_err());
         assert!(q.set_weights(&[0.0, f64::NAN, 0.0, 0.0]).is_err());
         assert!(LinearQFunction::from_json("{}", &PlanOptions::default()).is_err());
+    }
+}
+
+/// The greedy policy of a [`LinearQFunction`], usable wherever a [`crate::mdp::Policy`] is
+/// (evaluation, sample collection), also from several threads: each call borrows a workspace
+/// from a small pool.
+#[derive(Debug)]
+pub struct GreedyPolicy {
+    q: LinearQFunction,
+    pool: std::sync::Mutex<Vec<QWorkspace>>,
+}
+
+impl GreedyPolicy {
+    /// Wraps a Q-function.
+    pub fn new(q: LinearQFunction) -> Self {
+        GreedyPolicy {
+            q,
+            pool: std::sync::Mutex::new(Vec::new()),
+        }
+    }
+
+    /// The Q-function.
+    pub fn q(&self) -> &LinearQFunction {
+        &self.q
+    }
+
+    /// Greedy joint action for `state` into `out`.
+    ///
+    /// # Errors
+    /// As [`LinearQFunction::greedy`].
+    pub fn action_into(&self, state: &[usize], out: &mut [usize]) -> Result<()> {
+        let mut ws = self
+            .pool
+            .lock()
+            .ok()
+            .and_then(|mut p| p.pop())
+            .unwrap_or_else(|| self.q.workspace());
+        let r = self.q.greedy(&mut ws, state);
+        if r.is_ok() {
+            out.copy_from_slice(ws.action());
+        }
+        if let Ok(mut p) = self.pool.lock() {
+            p.push(ws);
+        }
+        r.map(|_| ())
+    }
+}
+
+impl crate::mdp::Policy<Vec<usize>> for GreedyPolicy {
+    /// The greedy joint action; an invalid state leaves `joint_action` at all zeros.
+    fn act<R: Rng + ?Sized>(&self, state: &Vec<usize>, joint_action: &mut [usize], _rng: &mut R) {
+        if self.action_into(state, joint_action).is_err() {
+            joint_action.fill(0);
+        }
     }
 }

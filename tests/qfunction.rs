@@ -114,7 +114,12 @@ fn backprojections_match_brute_force() {
                 .collect();
             assert!((probs.iter().sum::<f64>() - 1.0).abs() < 1e-12);
             q.features(&x, &a, &mut phi).unwrap();
-            let feature = |i: usize| phi.indices.iter().position(|&j| j == i).map_or(0.0, |p| phi.values[p]);
+            let feature = |i: usize| {
+                phi.indices
+                    .iter()
+                    .position(|&j| j == i)
+                    .map_or(0.0, |p| phi.values[p])
+            };
             for (k, b) in q.basis().blocks().iter().enumerate() {
                 let off = q.feature_offset(k).unwrap();
                 let name = b.name();
