@@ -255,6 +255,12 @@ impl LinearQFunction {
         &self.weights
     }
 
+    /// Mutable weights, for learners that update in place (keep them finite: a NaN weight
+    /// propagates into every query).
+    pub fn weights_mut(&mut self) -> &mut [f64] {
+        &mut self.weights
+    }
+
     /// Replaces the weights.
     ///
     /// # Errors

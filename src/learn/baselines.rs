@@ -131,7 +131,7 @@ impl LearningRate {
         (self.initial * (1.0 + updates as f64).powf(-self.exponent)).max(self.min)
     }
 
-    fn validate(&self) -> Result<()> {
+    pub(crate) fn validate(&self) -> Result<()> {
         let ok = self.initial > 0.0
             && self.initial <= 1.0
             && self.exponent >= 0.0
@@ -188,7 +188,7 @@ impl Exploration {
         self.start + (self.end - self.start) * (e / span)
     }
 
-    fn validate(&self) -> Result<()> {
+    pub(crate) fn validate(&self) -> Result<()> {
         let unit = |x: f64| (0.0..=1.0).contains(&x);
         if unit(self.start) && unit(self.end) && unit(self.decay_fraction) {
             Ok(())

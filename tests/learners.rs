@@ -1,0 +1,139 @@
+//! Coordinated Q-learning and softmax policy search on small SysAdmin networks, checked with
+//! the exact solver; the policy-gradient score against finite differences of ln π.
+
+use coordinated_rl::basis::{SysAdminBasis, sysadmin_basis};
+use coordinated_rl::elimination::PlanOptions;
+use coordinated_rl::eval::{collect_protocol_samples, stream_rng};
+use coordinated_rl::learn::lspi::{LspiConfig, lspi};
+use coordinated_rl::learn::policy_gradient::{
+    PolicyGradientConfig, policy_gradient, score_function,
+};
+use coordinated_rl::learn::qlearning::{QLearningConfig, coordinated_q_learning};
+use coordinated_rl::mdp::{ExactConfig, ExactSolver};
+use coordinated_rl::qfunction::{LinearQFunction, SparseFeatures};
+use coordinated_rl::{SysAdmin, SysAdminParams, Topology};
+use rand::RngExt;
+
+struct Setup {
+    sys: SysAdmin,
+    q: LinearQFunction,
+    solver: ExactSolver,
+    x0: usize,
+}
+
+fn setup(kind: SysAdminBasis) -> Setup {
+    let sys = SysAdmin::new(Topology::Star { n: 3 }, SysAdminParams::default()).unwrap();
+    let mdp = sys.to_factored_mdp().unwrap();
+    let basis = sysadmin_basis(&sys, &mdp, kind).unwrap();
+    let q = LinearQFunction::new(basis, &PlanOptions::default()).unwrap();
+    let solver = ExactSolver::new(&mdp, ExactConfig::default()).unwrap();
+    let x0 = solver.space().state_index(&sys.initial_state()).unwrap();
+    Setup { sys, q, solver, x0 }
+}
+
+/// Exact V^π(x0) / n of the greedy policy of `q`.
+fn greedy_value(s: &Setup, q: &LinearQFunction) -> f64 {
+    let mut ws = q.workspace();
+    let v = s
+        .solver
+        .evaluate_policy(|x, a| {
+            q.greedy(&mut ws, x).unwrap();
+            a.copy_from_slice(ws.action());
+        })
+        .unwrap()
+        .values[s.x0];
+    v / 3.0
+}
+
+fn random_value(s: &Setup) -> f64 {
+    s.solver
+        .evaluate_stochastic_policy(|_, p| p.fill(1.0 / p.len() as f64))
+        .unwrap()
+        .values[s.x0]
+        / 3.0
+}
+
+#[test]
+fn score_matches_finite_differences() {
+    let s = setup(SysAdminBasis::Pair);
+    let mut q = s.q.clone();
+    let mut rng = stream_rng(4, 0);
+    let w: Vec<f64> = (0..q.num_features())
+        .map(|_| rng.random::<f64>() - 0.5)
+        .collect();
+    q.set_weights(&w).unwrap();
+    let beta = 1.3;
+    let ln_pi = |q: &LinearQFunction, x: &[usize], a: &[usize]| {
+        let mut ws = q.workspace();
+        beta * q.value(x, a).unwrap() - q.ln_partition(&mut ws, x, beta).unwrap()
+    };
+    let mut ws = q.workspace();
+    let mut phi = SparseFeatures::default();
+    let mut score = vec![0.0; q.num_features()];
+    for trial in 0..5 {
+        let x: Vec<usize> = (0..6).map(|_| rng.random_range(0..3)).collect();
+        let a: Vec<usize> = (0..3).map(|_| rng.random_range(0..2)).collect();
+        score_function(&q, &mut ws, &x, &a, beta, &mut phi, &mut score).unwrap();
+        for i in (trial..q.num_features()).step_by(7) {
+            let h = 1e-5;
+            let (mut up, mut down) = (q.clone(), q.clone());
+            up.weights_mut()[i] += h;
+            down.weights_mut()[i] -= h;
+            let fd = (ln_pi(&up, &x, &a) - ln_pi(&down, &x, &a)) / (2.0 * h);
+            assert!(
+                (fd - score[i]).abs() < 1e-6,
+                "feature {i}: fd {fd} vs {}",
+                score[i]
+            );
+        }
+    }
+}
+
+#[test]
+fn q_learning_improves_over_random() {
+    let s = setup(SysAdminBasis::Pair);
+    let mut q = s.q.clone();
+    let report = coordinated_q_learning(
+        &s.sys,
+        &mut q,
+        &QLearningConfig::default(),
+        &mut stream_rng(1, 0),
+    )
+    .unwrap();
+    let (v, r) = (greedy_value(&s, &q), random_value(&s));
+    eprintln!(
+        "Q-learning: {v:.3} per agent vs random {r:.3} ({} steps)",
+        report.steps
+    );
+    assert!(v > r + 1.0, "{v} vs random {r}");
+}
+
+#[test]
+fn policy_gradient_improves_and_keeps_its_seed() {
+    let s = setup(SysAdminBasis::Single);
+    // From zero weights (the uniform policy).
+    let mut q = s.q.clone();
+    let cfg = PolicyGradientConfig::default();
+    let rep = policy_gradient(&s.sys, &mut q, &cfg, &mut stream_rng(2, 0)).unwrap();
+    let (v, r) = (greedy_value(&s, &q), random_value(&s));
+    eprintln!(
+        "policy gradient from 0: {v:.3} vs random {r:.3}; returns {:.3?}",
+        rep.iteration_returns
+    );
+    assert!(rep.iteration_returns.last().unwrap() > &(rep.iteration_returns[0] + 0.5));
+    assert!(v > r + 1.0);
+    // Seeded with LSPI weights: it must not end worse than its seed.
+    let mut seed = s.q.clone();
+    let data = collect_protocol_samples(&s.sys, &mut stream_rng(3, 0)).unwrap();
+    lspi(&mut seed, &data, &LspiConfig::default()).unwrap();
+    let v_seed = greedy_value(&s, &seed);
+    let mut tuned = seed.clone();
+    let short = PolicyGradientConfig {
+        iterations: 10,
+        ..cfg
+    };
+    policy_gradient(&s.sys, &mut tuned, &short, &mut stream_rng(4, 0)).unwrap();
+    let v_tuned = greedy_value(&s, &tuned);
+    eprintln!("LSPI seed {v_seed:.4} -> policy gradient {v_tuned:.4}");
+    assert!(v_tuned >= v_seed - 0.02, "{v_tuned} < seed {v_seed}");
+}
