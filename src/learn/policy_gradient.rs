@@ -114,7 +114,7 @@ pub fn score_function(
 ) -> Result<()> {
     q.expected_features(ws, state, beta, out)?;
     for o in out.iter_mut() {
-        *o = -beta * *o;
+        *o *= -beta;
     }
     q.features_into(ws, state, action, phi)?;
     for (&i, &v) in phi.indices.iter().zip(&phi.values) {
