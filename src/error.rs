@@ -248,4 +248,55 @@ pub enum Error {
         /// The underlying message.
         reason: String,
     },
+
+    // ----- planning -----
+    /// A linear program would exceed the configured size cap; nothing was allocated.
+    #[error(
+        "the linear program would have {variables} variables and {constraints} constraints, above the cap of {cap} constraints"
+    )]
+    LpTooLarge {
+        /// LP variables it would need (weights plus intermediate-function entries).
+        variables: u128,
+        /// Constraints it would need (a lower bound when the count was cut short at the cap).
+        constraints: u128,
+        /// The cap on constraints in force.
+        cap: u64,
+    },
+    /// The LP solver did not return an optimal solution.
+    #[error("the LP solver stopped after {iterations} iterations: {failure}")]
+    LpFailed {
+        /// Why it stopped.
+        failure: LpFailure,
+        /// Iterations performed.
+        iterations: u32,
+    },
+}
+
+/// Why an LP solve failed (see [`Error::LpFailed`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[non_exhaustive]
+pub enum LpFailure {
+    /// No point satisfies the constraints (for the approximate LP: the basis cannot represent a
+    /// function with V ≥ T V, typically because no combination of it is a constant).
+    Infeasible,
+    /// The objective decreases without bound.
+    Unbounded,
+    /// The iteration limit was reached first.
+    IterationLimit,
+    /// The time limit was reached first.
+    TimeLimit,
+    /// The solver hit a numerical difficulty or stopped making progress.
+    Numerical,
+}
+
+impl std::fmt::Display for LpFailure {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            LpFailure::Infeasible => "the problem is infeasible",
+            LpFailure::Unbounded => "the problem is unbounded",
+            LpFailure::IterationLimit => "iteration limit reached",
+            LpFailure::TimeLimit => "time limit reached",
+            LpFailure::Numerical => "numerical difficulties",
+        })
+    }
 }

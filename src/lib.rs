@@ -56,6 +56,7 @@
 //! - [`mdp`], [`env`]: factored MDPs, simulators and the SysAdmin benchmark.
 //! - [`basis`]: basis functions with scopes (indicators, tables, closures, backprojections).
 //! - [`qfunction`]: linear factored Q-functions; greedy and softmax queries through the engine.
+//! - [`planning`]: the factored approximate linear program (model-based planning) and its greedy policy.
 //!
 //! ## Conventions
 //! Every fallible function returns [`Result`] with the crate's [`Error`]; every stochastic
@@ -70,6 +71,7 @@ pub mod error;
 pub mod factor;
 pub mod graph;
 pub mod mdp;
+pub mod planning;
 pub mod qfunction;
 pub mod uai;
 

@@ -1,0 +1,213 @@
+//! The factored approximate LP on SysAdmin: LP size, solve time, objective, and a Monte-Carlo
+//! estimate of its greedy policy's value per agent.
+//!
+//! ```text
+//! cargo run --release --example lp -- --topology star --n 15
+//! cargo run --release --example lp -- --topology ring-of-rings --rings 6 --json
+//! ```
+
+use clap::{Parser, ValueEnum};
+use coordinated_rl::basis::SysAdminBasis;
+use coordinated_rl::elimination::{OrderHeuristic, PlanOptions};
+use coordinated_rl::env::sysadmin::{SysAdmin, SysAdminParams, Topology};
+use coordinated_rl::mdp::Simulator;
+use coordinated_rl::planning::{
+    FactoredLp, LpConfig, StateRelevance, lp_q_function, sysadmin_state_basis,
+};
+use coordinated_rl::qfunction::LinearQFunction;
+use rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
+
+/// Network shapes of the SysAdmin benchmark.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]
+enum TopologyArg {
+    /// Pa(0) = {}, Pa(i) = {i-1}.
+    Chain,
+    /// One-way ring.
+    Ring,
+    /// Machine 0 is the server of all others.
+    Star,
+    /// `--rings` rings of 3 machines whose heads form a ring.
+    RingOfRings,
+    /// A wheel: a centre and a one-way rim.
+    StarAndRing,
+}
+
+/// Value bases of the LP.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]
+enum BasisArg {
+    /// Per machine, indicators of (S_i, L_i).
+    Single,
+    /// Single plus, per edge, indicators of (S_p, S_i).
+    Pair,
+}
+
+/// State-relevance weights of the objective.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]
+enum RelevanceArg {
+    /// Uniform over all states.
+    Uniform,
+    /// The initial state.
+    Initial,
+}
+
+#[derive(Parser, Debug)]
+#[command(about = "Solve SysAdmin with the factored approximate LP")]
+struct Args {
+    /// Network shape.
+    #[arg(long, value_enum, default_value_t = TopologyArg::Star)]
+    topology: TopologyArg,
+    /// Number of machines (all topologies but ring-of-rings).
+    #[arg(long, default_value_t = 15)]
+    n: usize,
+    /// Number of rings of 3 (ring-of-rings).
+    #[arg(long, default_value_t = 6)]
+    rings: usize,
+    /// Value basis.
+    #[arg(long, value_enum, default_value_t = BasisArg::Single)]
+    basis: BasisArg,
+    /// State-relevance weights α.
+    #[arg(long, value_enum, default_value_t = RelevanceArg::Uniform)]
+    relevance: RelevanceArg,
+    /// Elimination-order heuristic over state and action variables: min-fill, min-degree or
+    /// weighted-min-fill.
+    #[arg(long, default_value = "min-fill")]
+    order: OrderHeuristic,
+    /// Build the LP and print its size, without solving it.
+    #[arg(long)]
+    size_only: bool,
+    /// Monte-Carlo runs of the greedy policy.
+    #[arg(long, default_value_t = 20)]
+    runs: usize,
+    /// Steps per run.
+    #[arg(long, default_value_t = 100)]
+    steps: usize,
+    /// Seed of the Monte-Carlo runs.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+/// (1/n) · mean over runs of Σ_t γ^t R_t from the initial state under the greedy policy.
+/// A small local stand-in for the crate's evaluation protocol.
+fn value_per_agent(
+    sys: &SysAdmin,
+    q: &LinearQFunction,
+    gamma: f64,
+    runs: usize,
+    steps: usize,
+    seed: u64,
+) -> Result<f64, Box<dyn std::error::Error>> {
+    let n = sys.num_machines();
+    let mut ws = q.workspace();
+    let mut rewards = vec![0.0; n];
+    let mut total = 0.0;
+    for run in 0..runs {
+        // One stream per run, derived from (seed, run), so runs are reproducible one by one.
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(
+            seed ^ (run as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+        );
+        let mut x = sys.initial_state();
+        let mut next = x.clone();
+        let mut discount = 1.0;
+        for _ in 0..steps {
+            q.greedy(&mut ws, &x)?;
+            sys.step_into(&x, ws.action(), &mut next, &mut rewards, &mut rng)?;
+            total += discount * rewards.iter().sum::<f64>();
+            discount *= gamma;
+            std::mem::swap(&mut x, &mut next);
+        }
+    }
+    Ok(total / (runs.max(1) * n) as f64)
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let args = Args::parse();
+    let topology = match args.topology {
+        TopologyArg::Chain => Topology::Chain { n: args.n },
+        TopologyArg::Ring => Topology::Ring { n: args.n },
+        TopologyArg::Star => Topology::Star { n: args.n },
+        TopologyArg::RingOfRings => Topology::RingOfRings { rings: args.rings },
+        TopologyArg::StarAndRing => Topology::StarAndRing { n: args.n },
+    };
+    let sys = SysAdmin::new(topology, SysAdminParams::default())?;
+    let mdp = sys.to_factored_mdp()?;
+    let kind = match args.basis {
+        BasisArg::Single => SysAdminBasis::Single,
+        BasisArg::Pair => SysAdminBasis::Pair,
+    };
+    let basis = sysadmin_state_basis(&sys, &mdp, kind)?;
+    let config = LpConfig {
+        relevance: match args.relevance {
+            RelevanceArg::Uniform => StateRelevance::Uniform,
+            RelevanceArg::Initial => StateRelevance::InitialState,
+        },
+        heuristic: args.order,
+        ..LpConfig::default()
+    };
+
+    // Build (backprojections, elimination order, rows) and solve.
+    let lp = FactoredLp::new(&mdp, &basis, &config)?;
+    if args.size_only {
+        let p = lp.program();
+        println!(
+            "LP: {} variables, {} constraints, {} nonzeros (induced width {})",
+            p.num_variables(),
+            p.num_constraints(),
+            p.num_nonzeros(),
+            lp.induced_width()
+        );
+        return Ok(());
+    }
+    let sol = lp.solve()?;
+    let v0 = basis.value(&sol.weights, mdp.initial_state())?;
+
+    // The greedy policy of the LP value function, evaluated by simulation.
+    let q = lp_q_function(&mdp, &basis, &sol.weights, &PlanOptions::default())?;
+    let gamma = mdp.discount();
+    let per_agent = value_per_agent(&sys, &q, gamma, args.runs, args.steps, args.seed)?;
+
+    let n = sys.num_machines();
+    if args.json {
+        let out = serde_json::json!({
+            "topology": sys.topology().name(),
+            "n": n,
+            "basis": format!("{:?}", args.basis).to_lowercase(),
+            "weights": sol.weights.len(),
+            "lp_variables": sol.num_variables,
+            "lp_constraints": sol.num_constraints,
+            "lp_nonzeros": sol.num_nonzeros,
+            "induced_width": sol.induced_width,
+            "build_seconds": sol.build_seconds,
+            "solve_seconds": sol.solve_seconds,
+            "iterations": sol.iterations,
+            "status": format!("{:?}", sol.status),
+            "objective": sol.objective,
+            "lp_value_x0_per_agent": v0 / n as f64,
+            "policy_value_per_agent": per_agent,
+        });
+        println!("{out}");
+    } else {
+        println!(
+            "{} n={n}, {:?} basis: {} weights",
+            sys.topology().name(),
+            args.basis,
+            sol.weights.len()
+        );
+        println!(
+            "LP: {} variables, {} constraints, {} nonzeros (induced width {})",
+            sol.num_variables, sol.num_constraints, sol.num_nonzeros, sol.induced_width
+        );
+        println!(
+            "build {:.3} s, solve {:.3} s ({} iterations, {:?}), objective {:.4}",
+            sol.build_seconds, sol.solve_seconds, sol.iterations, sol.status, sol.objective
+        );
+        println!("LP value at x0 per agent: {:.4}", v0 / n as f64);
+        println!(
+            "greedy policy, {} runs x {} steps: value per agent {per_agent:.4}",
+            args.runs, args.steps
+        );
+    }
+    Ok(())
+}
