@@ -60,6 +60,7 @@
 //!   distributed baselines DR and DVF.
 //! - [`eval`]: the Monte-Carlo evaluation protocol (deterministic in parallel) and the spec's
 //!   sample protocol.
+//! - [`planning`]: the factored approximate linear program (model-based planning) and its greedy policy.
 //!
 //! ## Conventions
 //! Every fallible function returns [`Result`] with the crate's [`Error`]; every stochastic
@@ -77,6 +78,7 @@ pub mod graph;
 pub mod learn;
 mod linalg;
 pub mod mdp;
+pub mod planning;
 pub mod qfunction;
 pub mod uai;
 
