@@ -9,10 +9,11 @@
 //! A = M − γ C with M = Σ φ φᵀ fixed for the corpus and C = Σ φ φ'ᵀ depending on π. Both are
 //! accumulated once; afterwards only the samples whose greedy next action changed update C
 //! (C += φ (φ'_new − φ'_old)ᵀ), so late iterations cost little more than the greedy actions.
-//! Accumulation is a sparse outer product per sample (indicator features touch one entry per
-//! block, zero table entries are skipped), run in parallel over a fixed number of shards of the
-//! corpus whose partial sums are added in shard order: the result does not depend on the
-//! number of threads.
+//! Accumulation writes the sparse features of blocks of 256 samples into dense rows and adds
+//! Φᵀ(Φ − γΦ') with faer's GEMM, which measured faster than a sparse outer-product scatter on
+//! SysAdmin (whose features are dense within blocks). It runs in parallel over a fixed number
+//! of shards of the corpus whose partial sums are added in shard order: the result does not
+//! depend on the number of threads.
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -20,7 +21,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::{Error, Result};
 use crate::linalg;
 use crate::mdp::{Sample, SampleCorpus};
-use crate::qfunction::{LinearQFunction, QWorkspace, SparseFeatures};
+use crate::qfunction::{LinearQFunction, SparseFeatures};
 
 /// LSPI settings.
 ///
@@ -163,47 +164,15 @@ impl LstdqSystem {
         samples: &[Sample<Vec<usize>>],
         discount: f64,
     ) -> Result<Self> {
-        let mut sys = LstdqSystem::zeros(q.num_features());
-        let mut ws = q.workspace();
-        let mut scratch = Scratch::new(q.num_features());
-        for s in samples {
-            let next = if s.terminated {
-                None
-            } else {
-                q.greedy(&mut ws, &s.next_state)?;
-                Some(ws.action().to_vec())
-            };
-            sys.add_sample(q, &mut ws, &mut scratch, s, next.as_deref(), discount)?;
-        }
-        Ok(sys)
-    }
-
-    /// A += φ (φ − γ φ')ᵀ and b += φ r for one sample with next action `next` (None: terminal).
-    fn add_sample(
-        &mut self,
-        q: &LinearQFunction,
-        ws: &mut QWorkspace,
-        scratch: &mut Scratch,
-        s: &Sample<Vec<usize>>,
-        next: Option<&[usize]>,
-        discount: f64,
-    ) -> Result<()> {
-        q.features_into(ws, &s.state, &s.joint_action, &mut scratch.phi)?;
-        scratch.psi.clear();
-        match next {
-            Some(a) => {
-                q.features_into(ws, &s.next_state, a, &mut scratch.next)?;
-                merge(&scratch.phi, &scratch.next, -discount, &mut scratch.psi);
-            }
-            None => scratch.psi.clone_from(&scratch.phi),
-        }
-        outer_add(&mut self.a, self.k, &scratch.phi, &scratch.psi, 1.0);
-        let r = s.reward();
-        for (&i, &v) in scratch.phi.indices.iter().zip(&scratch.phi.values) {
-            self.b[i] += v * r;
-        }
-        self.samples += 1;
-        Ok(())
+        let n = q.basis().action_counts().len();
+        let mut actions = vec![0usize; samples.len() * n];
+        greedy_actions(
+            q,
+            samples,
+            std::slice::from_ref(&(0..samples.len())),
+            &mut actions,
+        )?;
+        accumulate_dense(q, samples, &actions, discount)
     }
 
     /// Adds another system over the same features (LSTDQ is additive over samples).
@@ -245,7 +214,6 @@ struct Scratch {
     phi: SparseFeatures,
     next: SparseFeatures,
     old: SparseFeatures,
-    psi: SparseFeatures,
 }
 
 impl Scratch {
@@ -259,41 +227,105 @@ impl Scratch {
             phi: sf(),
             next: sf(),
             old: sf(),
-            psi: sf(),
         }
     }
 }
 
-/// out = x + c·y for sorted sparse vectors.
-fn merge(x: &SparseFeatures, y: &SparseFeatures, c: f64, out: &mut SparseFeatures) {
-    out.clear();
-    let (mut i, mut j) = (0, 0);
-    while i < x.len() || j < y.len() {
-        let xi = x.indices.get(i).copied().unwrap_or(usize::MAX);
-        let yj = y.indices.get(j).copied().unwrap_or(usize::MAX);
-        if xi < yj {
-            out.push(xi, x.values[i]);
-            i += 1;
-        } else if yj < xi {
-            out.push(yj, c * y.values[j]);
-            j += 1;
-        } else {
-            out.push(xi, x.values[i] + c * y.values[j]);
-            i += 1;
-            j += 1;
-        }
+/// Rows per dense block of the accumulation.
+const BLOCK_ROWS: usize = 256;
+
+/// Adds sparse `f` times `c` into the dense row `row`.
+fn scatter(row: &mut [f64], f: &SparseFeatures, c: f64) {
+    for (&i, &v) in f.indices.iter().zip(&f.values) {
+        row[i] += c * v;
     }
 }
 
-/// A += c · u vᵀ for sparse u, v (v sorted, so each row is written left to right).
-fn outer_add(a: &mut [f64], k: usize, u: &SparseFeatures, v: &SparseFeatures, c: f64) {
-    for (&i, &ui) in u.indices.iter().zip(&u.values) {
-        let row = &mut a[i * k..(i + 1) * k];
-        let s = c * ui;
-        for (&j, &vj) in v.indices.iter().zip(&v.values) {
-            row[j] += s * vj;
+/// A = Σ φ (φ − γ φ')ᵀ and b = Σ φ r over `samples`, with φ' at the next actions `actions`
+/// (flattened, one joint action per sample): dense blocks of rows multiplied by faer's GEMM.
+fn accumulate_dense(
+    q: &LinearQFunction,
+    samples: &[Sample<Vec<usize>>],
+    actions: &[usize],
+    gamma: f64,
+) -> Result<LstdqSystem> {
+    let k = q.num_features();
+    let n = q.basis().action_counts().len();
+    let mut sys = LstdqSystem::zeros(k);
+    let mut ws = q.workspace();
+    let mut sc = Scratch::new(k);
+    let rows = BLOCK_ROWS.min(samples.len().max(1));
+    let mut u = vec![0.0; rows * k];
+    let mut v = vec![0.0; rows * k];
+    for (b, block) in samples.chunks(rows).enumerate() {
+        let m = block.len();
+        u[..m * k].fill(0.0);
+        v[..m * k].fill(0.0);
+        for (r, s) in block.iter().enumerate() {
+            let idx = b * rows + r;
+            q.features_into(&mut ws, &s.state, &s.joint_action, &mut sc.phi)?;
+            scatter(&mut u[r * k..(r + 1) * k], &sc.phi, 1.0);
+            scatter(&mut v[r * k..(r + 1) * k], &sc.phi, 1.0);
+            if !s.terminated {
+                let a = &actions[idx * n..(idx + 1) * n];
+                q.features_into(&mut ws, &s.next_state, a, &mut sc.next)?;
+                scatter(&mut v[r * k..(r + 1) * k], &sc.next, -gamma);
+            }
+            let rw = s.reward();
+            for (&i, &x) in sc.phi.indices.iter().zip(&sc.phi.values) {
+                sys.b[i] += x * rw;
+            }
         }
+        linalg::add_transpose_product(&mut sys.a, k, &u[..m * k], &v[..m * k], m, 1.0);
     }
+    sys.samples = samples.len();
+    Ok(sys)
+}
+
+/// The change of A when the next actions of samples `idxs` move from `old` to `new`:
+/// −γ Σ φ (φ'_new − φ'_old)ᵀ, dense.
+fn delta_dense(
+    q: &LinearQFunction,
+    samples: &[Sample<Vec<usize>>],
+    idxs: &[usize],
+    old: &[usize],
+    new: &[usize],
+    gamma: f64,
+) -> Result<Vec<f64>> {
+    let k = q.num_features();
+    let n = q.basis().action_counts().len();
+    let mut delta = vec![0.0; k * k];
+    let mut ws = q.workspace();
+    let mut sc = Scratch::new(k);
+    let rows = BLOCK_ROWS.min(idxs.len().max(1));
+    let mut u = vec![0.0; rows * k];
+    let mut v = vec![0.0; rows * k];
+    for block in idxs.chunks(rows) {
+        let m = block.len();
+        u[..m * k].fill(0.0);
+        v[..m * k].fill(0.0);
+        for (r, &i) in block.iter().enumerate() {
+            let s = &samples[i];
+            q.features_into(&mut ws, &s.state, &s.joint_action, &mut sc.phi)?;
+            q.features_into(
+                &mut ws,
+                &s.next_state,
+                &new[i * n..(i + 1) * n],
+                &mut sc.next,
+            )?;
+            q.features_into(
+                &mut ws,
+                &s.next_state,
+                &old[i * n..(i + 1) * n],
+                &mut sc.old,
+            )?;
+            scatter(&mut u[r * k..(r + 1) * k], &sc.phi, 1.0);
+            scatter(&mut v[r * k..(r + 1) * k], &sc.next, 1.0);
+            scatter(&mut v[r * k..(r + 1) * k], &sc.old, -1.0);
+        }
+        linalg::add_transpose_product(&mut delta, k, &u[..m * k], &v[..m * k], m, -gamma);
+    }
+    Ok(delta)
 }
 
 /// Greedy next joint actions for every sample (flattened, `num_agents` per sample), computed
@@ -380,15 +412,8 @@ pub fn lspi(
     let parts: Vec<Result<LstdqSystem>> = ranges
         .par_iter()
         .map(|r| {
-            let mut sys = LstdqSystem::zeros(k);
-            let mut ws = qref.workspace();
-            let mut scratch = Scratch::new(k);
-            for idx in r.clone() {
-                let s = &samples[idx];
-                let next = (!s.terminated).then(|| &actions[idx * n..(idx + 1) * n]);
-                sys.add_sample(qref, &mut ws, &mut scratch, s, next, gamma)?;
-            }
-            Ok(sys)
+            let acts = &actions[r.start * n..r.end * n];
+            accumulate_dense(qref, &samples[r.clone()], acts, gamma)
         })
         .collect();
     let mut system = LstdqSystem::zeros(k);
@@ -421,30 +446,7 @@ pub fn lspi(
             let qref: &LinearQFunction = q;
             let deltas: Vec<Result<Vec<f64>>> = changed
                 .par_chunks(chunk.max(1))
-                .map(|idxs| {
-                    let mut delta = vec![0.0; k * k];
-                    let mut ws = qref.workspace();
-                    let mut sc = Scratch::new(k);
-                    for &i in idxs {
-                        let s = &samples[i];
-                        qref.features_into(&mut ws, &s.state, &s.joint_action, &mut sc.phi)?;
-                        qref.features_into(
-                            &mut ws,
-                            &s.next_state,
-                            &new_actions[i * n..(i + 1) * n],
-                            &mut sc.next,
-                        )?;
-                        qref.features_into(
-                            &mut ws,
-                            &s.next_state,
-                            &actions[i * n..(i + 1) * n],
-                            &mut sc.old,
-                        )?;
-                        merge(&sc.next, &sc.old, -1.0, &mut sc.psi);
-                        outer_add(&mut delta, k, &sc.phi, &sc.psi, -gamma);
-                    }
-                    Ok(delta)
-                })
+                .map(|idxs| delta_dense(qref, samples, idxs, &actions, &new_actions, gamma))
                 .collect();
             for d in deltas {
                 let d = d?;
@@ -481,25 +483,6 @@ pub fn lspi(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn merge_and_outer_product() {
-        let x = SparseFeatures {
-            indices: vec![0, 2],
-            values: vec![1.0, 2.0],
-        };
-        let y = SparseFeatures {
-            indices: vec![1, 2],
-            values: vec![3.0, 4.0],
-        };
-        let mut out = SparseFeatures::default();
-        merge(&x, &y, -0.5, &mut out);
-        assert_eq!(out.indices, vec![0, 1, 2]);
-        assert_eq!(out.values, vec![1.0, -1.5, 0.0]);
-        let mut a = vec![0.0; 9];
-        outer_add(&mut a, 3, &x, &out, 2.0);
-        assert_eq!(a, vec![2.0, -3.0, 0.0, 0.0, 0.0, 0.0, 4.0, -6.0, 0.0]);
-    }
 
     #[test]
     fn config_is_validated() {

@@ -1,0 +1,111 @@
+//! Criterion benches of the learners on SysAdmin with the pair basis.
+//!
+//! - `lspi_iteration/star/15`: one LSPI iteration (greedy next actions, accumulation, solve)
+//!   on 9 000 samples;
+//! - `lspi_run/ring/N`: a full LSPI run on 600·N samples;
+//! - `qlearning/ring/N`, `policy_gradient/ring/N`: environment steps per second.
+
+use std::hint::black_box;
+
+use coordinated_rl::basis::{SysAdminBasis, sysadmin_basis};
+use coordinated_rl::elimination::PlanOptions;
+use coordinated_rl::eval::{collect_protocol_samples, stream_rng};
+use coordinated_rl::learn::baselines::Exploration;
+use coordinated_rl::learn::lspi::{LspiConfig, lspi};
+use coordinated_rl::learn::policy_gradient::{PolicyGradientConfig, policy_gradient};
+use coordinated_rl::learn::qlearning::{QLearningConfig, coordinated_q_learning};
+use coordinated_rl::mdp::SampleCorpus;
+use coordinated_rl::qfunction::LinearQFunction;
+use coordinated_rl::{SysAdmin, SysAdminParams, Topology};
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+
+fn setup(t: Topology) -> (SysAdmin, LinearQFunction, SampleCorpus<Vec<usize>>) {
+    let sys = SysAdmin::new(t, SysAdminParams::default()).unwrap();
+    let mdp = sys.to_factored_mdp().unwrap();
+    let q = LinearQFunction::new(
+        sysadmin_basis(&sys, &mdp, SysAdminBasis::Pair).unwrap(),
+        &PlanOptions::default(),
+    )
+    .unwrap();
+    let data = collect_protocol_samples(&sys, &mut stream_rng(1, 0)).unwrap();
+    (sys, q, data)
+}
+
+fn lspi_benches(c: &mut Criterion) {
+    let mut group = c.benchmark_group("lspi_iteration");
+    group.sample_size(10);
+    let (_, q, data) = setup(Topology::Star { n: 15 });
+    assert_eq!(data.len(), 9000);
+    let one = LspiConfig {
+        max_iterations: 1,
+        ..Default::default()
+    };
+    group.bench_function("star/15", |b| {
+        b.iter(|| {
+            let mut q = q.clone();
+            black_box(lspi(&mut q, &data, &one).unwrap())
+        })
+    });
+    group.finish();
+    let mut group = c.benchmark_group("lspi_run");
+    group.sample_size(10);
+    for n in [10, 30, 100] {
+        let (_, q, data) = setup(Topology::Ring { n });
+        group.bench_function(format!("ring/{n}"), |b| {
+            b.iter(|| {
+                let mut q = q.clone();
+                black_box(lspi(&mut q, &data, &LspiConfig::default()).unwrap())
+            })
+        });
+    }
+    group.finish();
+}
+
+fn online_benches(c: &mut Criterion) {
+    let mut group = c.benchmark_group("qlearning");
+    for n in [100, 500] {
+        let (sys, q, _) = setup(Topology::Ring { n });
+        let cfg = QLearningConfig {
+            episodes_per_agent: 1,
+            episode_length: 10,
+            exploration: Exploration {
+                start: 0.1,
+                end: 0.1,
+                decay_fraction: 0.5,
+            },
+            ..Default::default()
+        };
+        group.throughput(Throughput::Elements((n * 10) as u64));
+        let mut rng = stream_rng(2, 0);
+        group.bench_function(format!("ring/{n}"), |b| {
+            b.iter(|| {
+                let mut q = q.clone();
+                black_box(coordinated_q_learning(&sys, &mut q, &cfg, &mut rng).unwrap())
+            })
+        });
+    }
+    group.finish();
+    let mut group = c.benchmark_group("policy_gradient");
+    group.sample_size(10);
+    for n in [100, 500] {
+        let (sys, q, _) = setup(Topology::Ring { n });
+        let cfg = PolicyGradientConfig {
+            iterations: 1,
+            episodes_per_iteration: 2,
+            episode_length: 10,
+            ..Default::default()
+        };
+        group.throughput(Throughput::Elements(20));
+        let mut rng = stream_rng(3, 0);
+        group.bench_function(format!("ring/{n}"), |b| {
+            b.iter(|| {
+                let mut q = q.clone();
+                black_box(policy_gradient(&sys, &mut q, &cfg, &mut rng).unwrap())
+            })
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, lspi_benches, online_benches);
+criterion_main!(benches);
