@@ -66,6 +66,28 @@ pub(crate) fn solve(a: &[f64], b: &[f64], ridge: f64) -> Result<Solution> {
     })
 }
 
+/// a += alpha · uᵀ v, with a row-major k × k and u, v row-major m × k (a dense GEMM: for the
+/// LSTDQ accumulation this beats a sparse scatter once features are more than a few percent
+/// dense).
+pub(crate) fn add_transpose_product(
+    a: &mut [f64],
+    k: usize,
+    u: &[f64],
+    v: &[f64],
+    m: usize,
+    alpha: f64,
+) {
+    use faer::linalg::matmul::matmul;
+    use faer::{Accum, MatMut, MatRef, Par};
+    if m == 0 || k == 0 {
+        return;
+    }
+    let dst = MatMut::from_row_major_slice_mut(a, k, k);
+    let ut = MatRef::from_row_major_slice(u, m, k).transpose();
+    let vv = MatRef::from_row_major_slice(v, m, k);
+    matmul(dst, Accum::Add, ut, vv, alpha, Par::Seq);
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -90,26 +112,4 @@ mod tests {
         let s = solve(&a, &[1.0, 1.0], 1e-6).unwrap();
         assert!(s.x.iter().all(|v| v.is_finite()));
     }
-}
-
-/// a += alpha · uᵀ v, with a row-major k × k and u, v row-major m × k (a dense GEMM: for the
-/// LSTDQ accumulation this beats a sparse scatter once features are more than a few percent
-/// dense).
-pub(crate) fn add_transpose_product(
-    a: &mut [f64],
-    k: usize,
-    u: &[f64],
-    v: &[f64],
-    m: usize,
-    alpha: f64,
-) {
-    use faer::linalg::matmul::matmul;
-    use faer::{Accum, MatMut, MatRef, Par};
-    if m == 0 || k == 0 {
-        return;
-    }
-    let dst = MatMut::from_row_major_slice_mut(a, k, k);
-    let ut = MatRef::from_row_major_slice(u, m, k).transpose();
-    let vv = MatRef::from_row_major_slice(v, m, k);
-    matmul(dst, Accum::Add, ut, vv, alpha, Par::Seq);
 }
