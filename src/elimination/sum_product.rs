@@ -154,7 +154,8 @@ impl EliminationPlan {
                 return Some(f64::NEG_INFINITY); // a factor that forbids everything: Z = 0
             }
             for (d, &x) in sum_arena[off..off + len].iter_mut().zip(src) {
-                *d = (beta * (x - m)).exp();
+                // The maximum maps to exactly 1: one exp fewer per table.
+                *d = if x == m { 1.0 } else { (beta * (x - m)).exp() };
             }
             ln_z += beta * m;
         }
