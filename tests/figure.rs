@@ -65,3 +65,29 @@ fn reduced_star_figure() {
     }
     std::fs::remove_dir_all(&out).ok();
 }
+
+#[test]
+fn figure_values_do_not_depend_on_the_thread_count() {
+    let run = |threads| {
+        let out =
+            std::env::temp_dir().join(format!("crl-figure-t{threads}-{}", std::process::id()));
+        let args = figure::FigureArgs {
+            sets: 2,
+            runs: 5,
+            horizon: 30,
+            seed: 3,
+            threads: Some(threads),
+            out: out.clone(),
+            no_lp: false,
+        };
+        let fig = figure::run("star", vec![(4, Topology::Star { n: 4 })], &args).unwrap();
+        std::fs::remove_dir_all(&out).ok();
+        fig.rows[0]
+            .methods
+            .iter()
+            .flat_map(|(_, st)| st.values.clone())
+            .map(f64::to_bits)
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(run(1), run(2));
+}
