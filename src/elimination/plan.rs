@@ -327,7 +327,10 @@ impl EliminationPlan {
             // Small steps get an index map: the input offsets at every outer assignment,
             // computed once here so queries need no odometer.
             let map_len = msg_len * m;
-            if map_len <= MAP_STEP_LIMIT && maps.len() + map_len <= MAP_TOTAL_LIMIT {
+            // Map offsets are u32: only when every table of this step lies below 2^32 (the
+            // message of this step comes last, so its end bounds them all).
+            let offsets_fit = next_offset + msg_len <= u32::MAX as usize;
+            if offsets_fit && map_len <= MAP_STEP_LIMIT && maps.len() + map_len <= MAP_TOTAL_LIMIT {
                 let step = steps.last_mut().expect("just pushed");
                 step.map_start = maps.len();
                 let bs = &strides[strides_start..];
