@@ -138,6 +138,24 @@ struct Args {
     json: bool,
 }
 
+/// A policy given as a flat joint-action index per flat state (the exact solver's output).
+struct TablePolicy<'a> {
+    space: &'a coordinated_rl::mdp::FlatSpace,
+    table: &'a [usize],
+}
+
+impl coordinated_rl::mdp::Policy<Vec<usize>> for TablePolicy<'_> {
+    fn act<R: rand::Rng + ?Sized>(&self, state: &Vec<usize>, out: &mut [usize], _rng: &mut R) {
+        let ok = self
+            .space
+            .state_index(state)
+            .and_then(|x| self.space.joint_action_into(self.table[x], out));
+        if ok.is_err() {
+            out.fill(0);
+        }
+    }
+}
+
 /// Trains `learner` on sample set `set` and returns the protocol value per agent of its greedy
 /// policy.
 fn learn_once(
@@ -330,11 +348,22 @@ fn main() -> Result<ExitCode, Box<dyn std::error::Error>> {
 
     // Both values are exact: the infinite-horizon one by bounded value iteration to 1e-10, the
     // 100-step one (what the papers' Monte-Carlo protocol estimates) by backward recursion.
-    let mut mc = None;
+    let mc;
     let (v_inf, v_100, policy_name) = match args.learner {
         LearnerArg::Exact => {
             let sol = solver.solve()?;
             let h = solver.evaluate_table_policy_horizon(&sol.policy, 100)?;
+            // The optimal policy under the same Monte-Carlo protocol as the learners.
+            let table = TablePolicy {
+                space: solver.space(),
+                table: &sol.policy,
+            };
+            mc = Some(evaluate_with_seed(
+                &env,
+                &table,
+                &EvalConfig::default(),
+                args.seed,
+            )?);
             (sol.values[x0], h[x0], "optimal")
         }
         LearnerArg::Heuristic => {
