@@ -10,12 +10,11 @@ use clap::{Parser, ValueEnum};
 use coordinated_rl::basis::SysAdminBasis;
 use coordinated_rl::elimination::{OrderHeuristic, PlanOptions};
 use coordinated_rl::env::sysadmin::{SysAdmin, SysAdminParams, Topology};
-use coordinated_rl::mdp::Simulator;
+use coordinated_rl::eval::{EvalConfig, evaluate_with_seed};
 use coordinated_rl::planning::{
     FactoredLp, LpConfig, StateRelevance, lp_q_function, sysadmin_state_basis,
 };
-use coordinated_rl::qfunction::LinearQFunction;
-use rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
+use coordinated_rl::qfunction::GreedyPolicy;
 
 /// Network shapes of the SysAdmin benchmark.
 #[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]
@@ -89,39 +88,6 @@ struct Args {
     json: bool,
 }
 
-/// (1/n) · mean over runs of Σ_t γ^t R_t from the initial state under the greedy policy.
-/// A small local stand-in for the crate's evaluation protocol.
-fn value_per_agent(
-    sys: &SysAdmin,
-    q: &LinearQFunction,
-    gamma: f64,
-    runs: usize,
-    steps: usize,
-    seed: u64,
-) -> Result<f64, Box<dyn std::error::Error>> {
-    let n = sys.num_machines();
-    let mut ws = q.workspace();
-    let mut rewards = vec![0.0; n];
-    let mut total = 0.0;
-    for run in 0..runs {
-        // One stream per run, derived from (seed, run), so runs are reproducible one by one.
-        let mut rng = Xoshiro256PlusPlus::seed_from_u64(
-            seed ^ (run as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
-        );
-        let mut x = sys.initial_state();
-        let mut next = x.clone();
-        let mut discount = 1.0;
-        for _ in 0..steps {
-            q.greedy(&mut ws, &x)?;
-            sys.step_into(&x, ws.action(), &mut next, &mut rewards, &mut rng)?;
-            total += discount * rewards.iter().sum::<f64>();
-            discount *= gamma;
-            std::mem::swap(&mut x, &mut next);
-        }
-    }
-    Ok(total / (runs.max(1) * n) as f64)
-}
-
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args = Args::parse();
     let topology = match args.topology {
@@ -165,8 +131,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 
     // The greedy policy of the LP value function, evaluated by simulation.
     let q = lp_q_function(&mdp, &basis, &sol.weights, &PlanOptions::default())?;
-    let gamma = mdp.discount();
-    let per_agent = value_per_agent(&sys, &q, gamma, args.runs, args.steps, args.seed)?;
+    let eval = EvalConfig {
+        runs: args.runs,
+        horizon: args.steps,
+        discount: mdp.discount(),
+    };
+    let per_agent = evaluate_with_seed(&sys, &GreedyPolicy::new(q), &eval, args.seed)?.mean;
 
     let n = sys.num_machines();
     if args.json {
