@@ -53,7 +53,7 @@
 //! - [`graph`]: the coordination graph (variables and factors) and its interaction structure.
 //! - [`elimination`]: ordering heuristics, the compiled plan and the max, sum and sample passes.
 //! - [`uai`]: the UAI inference-competition file format (models and evidence).
-//! - [`mdp`], [`env`]: factored MDPs, simulators and the SysAdmin benchmark.
+//! - [`mdp`], [`env`](mod@env): factored MDPs, simulators and the SysAdmin benchmark.
 //! - [`basis`]: basis functions with scopes (indicators, tables, closures, backprojections).
 //! - [`qfunction`]: linear factored Q-functions; greedy and softmax queries through the engine.
 //! - [`learn`]: multiagent LSPI, coordinated Q-learning, softmax policy gradient, and the

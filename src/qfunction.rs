@@ -46,7 +46,7 @@ impl SparseFeatures {
         self.values.push(value);
     }
 
-    /// Σ_k w[index_k] · value_k.
+    /// Σ_k w\[index_k\] · value_k.
     pub fn dot(&self, w: &[f64]) -> f64 {
         self.indices
             .iter()

@@ -706,7 +706,7 @@ impl SysAdmin {
     }
 
     /// As [`SysAdmin::utopic_value_per_agent`], over the first `horizon` steps
-    /// (Σ_{t<horizon} γ^t E[R_t]), by backward recursion.
+    /// (Σ_{t<horizon} γ^t E\[R_t\]), by backward recursion.
     pub fn utopic_value_per_agent_horizon(&self, horizon: usize) -> f64 {
         let (p, r) = self.utopic_chain();
         let g = self.params.discount;

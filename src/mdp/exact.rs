@@ -776,7 +776,7 @@ impl ExactSolver {
         self.evaluate_table(PolicyTable::Stochastic(&w))
     }
 
-    /// The exact finite-horizon discounted value Σ_{t=0}^{H−1} γ^t E[R_t] of a deterministic
+    /// The exact finite-horizon discounted value Σ_{t=0}^{H−1} γ^t E\[R_t\] of a deterministic
     /// stationary policy from every state, by backward recursion
     /// (V_0 = 0, V_{h+1}(x) = R(x, π(x)) + γ E[V_h(x')]).
     ///
