@@ -263,20 +263,11 @@ impl DistributedConfig {
     /// [`Error::InvalidParameter`] for zero episodes or episode length, a discount outside
     /// [0, 1), or an invalid schedule.
     pub fn validate(&self) -> Result<()> {
-        if self.episodes_per_agent == 0 || self.episode_length == 0 {
-            return Err(Error::InvalidParameter {
-                name: "episodes_per_agent / episode_length".into(),
-                value: format!("{} / {}", self.episodes_per_agent, self.episode_length),
-                reason: "must be at least 1".into(),
-            });
-        }
-        if !(0.0..1.0).contains(&self.discount) {
-            return Err(Error::InvalidParameter {
-                name: "discount".into(),
-                value: self.discount.to_string(),
-                reason: "must lie in [0, 1)".into(),
-            });
-        }
+        super::check_counts(
+            "episodes_per_agent, episode_length",
+            &[self.episodes_per_agent, self.episode_length],
+        )?;
+        super::check_discount(self.discount)?;
         self.learning_rate.validate()?;
         self.exploration.validate()
     }

@@ -75,12 +75,11 @@ impl LspiConfig {
                 reason: reason.into(),
             })
         };
-        if !(0.0..1.0).contains(&self.discount) {
-            return bad("discount", self.discount.to_string(), "must be in [0, 1)");
-        }
-        if self.max_iterations == 0 {
-            return bad("max_iterations", "0".into(), "must be at least 1");
-        }
+        super::check_discount(self.discount)?;
+        super::check_counts(
+            "max_iterations, shards",
+            &[self.max_iterations, self.shards],
+        )?;
         if self.weight_tolerance.is_nan() || self.weight_tolerance < 0.0 {
             return bad(
                 "weight_tolerance",
@@ -90,9 +89,6 @@ impl LspiConfig {
         }
         if !self.ridge.is_finite() || self.ridge < 0.0 {
             return bad("ridge", self.ridge.to_string(), "must be finite and >= 0");
-        }
-        if self.shards == 0 {
-            return bad("shards", "0".into(), "must be at least 1");
         }
         Ok(())
     }

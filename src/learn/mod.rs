@@ -11,3 +11,31 @@ pub mod baselines;
 pub mod lspi;
 pub mod policy_gradient;
 pub mod qlearning;
+
+use crate::error::{Error, Result};
+
+/// Errors unless the discount γ lies in [0, 1).
+pub(crate) fn check_discount(discount: f64) -> Result<()> {
+    if (0.0..1.0).contains(&discount) {
+        Ok(())
+    } else {
+        Err(Error::InvalidParameter {
+            name: "discount".into(),
+            value: discount.to_string(),
+            reason: "must lie in [0, 1)".into(),
+        })
+    }
+}
+
+/// Errors unless every count is at least 1; `name` lists them for the message.
+pub(crate) fn check_counts(name: &str, counts: &[usize]) -> Result<()> {
+    if counts.iter().all(|&c| c > 0) {
+        Ok(())
+    } else {
+        Err(Error::InvalidParameter {
+            name: name.into(),
+            value: format!("{counts:?}"),
+            reason: "must be at least 1".into(),
+        })
+    }
+}
