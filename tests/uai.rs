@@ -1,6 +1,10 @@
 //! The UAI reader and writer: robustness on arbitrary input, write/parse round trips, table
 //! permutation against hand-computed layouts, and the bundled example files against brute force.
 
+mod common;
+
+use common::assignments;
+
 use coordinated_rl::uai::{UaiKind, UaiModel, parse_evidence, parse_evidence_bytes};
 use coordinated_rl::{CoordinationGraph, Error, VarId};
 use proptest::prelude::*;
@@ -42,24 +46,6 @@ fn join<T: std::fmt::Display>(xs: &[T]) -> String {
 /// Flat index, in the written layout, of the full assignment `x` (last scope variable fastest).
 fn written_index(scope: &[usize], cards: &[usize], x: &[usize]) -> usize {
     scope.iter().fold(0, |acc, &v| acc * cards[v] + x[v])
-}
-
-/// Every full assignment of `cards`, in row-major order.
-fn assignments(cards: &[usize]) -> Vec<Vec<usize>> {
-    let mut out = vec![vec![]];
-    for &c in cards {
-        out = out
-            .into_iter()
-            .flat_map(|a| {
-                (0..c).map(move |x| {
-                    let mut b = a.clone();
-                    b.push(x);
-                    b
-                })
-            })
-            .collect();
-    }
-    out
 }
 
 fn potential() -> impl Strategy<Value = f64> {
