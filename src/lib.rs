@@ -65,6 +65,8 @@
 //!   distributed baselines DR and DVF.
 //! - [`eval`]: the Monte-Carlo evaluation protocol (deterministic in parallel) and the spec's
 //!   sample protocol.
+//! - [`memory`]: the memory cap every learner, evaluator and planner checks its predicted
+//!   allocations against before allocating.
 //! - [`planning`]: the factored approximate linear program (model-based planning) and its greedy policy.
 //!
 //! ## Conventions
@@ -83,6 +85,7 @@ pub mod graph;
 pub mod learn;
 mod linalg;
 pub mod mdp;
+pub mod memory;
 #[cfg(feature = "nalgebra")]
 pub mod nalgebra;
 pub mod planning;
