@@ -12,7 +12,14 @@
 //! ```
 //! prints one line per method (or one JSON object): the exact expected discounted value per
 //! agent of the learned greedy policy from the initial distribution, next to the optimum and
-//! the uniform random policy. `--n` up to 5 keeps the exact solver fast.
+//! the uniform random policy. `--n` up to 5 keeps the exact solver fast. Errors print one
+//! `error: …` line (exit status 2 for bad flags, 1 for an internal failure); a closed stdout
+//! ends the run quietly.
+
+#[path = "shared/cli.rs"]
+mod cli;
+
+use std::process::ExitCode;
 
 use clap::Parser;
 use coordinated_rl::basis::{BasisKind, local_basis};
@@ -127,13 +134,12 @@ fn exact_value(
     Ok(solver.initial_value(&eval.values)? / n as f64)
 }
 
-fn run(args: &Args) -> Result<Vec<(&'static str, f64)>, Box<dyn std::error::Error>> {
+fn run(args: &Args) -> Result<Vec<(&'static str, f64)>, cli::Failure> {
     if !(1..=5).contains(&args.n) {
-        return Err(format!(
+        return Err(cli::Failure::input(format!(
             "--n {} is outside 1..=5 (the exact solver's range here)",
             args.n
-        )
-        .into());
+        )));
     }
     let n = args.n;
     let mdp = fire_line(n)?;
@@ -197,34 +203,32 @@ fn run(args: &Args) -> Result<Vec<(&'static str, f64)>, Box<dyn std::error::Erro
     Ok(rows)
 }
 
-fn main() {
-    let args = Args::parse();
-    match run(&args) {
-        Ok(rows) => {
-            if args.json {
-                let obj: serde_json::Map<String, serde_json::Value> = rows
-                    .iter()
-                    .map(|(k, v)| (k.to_string(), serde_json::json!(v)))
-                    .chain([
-                        ("n".to_string(), serde_json::json!(args.n)),
-                        ("seed".to_string(), serde_json::json!(args.seed)),
-                        ("discount".to_string(), serde_json::json!(GAMMA)),
-                    ])
-                    .collect();
-                println!("{}", serde_json::Value::Object(obj));
-            } else {
-                println!(
-                    "fire-fighting line, n = {}: exact discounted value per agent from the initial distribution",
-                    args.n
-                );
-                for (k, v) in rows {
-                    println!("{k:>16} {v:9.4}");
-                }
+fn main() -> ExitCode {
+    cli::main_with(|| {
+        let args: Args = cli::parse_args();
+        let rows = run(&args)?;
+        let mut out = cli::stdout();
+        if args.json {
+            let obj: serde_json::Map<String, serde_json::Value> = rows
+                .iter()
+                .map(|(k, v)| (k.to_string(), serde_json::json!(v)))
+                .chain([
+                    ("n".to_string(), serde_json::json!(args.n)),
+                    ("seed".to_string(), serde_json::json!(args.seed)),
+                    ("discount".to_string(), serde_json::json!(GAMMA)),
+                ])
+                .collect();
+            writeln!(out, "{}", serde_json::Value::Object(obj));
+        } else {
+            writeln!(
+                out,
+                "fire-fighting line, n = {}: exact discounted value per agent from the initial distribution",
+                args.n
+            );
+            for (k, v) in rows {
+                writeln!(out, "{k:>16} {v:9.4}");
             }
         }
-        Err(e) => {
-            eprintln!("error: {e}");
-            std::process::exit(2);
-        }
-    }
+        Ok(())
+    })
 }

@@ -5,6 +5,16 @@
 //! cargo run --release --example lp -- --topology star --n 15
 //! cargo run --release --example lp -- --topology ring-of-rings --rings 6 --json
 //! ```
+//!
+//! The LP and the evaluation predict their memory and refuse above `--memory-cap` (default
+//! 4G) before allocating. Errors print one `error: …` line: exit status 2 for bad flags or a
+//! refused resource, 1 for an internal failure (the solver did not reach an optimum); a closed
+//! stdout ends the run quietly.
+
+#[path = "shared/cli.rs"]
+mod cli;
+
+use std::process::ExitCode;
 
 use clap::{Parser, ValueEnum};
 use coordinated_rl::elimination::{OrderHeuristic, PlanOptions};
@@ -12,6 +22,7 @@ use coordinated_rl::env::sysadmin::SysAdminBasis;
 use coordinated_rl::env::sysadmin::sysadmin_state_basis;
 use coordinated_rl::env::sysadmin::{SysAdmin, SysAdminParams, Topology};
 use coordinated_rl::eval::{EvalConfig, evaluate_with_seed};
+use coordinated_rl::memory::MemoryCap;
 use coordinated_rl::planning::{FactoredLp, LpConfig, StateRelevance, lp_q_function};
 use coordinated_rl::qfunction::GreedyPolicy;
 
@@ -85,10 +96,16 @@ struct Args {
     /// Print one JSON object instead of text.
     #[arg(long)]
     json: bool,
+    /// Cap on the predicted memory of the LP and the evaluation (`4G`, `512M`, ...).
+    #[arg(long, default_value = "4G", value_parser = cli::parse_memory_cap)]
+    memory_cap: MemoryCap,
 }
 
-fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let args = Args::parse();
+fn main() -> ExitCode {
+    cli::main_with(|| run(cli::parse_args()))
+}
+
+fn run(args: Args) -> Result<(), cli::Failure> {
     let topology = match args.topology {
         TopologyArg::Chain => Topology::Chain { n: args.n },
         TopologyArg::Ring => Topology::Ring { n: args.n },
@@ -109,14 +126,31 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             RelevanceArg::Initial => StateRelevance::InitialState,
         },
         heuristic: args.order,
+        memory_cap: args.memory_cap,
         ..LpConfig::default()
     };
+    // The evaluation's flags are checked before the LP is built and solved.
+    let eval = EvalConfig {
+        runs: args.runs,
+        horizon: args.steps,
+        discount: mdp.discount(),
+        memory_cap: args.memory_cap,
+    };
+    eval.validate()?;
+    let n = sys.num_machines();
+    args.memory_cap.check(&eval.memory_estimate(
+        n,
+        n.saturating_mul(16),
+        rayon::current_num_threads(),
+    ))?;
+    let mut out = cli::stdout();
 
     // Build (backprojections, elimination order, rows) and solve.
     let lp = FactoredLp::new(&mdp, &basis, &config)?;
     if args.size_only {
         let p = lp.program();
-        println!(
+        writeln!(
+            out,
             "LP: {} variables, {} constraints, {} nonzeros (induced width {})",
             p.num_variables(),
             p.num_constraints(),
@@ -126,19 +160,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         return Ok(());
     }
     let sol = lp.solve()?;
-    let v0 = basis.value(&sol.weights, mdp.initial_state().unwrap())?;
+    let initial = mdp
+        .initial_state()
+        .ok_or_else(|| cli::Failure::internal("the SysAdmin model has no initial state"))?;
+    let v0 = basis.value(&sol.weights, initial)?;
 
     // The greedy policy of the LP value function, evaluated by simulation.
     let q = lp_q_function(&mdp, &basis, &sol.weights, &PlanOptions::default())?;
-    let eval = EvalConfig {
-        runs: args.runs,
-        horizon: args.steps,
-        discount: mdp.discount(),
-    };
     let per_agent = evaluate_with_seed(&sys, &GreedyPolicy::new(q), &eval, args.seed)?.mean;
 
-    let n = sys.num_machines();
     if args.json {
+        let stdout = &mut out;
         let out = serde_json::json!({
             "topology": sys.topology().name(),
             "n": n,
@@ -156,24 +188,28 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             "lp_value_x0_per_agent": v0 / n as f64,
             "policy_value_per_agent": per_agent,
         });
-        println!("{out}");
+        writeln!(stdout, "{out}");
     } else {
-        println!(
+        writeln!(
+            out,
             "{} n={n}, {:?} basis: {} weights",
             sys.topology().name(),
             args.basis,
             sol.weights.len()
         );
-        println!(
+        writeln!(
+            out,
             "LP: {} variables, {} constraints, {} nonzeros (induced width {})",
             sol.num_variables, sol.num_constraints, sol.num_nonzeros, sol.induced_width
         );
-        println!(
+        writeln!(
+            out,
             "build {:.3} s, solve {:.3} s ({} iterations, {:?}), objective {:.4}",
             sol.build_seconds, sol.solve_seconds, sol.iterations, sol.status, sol.objective
         );
-        println!("LP value at x0 per agent: {:.4}", v0 / n as f64);
-        println!(
+        writeln!(out, "LP value at x0 per agent: {:.4}", v0 / n as f64);
+        writeln!(
+            out,
             "greedy policy, {} runs x {} steps: value per agent {per_agent:.4}",
             args.runs, args.steps
         );

@@ -6,13 +6,17 @@
 //! ```
 //!
 //! Same protocol and lines as the `star` example; results go to
-//! `results/ring_of_rings.{csv,json,svg}`.
+//! `results/ring_of_rings.{csv,json,svg}`, written as one set with
+//! `results/ring_of_rings.manifest.json` last (see `shared/figure.rs`). Errors as in `star`.
 
 #[path = "shared/figure.rs"]
 mod figure;
 
+use std::process::ExitCode;
+
 use clap::Parser;
 use coordinated_rl::Topology;
+use figure::cli;
 
 /// Reproduce the ring-of-rings figure (value per agent against the number of agents).
 #[derive(Debug, Parser)]
@@ -25,17 +29,17 @@ struct Args {
     rings: Vec<usize>,
 }
 
-fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let args = Args::parse();
-    let instances = args
-        .rings
-        .iter()
-        .map(|&rings| (3 * rings, Topology::RingOfRings { rings }))
-        .collect();
-    let fig = figure::run("ring_of_rings", instances, &args.figure).inspect_err(|e| {
-        eprintln!("error: {e}");
-        std::process::exit(2);
-    })?;
-    figure::print_table(&fig);
-    Ok(())
+fn main() -> ExitCode {
+    cli::main_with(|| {
+        let args: Args = cli::parse_args();
+        // 3 · rings agents, saturating: an absurd count is refused by the topology check.
+        let instances = args
+            .rings
+            .iter()
+            .map(|&rings| (rings.saturating_mul(3), Topology::RingOfRings { rings }))
+            .collect();
+        let fig = figure::run("ring_of_rings", instances, &args.figure)?;
+        figure::print_table(&fig);
+        Ok(())
+    })
 }

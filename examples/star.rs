@@ -8,13 +8,19 @@
 //! For every size: 600·n samples from 40·n random episodes of 15 steps, LSPI with the single
 //! and the pair basis, the DR and DVF baselines, the factored LP planner, and the "reboot when
 //! dead" heuristic, each evaluated by 20 runs of 100 steps; 10 independent sample sets give the
-//! error bars. Results go to `results/star.{csv,json,svg}`.
+//! error bars. Results go to `results/star.{csv,json,svg}`, written as one set with
+//! `results/star.manifest.json` last (see `shared/figure.rs`); `--out` is created and checked
+//! before anything is computed. Errors: one `error: …` line, exit status 2 (bad flags, an
+//! unwritable `--out`, a refused `--memory-cap` or `--threads`), 1 (an internal failure).
 
 #[path = "shared/figure.rs"]
 mod figure;
 
+use std::process::ExitCode;
+
 use clap::Parser;
 use coordinated_rl::Topology;
+use figure::cli;
 
 /// Reproduce the star figure (value per agent against the number of agents).
 #[derive(Debug, Parser)]
@@ -27,17 +33,16 @@ struct Args {
     sizes: Vec<usize>,
 }
 
-fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let args = Args::parse();
-    let instances = args
-        .sizes
-        .iter()
-        .map(|&n| (n, Topology::Star { n }))
-        .collect();
-    let fig = figure::run("star", instances, &args.figure).inspect_err(|e| {
-        eprintln!("error: {e}");
-        std::process::exit(2);
-    })?;
-    figure::print_table(&fig);
-    Ok(())
+fn main() -> ExitCode {
+    cli::main_with(|| {
+        let args: Args = cli::parse_args();
+        let instances = args
+            .sizes
+            .iter()
+            .map(|&n| (n, Topology::Star { n }))
+            .collect();
+        let fig = figure::run("star", instances, &args.figure)?;
+        figure::print_table(&fig);
+        Ok(())
+    })
 }

@@ -12,6 +12,19 @@
 //! from 40·n random episodes of 15 steps; online learners: their own budget) and each learned
 //! greedy policy is evaluated by the spec's protocol (20 runs of 100 steps); `value_per_agent`
 //! is the mean over the sets and `std` their standard deviation.
+//!
+//! Reference policies (`--learner heuristic`) are evaluated exactly (infinite-horizon and
+//! 100-step values by the flat solver) when the flat state-action space fits the exact solver's
+//! cap (SysAdmin: 18^n entries, n ≤ 5), and by the Monte-Carlo protocol alone otherwise; the
+//! JSON field `evaluation` says which (`"exact"` or `"monte-carlo"`; the exact-only fields are
+//! then `null`). `--learner exact` needs the flat space and refuses larger networks.
+//!
+//! Every computation predicts its memory and refuses above `--memory-cap` (default 4G) before
+//! allocating. Errors print one `error: …` line: exit status 2 for bad flags or a refused
+//! resource, 1 for an internal failure; a closed stdout ends the run quietly.
+
+#[path = "shared/cli.rs"]
+mod cli;
 
 use std::process::ExitCode;
 use std::time::Instant;
@@ -22,13 +35,14 @@ use coordinated_rl::env::sysadmin::sysadmin_state_basis;
 use coordinated_rl::env::sysadmin::{SysAdmin, SysAdminParams, SysAdminPolicy, Topology};
 use coordinated_rl::env::sysadmin::{SysAdminBasis, sysadmin_basis};
 use coordinated_rl::eval::{
-    EvalConfig, collect_protocol_samples, derive_seed, evaluate_with_seed, stream_rng,
+    EvalConfig, collect_protocol_samples_capped, derive_seed, evaluate_with_seed, stream_rng,
 };
 use coordinated_rl::learn::baselines::{DistributedConfig, DistributedScheme, train_distributed};
 use coordinated_rl::learn::lspi::{LspiConfig, lspi};
 use coordinated_rl::learn::policy_gradient::{PolicyGradientConfig, policy_gradient};
 use coordinated_rl::learn::qlearning::{QLearningConfig, coordinated_q_learning};
 use coordinated_rl::mdp::{ExactConfig, ExactSolver};
+use coordinated_rl::memory::{MemoryCap, MemoryEstimate};
 use coordinated_rl::planning::{FactoredLp, LpConfig, lp_q_function};
 use coordinated_rl::qfunction::{GreedyPolicy, LinearQFunction};
 use rayon::prelude::*;
@@ -137,6 +151,10 @@ struct Args {
     /// Print one JSON object instead of text.
     #[arg(long)]
     json: bool,
+    /// Cap on the predicted memory of every computation (`4G`, `512M`, ...): refused before
+    /// allocating when above it.
+    #[arg(long, default_value = "4G", value_parser = cli::parse_memory_cap)]
+    memory_cap: MemoryCap,
 }
 
 /// Trains `learner` on sample set `set` and returns the protocol value per agent of its greedy
@@ -147,9 +165,13 @@ fn learn_once(
     basis: SysAdminBasis,
     set: u64,
     seed: u64,
+    cap: MemoryCap,
     lp_q: Option<&LinearQFunction>,
 ) -> Result<f64, coordinated_rl::Error> {
-    let eval = EvalConfig::default();
+    let eval = EvalConfig {
+        memory_cap: cap,
+        ..EvalConfig::default()
+    };
     let eval_seed = derive_seed(seed, 2 * set + 1);
     let train_rng = || stream_rng(derive_seed(seed, 2 * set), 0);
     let fresh_q = || -> Result<LinearQFunction, coordinated_rl::Error> {
@@ -158,7 +180,7 @@ fn learn_once(
     };
     let lspi_q = || -> Result<LinearQFunction, coordinated_rl::Error> {
         let mut q = fresh_q()?;
-        let data = collect_protocol_samples(env, &mut train_rng())?;
+        let data = collect_protocol_samples_capped(env, cap, &mut train_rng())?;
         lspi(&mut q, &data, &LspiConfig::default())?;
         Ok(q)
     };
@@ -166,13 +188,21 @@ fn learn_once(
         LearnerArg::Lspi => lspi_q()?,
         LearnerArg::Qlearning => {
             let mut q = fresh_q()?;
-            coordinated_q_learning(env, &mut q, &QLearningConfig::default(), &mut train_rng())?;
+            let config = QLearningConfig {
+                memory_cap: cap,
+                ..QLearningConfig::default()
+            };
+            coordinated_q_learning(env, &mut q, &config, &mut train_rng())?;
             q
         }
         LearnerArg::PolicyGradient => {
             let mut q = lspi_q()?;
             let mut rng = stream_rng(derive_seed(seed, 2 * set), 1);
-            policy_gradient(env, &mut q, &PolicyGradientConfig::default(), &mut rng)?;
+            let config = PolicyGradientConfig {
+                memory_cap: cap,
+                ..PolicyGradientConfig::default()
+            };
+            policy_gradient(env, &mut q, &config, &mut rng)?;
             q
         }
         LearnerArg::Dr | LearnerArg::Dvf => {
@@ -185,41 +215,52 @@ fn learn_once(
                 env,
                 env,
                 scheme,
-                &DistributedConfig::default(),
+                &DistributedConfig {
+                    memory_cap: cap,
+                    ..DistributedConfig::default()
+                },
                 &mut train_rng(),
             )?;
             return Ok(evaluate_with_seed(env, &report.policy, &eval, eval_seed)?.mean);
         }
-        LearnerArg::Lp => lp_q.expect("solved before").clone(),
-        LearnerArg::Exact | LearnerArg::Heuristic => unreachable!("not a learner"),
+        LearnerArg::Lp | LearnerArg::Exact | LearnerArg::Heuristic => match lp_q {
+            Some(q) => q.clone(),
+            None => {
+                return Err(coordinated_rl::Error::InvalidConfig {
+                    field: "--learner".into(),
+                    value: format!("{learner:?}"),
+                    reason: "not a learner".into(),
+                });
+            }
+        },
     };
     Ok(evaluate_with_seed(env, &GreedyPolicy::new(q), &eval, eval_seed)?.mean)
 }
 
 /// Runs a learner over the sample sets and prints its report.
-fn run_learner(
-    env: &SysAdmin,
-    args: &Args,
-    learner_name: &str,
-) -> Result<(), Box<dyn std::error::Error>> {
+fn run_learner(env: &SysAdmin, args: &Args, learner_name: &str) -> Result<(), cli::Failure> {
     if args.samples == 0 {
-        usage_error("--samples must be at least 1");
+        return Err(cli::Failure::input("--samples must be at least 1"));
     }
+    // One value per sample set.
+    let mut need = MemoryEstimate::new(format!("{} sample sets", args.samples));
+    need.add::<f64>(args.samples);
+    args.memory_cap.check(&need)?;
     let basis = match args.basis {
         BasisArg::Single => SysAdminBasis::Single,
         BasisArg::Pair => SysAdminBasis::Pair,
     };
-    let threads = args
-        .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()?;
+    let threads = cli::thread_count(args.threads, args.memory_cap)?;
+    let pool = cli::thread_pool(threads)?;
     let started = Instant::now();
     let lp_q = if args.learner == LearnerArg::Lp {
         let mdp = env.to_factored_mdp()?;
         let sb = sysadmin_state_basis(env, &mdp, basis)?;
-        let sol = FactoredLp::new(&mdp, &sb, &LpConfig::default())?.solve()?;
+        let config = LpConfig {
+            memory_cap: args.memory_cap,
+            ..LpConfig::default()
+        };
+        let sol = FactoredLp::new(&mdp, &sb, &config)?.solve()?;
         Some(lp_q_function(
             &mdp,
             &sb,
@@ -232,7 +273,17 @@ fn run_learner(
     let values: Vec<f64> = pool.install(|| {
         (0..args.samples as u64)
             .into_par_iter()
-            .map(|set| learn_once(env, args.learner, basis, set, args.seed, lp_q.as_ref()))
+            .map(|set| {
+                learn_once(
+                    env,
+                    args.learner,
+                    basis,
+                    set,
+                    args.seed,
+                    args.memory_cap,
+                    lp_q.as_ref(),
+                )
+            })
             .collect::<Result<_, _>>()
     })?;
     let seconds = started.elapsed().as_secs_f64();
@@ -258,10 +309,12 @@ fn run_learner(
         "utopic_value_per_agent_100": env.utopic_value_per_agent_horizon(100),
         "seconds": seconds,
     });
+    let mut out = cli::stdout();
     if args.json {
-        println!("{report}");
+        writeln!(out, "{report}");
     } else {
-        println!(
+        writeln!(
+            out,
             "{} n={n} {learner_name}: value/agent {mean:.4} ± {std:.4} over {} sets; utopic {:.4}; {seconds:.2}s",
             env.topology().name(),
             args.samples,
@@ -271,30 +324,23 @@ fn run_learner(
     Ok(())
 }
 
-/// Exits with status 2 after a one-line message: the convention for invalid input.
-fn usage_error(msg: impl std::fmt::Display) -> ! {
-    eprintln!("error: {msg}");
-    std::process::exit(2)
+/// The flat state-action space of SysAdmin with `n` machines: 9^n states (status and load of
+/// each machine) times 2^n joint actions, saturating at `u128::MAX`.
+fn flat_space(n: usize) -> (u128, u128) {
+    let pow = |b: u128| {
+        u32::try_from(n)
+            .ok()
+            .and_then(|e| b.checked_pow(e))
+            .unwrap_or(u128::MAX)
+    };
+    (pow(9), pow(2))
 }
 
-fn main() -> Result<ExitCode, Box<dyn std::error::Error>> {
-    // clap's own messages span several lines; keep only the first, so that every invalid
-    // input gives exactly one line on stderr (help and version still print in full).
-    let args = match Args::try_parse() {
-        Ok(a) => a,
-        Err(e) if !e.use_stderr() => {
-            e.print()?;
-            return Ok(ExitCode::SUCCESS);
-        }
-        Err(e) => usage_error(
-            e.to_string()
-                .lines()
-                .next()
-                .unwrap_or("invalid arguments")
-                .trim_start_matches("error: "),
-        ),
-    };
+fn main() -> ExitCode {
+    cli::main_with(|| run(cli::parse_args()))
+}
 
+fn run(args: Args) -> Result<(), cli::Failure> {
     // Every number of the model is a parameter; the command line overrides the status ones.
     let defaults = SysAdminParams::default();
     let params = SysAdminParams {
@@ -313,7 +359,7 @@ fn main() -> Result<ExitCode, Box<dyn std::error::Error>> {
     };
     // Validation happens once, in the constructors; any error there is the user's input
     // (a probability outside [0, 1], n = 0, a network too large to solve exactly, ...).
-    let env = SysAdmin::new(topology, params).unwrap_or_else(|e| usage_error(e));
+    let env = SysAdmin::new(topology, params)?;
     let n = env.num_machines();
     let learner_name = match args.learner {
         LearnerArg::Exact => "exact",
@@ -326,13 +372,80 @@ fn main() -> Result<ExitCode, Box<dyn std::error::Error>> {
         LearnerArg::Lp => "lp",
     };
     if !matches!(args.learner, LearnerArg::Exact | LearnerArg::Heuristic) {
-        run_learner(&env, &args, learner_name)?;
-        return Ok(ExitCode::SUCCESS);
+        return run_learner(&env, &args, learner_name);
     }
-    let mdp = env.to_factored_mdp().unwrap_or_else(|e| usage_error(e));
+    let threads = cli::thread_count(args.threads, args.memory_cap)?;
+    let pool = cli::thread_pool(threads)?;
+    let eval = EvalConfig {
+        memory_cap: args.memory_cap,
+        ..EvalConfig::default()
+    };
+    let exact_config = ExactConfig {
+        memory_cap: args.memory_cap,
+        ..ExactConfig::default()
+    };
+    let (states, joint_actions) = flat_space(n);
+    let fits = states.saturating_mul(joint_actions) <= u128::from(exact_config.max_entries);
+    let (pi, policy_name) = match args.policy {
+        PolicyArg::Never => (SysAdminPolicy::NeverReboot, "never"),
+        PolicyArg::Dead => (SysAdminPolicy::RebootWhenDead, "dead"),
+        PolicyArg::FaultyOrDead => (SysAdminPolicy::RebootWhenFaultyOrDead, "faulty-or-dead"),
+        PolicyArg::Random => (SysAdminPolicy::UniformRandom, "random"),
+    };
     let started = Instant::now();
-    let solver = ExactSolver::new(&mdp, ExactConfig::default()).unwrap_or_else(|e| usage_error(e));
-    let x0 = solver.space().state_index(mdp.initial_state().unwrap())?;
+    if !fits {
+        if args.learner == LearnerArg::Exact {
+            // The optimal policy needs the flat space; say how large it is and what to use.
+            return Err(coordinated_rl::Error::FlatSpaceTooLarge {
+                states,
+                joint_actions,
+                cap: exact_config.max_entries,
+            }
+            .into());
+        }
+        // A reference policy at any size: the Monte-Carlo protocol alone.
+        let mc = pool.install(|| evaluate_with_seed(&env, &pi, &eval, args.seed))?;
+        let seconds = started.elapsed().as_secs_f64();
+        let report = serde_json::json!({
+            "topology": env.topology().name(),
+            "n": n,
+            "learner": learner_name,
+            "policy": policy_name,
+            "evaluation": "monte-carlo",
+            "value_per_agent_infinite": null,
+            "value_per_agent_100": null,
+            "utopic_value_per_agent_infinite": env.utopic_value_per_agent(),
+            "utopic_value_per_agent_100": env.utopic_value_per_agent_horizon(100),
+            "seconds": seconds,
+            "value_per_agent": mc.mean,
+            "std": mc.std,
+        });
+        let mut out = cli::stdout();
+        if args.json {
+            writeln!(out, "{report}");
+        } else {
+            writeln!(
+                out,
+                "Monte-Carlo protocol (20 runs x 100 steps): {:.4} ± {:.4}",
+                mc.mean, mc.std
+            );
+            writeln!(
+                out,
+                "{} n={n} {learner_name} ({policy_name}): value/agent {:.4} (Monte Carlo; the flat space of {} entries is too large for exact values); utopic {:.6}; {seconds:.3}s",
+                env.topology().name(),
+                mc.mean,
+                states.saturating_mul(joint_actions),
+                env.utopic_value_per_agent(),
+            );
+        }
+        return Ok(());
+    }
+    let mdp = env.to_factored_mdp()?;
+    let solver = ExactSolver::new(&mdp, exact_config)?;
+    let initial = mdp
+        .initial_state()
+        .ok_or_else(|| cli::Failure::internal("the SysAdmin model has no initial state"))?;
+    let x0 = solver.space().state_index(initial)?;
 
     // Both values are exact: the infinite-horizon one by bounded value iteration to 1e-10, the
     // 100-step one (what the papers' Monte-Carlo protocol estimates) by backward recursion.
@@ -343,48 +456,33 @@ fn main() -> Result<ExitCode, Box<dyn std::error::Error>> {
             let h = solver.evaluate_table_policy_horizon(&sol.policy, 100)?;
             // The optimal policy under the same Monte-Carlo protocol as the learners.
             let table = solver.table_policy(&sol.policy)?;
-            mc = Some(evaluate_with_seed(
-                &env,
-                &table,
-                &EvalConfig::default(),
-                args.seed,
-            )?);
+            mc = Some(pool.install(|| evaluate_with_seed(&env, &table, &eval, args.seed))?);
             (sol.values[x0], h[x0], "optimal")
         }
         LearnerArg::Heuristic => {
             let na = solver.space().num_joint_actions() as f64;
-            let (pi, name) = match args.policy {
-                PolicyArg::Never => (SysAdminPolicy::NeverReboot, "never"),
-                PolicyArg::Dead => (SysAdminPolicy::RebootWhenDead, "dead"),
-                PolicyArg::FaultyOrDead => {
-                    (SysAdminPolicy::RebootWhenFaultyOrDead, "faulty-or-dead")
-                }
-                PolicyArg::Random => (SysAdminPolicy::UniformRandom, "random"),
-            };
+            let name = policy_name;
             // The same Monte-Carlo protocol as the learners, beside the exact values.
-            mc = Some(evaluate_with_seed(
-                &env,
-                &pi,
-                &EvalConfig::default(),
-                args.seed,
-            )?);
+            mc = Some(pool.install(|| evaluate_with_seed(&env, &pi, &eval, args.seed))?);
             if pi == SysAdminPolicy::UniformRandom {
                 let uniform = |_: &[usize], p: &mut [f64]| p.fill(1.0 / na);
                 let v = solver.evaluate_stochastic_policy(uniform)?;
                 let h = solver.evaluate_stochastic_policy_horizon(uniform, 100)?;
                 (v.values[x0], h[x0], name)
             } else {
-                // The solver only hands valid states to the policy, which is total on them.
+                // The solver only hands valid states to the policy, which is total on them; the
+                // fallback (never reboot) is never taken.
                 let act = |x: &[usize], a: &mut [usize]| {
-                    pi.deterministic_action(x, a)
-                        .expect("deterministic policy on a valid state")
+                    if pi.deterministic_action(x, a).is_err() {
+                        a.fill(0);
+                    }
                 };
                 let v = solver.evaluate_policy(act)?;
                 let h = solver.evaluate_policy_horizon(act, 100)?;
                 (v.values[x0], h[x0], name)
             }
         }
-        _ => unreachable!("learners returned above"),
+        _ => return Err(cli::Failure::internal("learners returned above")),
     };
     let seconds = started.elapsed().as_secs_f64();
     let learner = learner_name;
@@ -393,6 +491,7 @@ fn main() -> Result<ExitCode, Box<dyn std::error::Error>> {
         "n": n,
         "learner": learner,
         "policy": policy_name,
+        "evaluation": "exact",
         "value_per_agent_infinite": v_inf / n as f64,
         "value_per_agent_100": v_100 / n as f64,
         "utopic_value_per_agent_infinite": env.utopic_value_per_agent(),
@@ -403,16 +502,19 @@ fn main() -> Result<ExitCode, Box<dyn std::error::Error>> {
         report["value_per_agent"] = serde_json::json!(mc.mean);
         report["std"] = serde_json::json!(mc.std);
     }
+    let mut out = cli::stdout();
     if args.json {
-        println!("{report}");
+        writeln!(out, "{report}");
     } else {
         if let Some(mc) = &mc {
-            println!(
+            writeln!(
+                out,
                 "Monte-Carlo protocol (20 runs x 100 steps): {:.4} ± {:.4}",
                 mc.mean, mc.std
             );
         }
-        println!(
+        writeln!(
+            out,
             "{} n={n} {learner} ({policy_name}): value/agent {:.6} (infinite), {:.6} (100 steps); utopic {:.6}; {:.3}s",
             env.topology().name(),
             v_inf / n as f64,
@@ -421,5 +523,5 @@ fn main() -> Result<ExitCode, Box<dyn std::error::Error>> {
             seconds
         );
     }
-    Ok(ExitCode::SUCCESS)
+    Ok(())
 }

@@ -7,14 +7,21 @@
 //! cargo run --release --example uai -- examples/data/grid3x3.uai --task SAMPLE --samples 5 --json
 //! ```
 //!
-//! A malformed model or evidence file ends the run with one line on stderr and exit status 2.
+//! A malformed model or evidence file (including a `BAYES` network whose CPT rows do not sum
+//! to 1, a variable without exactly one CPT, or a cycle), a file longer than `--max-input`, or
+//! a computation above `--memory-cap` ends the run with one `error: …` line on stderr and exit
+//! status 2 (1 for an internal failure); a closed stdout (`… | head -1`) ends it quietly.
+
+#[path = "shared/cli.rs"]
+mod cli;
 
 use std::path::{Path, PathBuf};
-use std::process::exit;
+use std::process::ExitCode;
 
 use clap::{Parser, ValueEnum};
 use coordinated_rl::elimination::{EliminationPlan, OrderHeuristic, PlanOptions};
-use coordinated_rl::uai::{Conditioned, UaiModel, parse_evidence_bytes};
+use coordinated_rl::memory::{MemoryCap, MemoryEstimate};
+use coordinated_rl::uai::{Conditioned, UaiModel, parse_evidence_bytes, read_capped};
 use coordinated_rl::{Error, VarId};
 use rand::SeedableRng;
 use rand::rngs::Xoshiro256PlusPlus;
@@ -45,6 +52,13 @@ struct Args {
     /// Print one JSON object on stdout instead of text.
     #[arg(long)]
     json: bool,
+    /// Largest model or evidence file read (`1G`, `64M`, ...); longer input (or an endless
+    /// stream) is refused.
+    #[arg(long, default_value = "1G", value_parser = cli::parse_memory_cap)]
+    max_input: MemoryCap,
+    /// Cap on the predicted memory of the samples (`4G`, `512M`, ...).
+    #[arg(long, default_value = "4G", value_parser = cli::parse_memory_cap)]
+    memory_cap: MemoryCap,
 }
 
 /// What to compute.
@@ -86,16 +100,16 @@ impl From<Order> for OrderHeuristic {
     }
 }
 
-/// Ends the run for bad input: one line on stderr, exit status 2.
-fn fail(message: impl std::fmt::Display) -> ! {
-    eprintln!("error: {message}");
-    exit(2)
-}
-
-/// Reads and parses a file, ending the run with status 2 if it is unreadable or malformed.
-fn load<T>(path: &Path, parse: impl FnOnce(&[u8]) -> coordinated_rl::Result<T>) -> T {
-    let bytes = std::fs::read(path).unwrap_or_else(|e| fail(format!("{}: {e}", path.display())));
-    parse(&bytes).unwrap_or_else(|e| fail(format!("{}: {e}", path.display())))
+/// Reads (at most `max` bytes) and parses a file; a failure names the file.
+fn load<T>(
+    path: &Path,
+    max: MemoryCap,
+    parse: impl FnOnce(&[u8]) -> coordinated_rl::Result<T>,
+) -> Result<T, cli::Failure> {
+    let at = |e: &dyn std::fmt::Display| cli::Failure::input(format!("{}: {e}", path.display()));
+    let file = std::fs::File::open(path).map_err(|e| at(&e))?;
+    let bytes = read_capped(file, max.bytes()).map_err(|e| at(&e))?;
+    parse(&bytes).map_err(|e| at(&e))
 }
 
 /// ln of a nonnegative quantity as JSON: null for ln 0 = -inf, which JSON cannot hold.
@@ -107,21 +121,26 @@ fn ln_json(x: f64) -> Value {
     }
 }
 
-fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let args = Args::parse();
+fn main() -> ExitCode {
+    cli::main_with(|| run(cli::parse_args()))
+}
+
+fn run(args: Args) -> Result<(), cli::Failure> {
     let tasks = match args.task {
         Some(t) => vec![t],
         None => vec![Task::Mpe, Task::Pr, Task::Mar],
     };
 
-    let model = load(&args.model, UaiModel::parse_bytes);
+    let model = load(&args.model, args.max_input, UaiModel::parse_bytes)?;
     let evidence = match &args.evid {
-        Some(path) => load(path, |b| parse_evidence_bytes(b, model.cards())),
+        Some(path) => load(path, args.max_input, |b| {
+            parse_evidence_bytes(b, model.cards())
+        })?,
         None => Vec::new(),
     };
     // Observed variables keep their index but get a single value, so elimination neither sums
     // nor maximises over them; `Conditioned` translates results back to the original values.
-    let conditioned: Conditioned = model.condition(&evidence).unwrap_or_else(|e| fail(e));
+    let conditioned: Conditioned = model.condition(&evidence)?;
     let n = model.num_vars();
 
     // The plan (elimination order and table layouts) is compiled once and serves every task.
@@ -132,10 +151,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let plan = EliminationPlan::new(conditioned.graph(), &opts)?;
     let mut ws = plan.workspace();
 
+    // The samples are kept until printed: one assignment of n values each.
+    if tasks.contains(&Task::Sample) {
+        let per_sample = (n as u128).saturating_mul(2).saturating_add(3);
+        let mut need = MemoryEstimate::new(format!("{} samples", args.samples));
+        need.add_u128::<usize>(per_sample.saturating_mul(args.samples as u128));
+        args.memory_cap.check(&need)?;
+    }
+
+    let mut out = cli::stdout();
     let mut report = Map::new();
     report.insert("induced_width".into(), json!(plan.induced_width()));
     if !args.json {
-        println!(
+        writeln!(
+            out,
             "{}: {} model, {} variables, {} functions; evidence on {} variables",
             args.model.display(),
             model.kind(),
@@ -147,7 +176,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .order
             .to_possible_value()
             .map(|v| v.get_name().to_string());
-        println!(
+        writeln!(
+            out,
             "order {}, induced width {}",
             order.unwrap_or_default(),
             plan.induced_width()
@@ -171,8 +201,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     );
                 } else {
                     match &assignment {
-                        Some(a) => println!("MPE: ln value = {log_value}, assignment {a:?}"),
-                        None => println!("MPE: infeasible (every assignment has probability 0)"),
+                        Some(a) => writeln!(out, "MPE: ln value = {log_value}, assignment {a:?}"),
+                        None => {
+                            writeln!(out, "MPE: infeasible (every assignment has probability 0)")
+                        }
                     }
                 }
             }
@@ -188,7 +220,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     if args.json {
                         report.insert("log_z".into(), ln_json(ln_z));
                     } else {
-                        println!("PR: ln Z = {ln_z}");
+                        writeln!(out, "PR: ln Z = {ln_z}");
                     }
                     continue;
                 }
@@ -208,24 +240,26 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 } else {
                     match &marginals {
                         Some(m) => {
-                            println!("MAR:");
+                            writeln!(out, "MAR:");
                             for (i, p) in m.iter().enumerate() {
-                                println!("  x{i}: {p:?}");
+                                writeln!(out, "  x{i}: {p:?}");
                             }
                         }
-                        None => println!("MAR: undefined (the model is infeasible)"),
+                        None => writeln!(out, "MAR: undefined (the model is infeasible)"),
                     }
                 }
             }
             Task::Sample => {
                 // Seeded here, once: the same seed reproduces the same samples.
                 let mut rng = Xoshiro256PlusPlus::seed_from_u64(args.seed);
-                let mut samples = Vec::with_capacity(args.samples);
+                let mut samples = Vec::with_capacity(args.samples.min(1 << 20));
                 for _ in 0..args.samples {
                     let s = match plan.sample(&mut ws, 1.0, &mut rng) {
                         Ok(s) => s.to_vec(),
                         Err(Error::Infeasible) => {
-                            fail("cannot sample: every assignment has probability 0")
+                            return Err(cli::Failure::input(
+                                "cannot sample: every assignment has probability 0",
+                            ));
                         }
                         Err(e) => return Err(e.into()),
                     };
@@ -234,9 +268,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 if args.json {
                     report.insert("samples".into(), json!(samples));
                 } else {
-                    println!("SAMPLE ({} samples, seed {}):", args.samples, args.seed);
+                    writeln!(
+                        out,
+                        "SAMPLE ({} samples, seed {}):",
+                        args.samples, args.seed
+                    );
                     for s in &samples {
-                        println!("  {s:?}");
+                        writeln!(out, "  {s:?}");
                     }
                 }
             }
@@ -244,7 +282,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
 
     if args.json {
-        println!("{}", Value::Object(report));
+        writeln!(out, "{}", Value::Object(report));
     }
     Ok(())
 }

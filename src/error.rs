@@ -226,7 +226,8 @@ pub enum Error {
     /// An exact (flat) solution was asked for a model whose flat state-action space is above
     /// the configured cap.
     #[error(
-        "flat state-action space has {states} states x {joint_actions} joint actions, above the cap of {cap} entries"
+        "flat state-action space has {} entries ({} states x {} joint actions), above the cap of {cap} entries; use a factored method instead (a Monte-Carlo evaluation, LSPI, the factored LP)",
+        flat_product(*.states, *.joint_actions), count_text(*.states), count_text(*.joint_actions)
     )]
     FlatSpaceTooLarge {
         /// Number of flat states.
@@ -380,6 +381,24 @@ pub enum Error {
         /// The (sorted) scope read.
         scope: Vec<usize>,
     },
+}
+
+/// `x` as text, or "more than 2^128" for the saturated `u128::MAX`.
+fn count_text(x: u128) -> String {
+    if x == u128::MAX {
+        "more than 2^128".to_string()
+    } else {
+        x.to_string()
+    }
+}
+
+/// `a · b` as text, or "more than 2^128" when the product (or a factor, saturated at
+/// `u128::MAX`) does not fit in 128 bits.
+fn flat_product(a: u128, b: u128) -> String {
+    match a.checked_mul(b) {
+        Some(p) if a != u128::MAX && b != u128::MAX => p.to_string(),
+        _ => "more than 2^128".to_string(),
+    }
 }
 
 /// Why an LP solve failed (see [`Error::LpFailed`]).

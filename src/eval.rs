@@ -26,8 +26,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::mdp::{
-    Policy, SampleCorpus, Simulator, UniformRandomPolicy, check_discount_matches, collect_samples,
+    Policy, SampleCorpus, Simulator, UniformRandomPolicy, check_discount_matches,
+    collect_samples_capped,
 };
+use crate::memory::{MemoryCap, MemoryEstimate};
 
 /// Episodes per agent of the spec's sample protocol (40·n episodes).
 pub const PROTOCOL_EPISODES_PER_AGENT: usize = 40;
@@ -74,7 +76,8 @@ pub fn stream_rng(seed: u64, stream: u64) -> Xoshiro256PlusPlus {
 
 /// Settings of the Monte-Carlo evaluation protocol.
 ///
-/// Defaults (the spec's): `runs = 20`, `horizon = 100`, `discount = 0.95`.
+/// Defaults (the spec's): `runs = 20`, `horizon = 100`, `discount = 0.95`; `memory_cap =`
+/// [`MemoryCap::DEFAULT`] (4 GiB).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct EvalConfig {
@@ -86,6 +89,9 @@ pub struct EvalConfig {
     /// [`Simulator::discount`] (checked: [`Error::DiscountMismatch`]); it is kept here so that
     /// result files record it.
     pub discount: f64,
+    /// Cap on the evaluation's predicted memory ([`EvalConfig::memory_estimate`]): the per-run
+    /// values and each worker thread's state, action and reward buffers.
+    pub memory_cap: MemoryCap,
 }
 
 impl Default for EvalConfig {
@@ -94,6 +100,7 @@ impl Default for EvalConfig {
             runs: 20,
             horizon: 100,
             discount: 0.95,
+            memory_cap: MemoryCap::DEFAULT,
         }
     }
 }
@@ -119,6 +126,24 @@ impl EvalConfig {
             });
         }
         Ok(())
+    }
+
+    /// The predicted dominant allocations of an evaluation of an environment with `agents`
+    /// agents on `threads` worker threads: one result per run (16 bytes) and, per thread, a
+    /// joint action, a reward vector and two states of `state_bytes` heap bytes each.
+    pub fn memory_estimate(
+        &self,
+        agents: usize,
+        state_bytes: usize,
+        threads: usize,
+    ) -> MemoryEstimate {
+        let mut need = MemoryEstimate::new("Monte-Carlo evaluation");
+        need.add::<Result<f64>>(self.runs);
+        let per_thread = (agents as u128)
+            .saturating_mul(16)
+            .saturating_add((state_bytes as u128).saturating_mul(2));
+        need.add_bytes(per_thread.saturating_mul(threads as u128));
+        need
     }
 }
 
@@ -196,7 +221,9 @@ where
 ///
 /// # Errors
 /// [`Error::InvalidConfig`] for an invalid `config` or an environment without agents;
-/// otherwise the error of the lowest-numbered run that failed in the simulator.
+/// [`Error::ResourceLimit`] when [`EvalConfig::memory_estimate`] exceeds `config.memory_cap`
+/// (checked before anything is allocated); otherwise the error of the lowest-numbered run that
+/// failed in the simulator.
 ///
 /// # Complexity
 /// O(runs · horizon · cost of one step and one action), spread over the pool's threads.
@@ -234,6 +261,11 @@ where
             reason: "the value per agent needs at least one agent".into(),
         });
     }
+    config.memory_cap.check(&config.memory_estimate(
+        env.num_agents(),
+        env.state_heap_bytes(),
+        rayon::current_num_threads(),
+    ))?;
     let runs: Vec<Result<f64>> = (0..config.runs)
         .into_par_iter()
         .map(|k| run_return(env, policy, config, &mut stream_rng(seed, k as u64)))
@@ -266,7 +298,9 @@ where
 /// episode ends early. A thin wrapper over [`collect_samples`].
 ///
 /// # Errors
-/// [`Error::InvalidConfig`] when an agent has no action; whatever the simulator reports.
+/// [`Error::InvalidConfig`] when an agent has no action; [`Error::ResourceLimit`] when the
+/// corpus would exceed [`MemoryCap::DEFAULT`] (see [`collect_protocol_samples_capped`]);
+/// whatever the simulator reports.
 ///
 /// # Examples
 /// ```
@@ -283,9 +317,26 @@ where
     E: Simulator,
     R: Rng + ?Sized,
 {
+    collect_protocol_samples_capped(env, MemoryCap::DEFAULT, rng)
+}
+
+/// As [`collect_protocol_samples`], refusing before collecting when the corpus's predicted
+/// size ([`crate::mdp::sample_corpus_estimate`]) exceeds `cap`.
+///
+/// # Errors
+/// As [`collect_protocol_samples`], with [`Error::ResourceLimit`] against `cap`.
+pub fn collect_protocol_samples_capped<E, R>(
+    env: &E,
+    cap: MemoryCap,
+    rng: &mut R,
+) -> Result<SampleCorpus<E::State>>
+where
+    E: Simulator,
+    R: Rng + ?Sized,
+{
     let policy = UniformRandomPolicy::new(env.action_counts().to_vec())?;
     let episodes = PROTOCOL_EPISODES_PER_AGENT.saturating_mul(env.num_agents());
-    collect_samples(env, &policy, episodes, PROTOCOL_EPISODE_LENGTH, rng)
+    collect_samples_capped(env, &policy, episodes, PROTOCOL_EPISODE_LENGTH, cap, rng)
 }
 
 #[cfg(test)]

@@ -19,6 +19,7 @@ fn reduced_star_figure() {
         threads: Some(2),
         out: out.clone(),
         no_lp: false,
+        memory_cap: coordinated_rl::memory::MemoryCap::DEFAULT,
     };
     let instances = vec![(3, Topology::Star { n: 3 }), (5, Topology::Star { n: 5 })];
     let fig = figure::run("star", instances, &args).unwrap();
@@ -79,6 +80,7 @@ fn figure_values_do_not_depend_on_the_thread_count() {
             threads: Some(threads),
             out: out.clone(),
             no_lp: false,
+            memory_cap: coordinated_rl::memory::MemoryCap::DEFAULT,
         };
         let fig = figure::run("star", vec![(4, Topology::Star { n: 4 })], &args).unwrap();
         std::fs::remove_dir_all(&out).ok();

@@ -59,7 +59,9 @@ fn potential() -> impl Strategy<Value = f64> {
 
 fn spec() -> impl Strategy<Value = Spec> {
     (
-        prop_oneof![Just(UaiKind::Markov), Just(UaiKind::Bayes)],
+        // Random tables are not CPTs: a BAYES header would (rightly) be refused by the BAYES
+        // checks, which tests/reliability.rs covers.
+        Just(UaiKind::Markov),
         proptest::collection::vec(1usize..=4, 1..=6),
     )
         .prop_flat_map(|(kind, cards)| {

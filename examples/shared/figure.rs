@@ -4,9 +4,19 @@
 //!
 //! Every stochastic step draws from its own stream `derive_seed(seed, id)` where `id` encodes
 //! (size, sample set, method, purpose), so results are identical whatever the thread count.
+//!
+//! Before computing anything, [`run`] checks the flags (counts, `--threads`, the predicted
+//! memory of the task list and of the evaluations against `--memory-cap`) and creates `--out`.
+//! The files are written as one set ([`cli::ResultSet`]): `<name>.csv`, `<name>.json` and
+//! `<name>.svg` go to temporary names first, are renamed into place together, and
+//! `<name>.manifest.json` (each file's size and FNV-1a hash) is written last; a run killed
+//! before it finishes leaves the previous files, or a set without a manifest, and no temporary
+//! file once a later run has finished.
 
-use std::fs;
-use std::io::{IsTerminal, Write};
+#[path = "cli.rs"]
+pub mod cli;
+
+use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::time::Instant;
@@ -16,10 +26,11 @@ use coordinated_rl::elimination::PlanOptions;
 use coordinated_rl::env::sysadmin::sysadmin_state_basis;
 use coordinated_rl::env::sysadmin::{SysAdminBasis, sysadmin_basis};
 use coordinated_rl::eval::{
-    EvalConfig, collect_protocol_samples, derive_seed, evaluate_with_seed, stream_rng,
+    EvalConfig, collect_protocol_samples_capped, derive_seed, evaluate_with_seed, stream_rng,
 };
 use coordinated_rl::learn::baselines::{DistributedConfig, DistributedScheme, train_distributed};
 use coordinated_rl::learn::lspi::{LspiConfig, lspi};
+use coordinated_rl::memory::{MemoryCap, MemoryEstimate};
 use coordinated_rl::planning::{FactoredLp, LpConfig, lp_q_function};
 use coordinated_rl::qfunction::{GreedyPolicy, LinearQFunction};
 use coordinated_rl::{SysAdmin, SysAdminParams, SysAdminPolicy, Topology};
@@ -50,6 +61,10 @@ pub struct FigureArgs {
     /// Skip the LP line (model-based planner).
     #[arg(long)]
     pub no_lp: bool,
+    /// Cap on the predicted memory of each computation (`4G`, `512M`, ...): refused before
+    /// allocating when above it.
+    #[arg(long, default_value = "4G", value_parser = cli::parse_memory_cap)]
+    pub memory_cap: MemoryCap,
 }
 
 /// The lines of a figure.
@@ -157,25 +172,32 @@ fn task(
     args: &FigureArgs,
     lp_q: Option<&LinearQFunction>,
 ) -> Result<f64, coordinated_rl::Error> {
+    // Wrapping arithmetic: the same ids as plain arithmetic wherever that does not overflow.
     let id = |purpose: u64| {
-        let m = Method::ALL.iter().position(|&x| x == method).unwrap() as u64;
+        let m = Method::ALL.iter().position(|&x| x == method).unwrap_or(0) as u64;
         derive_seed(
             args.seed,
-            (((size as u64) * 1000 + set as u64) * 16 + m) * 4 + purpose,
+            (size as u64)
+                .wrapping_mul(1000)
+                .wrapping_add(set as u64)
+                .wrapping_mul(16)
+                .wrapping_add(m)
+                .wrapping_mul(4)
+                .wrapping_add(purpose),
         )
     };
-    let eval = EvalConfig {
-        runs: args.runs,
-        horizon: args.horizon,
-        ..Default::default()
-    };
+    let eval = eval_config(args);
     let mdp_q = |kind| -> Result<f64, coordinated_rl::Error> {
         let mdp = sys.to_factored_mdp()?;
         let basis = sysadmin_basis(sys, &mdp, kind)?;
         let mut q = LinearQFunction::new(basis, &PlanOptions::default())?;
         // The sample set depends on (size, set) only: both bases learn from the same data.
-        let data =
-            collect_protocol_samples(sys, &mut stream_rng(args.seed, (size * 1000 + set) as u64))?;
+        let stream = (size as u64).wrapping_mul(1000).wrapping_add(set as u64);
+        let data = collect_protocol_samples_capped(
+            sys,
+            args.memory_cap,
+            &mut stream_rng(args.seed, stream),
+        )?;
         lspi(&mut q, &data, &LspiConfig::default())?;
         Ok(evaluate_with_seed(sys, &GreedyPolicy::new(q), &eval, id(1))?.mean)
     };
@@ -192,13 +214,19 @@ fn task(
                 sys,
                 sys,
                 scheme,
-                &DistributedConfig::default(),
+                &distributed_config(args),
                 &mut stream_rng(id(0), 0),
             )?;
             Ok(evaluate_with_seed(sys, &report.policy, &eval, id(1))?.mean)
         }
         Method::Lp => {
-            let q = lp_q.expect("LP solved for this size").clone();
+            let q = lp_q
+                .ok_or_else(|| coordinated_rl::Error::InvalidConfig {
+                    field: "--no-lp".into(),
+                    value: "set".into(),
+                    reason: "the LP line was not solved".into(),
+                })?
+                .clone();
             Ok(evaluate_with_seed(sys, &GreedyPolicy::new(q), &eval, id(1))?.mean)
         }
         Method::RebootWhenDead => {
@@ -207,18 +235,30 @@ fn task(
     }
 }
 
-/// Writes `contents` to `path` atomically: a temporary file in the same folder, then a rename.
-fn write_atomic(path: &Path, contents: &[u8]) -> std::io::Result<()> {
-    let tmp = path.with_extension(format!(
-        "{}.tmp",
-        path.extension().and_then(|e| e.to_str()).unwrap_or("out")
-    ));
-    {
-        let mut f = fs::File::create(&tmp)?;
-        f.write_all(contents)?;
-        f.sync_all()?;
+/// The evaluation protocol of the figure's flags.
+fn eval_config(args: &FigureArgs) -> EvalConfig {
+    EvalConfig {
+        runs: args.runs,
+        horizon: args.horizon,
+        memory_cap: args.memory_cap,
+        ..Default::default()
     }
-    fs::rename(&tmp, path)
+}
+
+/// The DR/DVF settings (the defaults, under the run's memory cap).
+fn distributed_config(args: &FigureArgs) -> DistributedConfig {
+    DistributedConfig {
+        memory_cap: args.memory_cap,
+        ..Default::default()
+    }
+}
+
+/// The LP settings (the defaults, under the run's memory cap).
+fn lp_config(args: &FigureArgs) -> LpConfig {
+    LpConfig {
+        memory_cap: args.memory_cap,
+        ..Default::default()
+    }
 }
 
 /// A one-line progress report on stderr (`name [mm:ss] done/total tasks`), drawn only when
@@ -278,26 +318,42 @@ pub fn run(
     name: &str,
     instances: Vec<(usize, Topology)>,
     args: &FigureArgs,
-) -> Result<Figure, Box<dyn std::error::Error>> {
+) -> Result<Figure, cli::Failure> {
     if args.sets == 0 || args.runs == 0 || args.horizon == 0 {
-        return Err("--sets, --runs and --horizon must be at least 1".into());
+        return Err(cli::Failure::input(
+            "--sets, --runs and --horizon must be at least 1",
+        ));
     }
-    let threads = args
-        .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()?;
-    let start = Instant::now();
+    if instances.is_empty() {
+        return Err(cli::Failure::input("no network size given"));
+    }
+    // Everything the flags decide is checked before the first computation.
+    let out = cli::prepare_out_dir(&args.out)?;
+    let threads = cli::thread_count(args.threads, args.memory_cap)?;
     let methods: Vec<Method> = Method::ALL
         .iter()
         .copied()
         .filter(|m| !(args.no_lp && *m == Method::Lp))
         .collect();
+    let num_tasks = (instances.len() as u128)
+        .saturating_mul(args.sets as u128)
+        .saturating_mul(methods.len() as u128);
+    let mut need = MemoryEstimate::new(format!("{num_tasks} figure tasks"));
+    need.add_u128::<((usize, usize, Method), f64)>(num_tasks);
+    args.memory_cap.check(&need)?;
     let systems: Vec<SysAdmin> = instances
         .iter()
         .map(|(_, t)| SysAdmin::new(t.clone(), SysAdminParams::default()))
         .collect::<Result<_, _>>()?;
+    let eval = eval_config(args);
+    eval.validate()?;
+    for sys in &systems {
+        let n = sys.num_machines();
+        args.memory_cap
+            .check(&eval.memory_estimate(n, n.saturating_mul(16), threads))?;
+    }
+    let pool = cli::thread_pool(threads)?;
+    let start = Instant::now();
 
     // The model-based LP line: one solve per size (deterministic), shared by all sets.
     let lp_qs: Vec<Option<LinearQFunction>> = pool.install(|| {
@@ -310,7 +366,7 @@ pub fn run(
                     }
                     let mdp = sys.to_factored_mdp()?;
                     let basis = sysadmin_state_basis(sys, &mdp, SysAdminBasis::Single)?;
-                    let sol = FactoredLp::new(&mdp, &basis, &LpConfig::default())?.solve()?;
+                    let sol = FactoredLp::new(&mdp, &basis, &lp_config(args))?.solve()?;
                     Ok(Some(lp_q_function(
                         &mdp,
                         &basis,
@@ -363,22 +419,19 @@ pub fn run(
         config: args.clone(),
         params: SysAdminParams::default(),
         lspi: LspiConfig::default(),
-        distributed: DistributedConfig::default(),
-        lp: LpConfig::default(),
+        distributed: distributed_config(args),
+        lp: lp_config(args),
         rows,
         wall_seconds: start.elapsed().as_secs_f64(),
         threads,
     };
-    write_outputs(&figure, &methods, &args.out)?;
+    write_outputs(&figure, &methods, &out)?;
     Ok(figure)
 }
 
-fn write_outputs(
-    fig: &Figure,
-    methods: &[Method],
-    out: &Path,
-) -> Result<(), Box<dyn std::error::Error>> {
-    fs::create_dir_all(out)?;
+/// Writes the CSV, JSON and SVG of `fig` into `out` as one set (see the module docs).
+fn write_outputs(fig: &Figure, methods: &[Method], out: &Path) -> Result<(), cli::Failure> {
+    let mut set = cli::ResultSet::new(out, &fig.name);
     let mut csv = String::from("agents,topology,method,mean,std,min,max,sets\n");
     for row in &fig.rows {
         for (key, st) in &row.methods {
@@ -399,14 +452,14 @@ fn write_outputs(
             row.agents, row.topology, row.utopic, row.utopic, row.utopic
         );
     }
-    write_atomic(&out.join(format!("{}.csv", fig.name)), csv.as_bytes())?;
-    write_atomic(
-        &out.join(format!("{}.json", fig.name)),
-        serde_json::to_string_pretty(fig)?.as_bytes(),
-    )?;
-    let svg = plot(fig, methods)?;
-    write_atomic(&out.join(format!("{}.svg", fig.name)), svg.as_bytes())?;
-    Ok(())
+    let json = serde_json::to_string_pretty(fig)
+        .map_err(|e| cli::Failure::internal(format!("serialising {}.json: {e}", fig.name)))?;
+    let svg = plot(fig, methods)
+        .map_err(|e| cli::Failure::internal(format!("drawing {}.svg: {e}", fig.name)))?;
+    set.add(&format!("{}.csv", fig.name), csv.as_bytes())?;
+    set.add(&format!("{}.json", fig.name), json.as_bytes())?;
+    set.add(&format!("{}.svg", fig.name), svg.as_bytes())?;
+    set.commit()
 }
 
 /// The figure as SVG: value per agent against the number of agents, one line per method with
@@ -424,7 +477,10 @@ fn plot(fig: &Figure, methods: &[Method]) -> Result<String, std::fmt::Error> {
     let (left, right, top, bottom) = (80.0, 786.0, 44.0, 508.0);
 
     let xs: Vec<f64> = fig.rows.iter().map(|r| r.agents as f64).collect();
-    let (x0, x1) = (xs[0] - 0.5, xs[xs.len() - 1] + 0.5);
+    let (Some(&first), Some(&last)) = (xs.first(), xs.last()) else {
+        return Err(std::fmt::Error);
+    };
+    let (x0, x1) = (first - 0.5, last + 0.5);
     let mut lo = f64::INFINITY;
     let mut hi = f64::NEG_INFINITY;
     for r in &fig.rows {
@@ -542,13 +598,12 @@ fn plot(fig: &Figure, methods: &[Method]) -> Result<String, std::fmt::Error> {
             .rows
             .iter()
             .map(|r| {
-                let st = &r
-                    .methods
+                r.methods
                     .iter()
                     .find(|(k, _)| k == m.key())
-                    .expect("method")
-                    .1;
-                (r.agents as f64, st.mean, st.std)
+                    .map_or((r.agents as f64, f64::NAN, 0.0), |(_, st)| {
+                        (r.agents as f64, st.mean, st.std)
+                    })
             })
             .collect();
         writeln!(svg, r#"<g stroke="{color}" fill="{color}">"#)?;
@@ -657,24 +712,25 @@ fn escape(text: &str) -> String {
 
 /// A plain-text table of the figure for the terminal.
 pub fn print_table(fig: &Figure) {
-    let keys: Vec<&str> = fig.rows[0]
-        .methods
-        .iter()
-        .map(|(k, _)| k.as_str())
-        .collect();
-    print!("{:>6}", "agents");
+    use std::fmt::Write as _;
+    let keys: Vec<&str> = fig.rows.first().map_or(Vec::new(), |r| {
+        r.methods.iter().map(|(k, _)| k.as_str()).collect()
+    });
+    let mut out = cli::stdout();
+    let mut line = format!("{:>6}", "agents");
     for k in &keys {
-        print!(" {:>18}", k);
+        let _ = write!(line, " {:>18}", k);
     }
-    println!(" {:>8}", "utopic");
+    writeln!(out, "{line} {:>8}", "utopic");
     for r in &fig.rows {
-        print!("{:>6}", r.agents);
+        let mut line = format!("{:>6}", r.agents);
         for (_, st) in &r.methods {
-            print!(" {:>11.3} ± {:<4.3}", st.mean, st.std);
+            let _ = write!(line, " {:>11.3} ± {:<4.3}", st.mean, st.std);
         }
-        println!(" {:>8.3}", r.utopic);
+        writeln!(out, "{line} {:>8.3}", r.utopic);
     }
-    println!(
+    writeln!(
+        out,
         "wall time {:.1} s on {} threads; files in {}",
         fig.wall_seconds,
         fig.threads,

@@ -42,6 +42,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::{Error, Result};
 use crate::mdp::{AgentId, Policy, Simulator};
 pub use crate::mdp::{FactoredLocalView, LocalView};
+use crate::memory::{MemoryCap, MemoryEstimate};
 
 /// Which distributed scheme couples the agents.
 #[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -205,6 +206,9 @@ pub struct DistributedConfig {
     pub learning_rate: LearningRate,
     /// Exploration schedule over the episodes.
     pub exploration: Exploration,
+    /// Cap on the predicted memory of a run ([`DistributedConfig::memory_estimate`]), checked
+    /// before the tables are allocated ([`MemoryCap::DEFAULT`], 4 GiB).
+    pub memory_cap: MemoryCap,
 }
 
 impl Default for DistributedConfig {
@@ -215,6 +219,7 @@ impl Default for DistributedConfig {
             discount: 0.95,
             learning_rate: LearningRate::default(),
             exploration: Exploration::default(),
+            memory_cap: MemoryCap::DEFAULT,
         }
     }
 }
@@ -233,6 +238,24 @@ impl DistributedConfig {
         super::check_discount("DistributedConfig.discount", self.discount)?;
         self.learning_rate.validate()?;
         self.exploration.validate()
+    }
+
+    /// The predicted dominant allocations of a run: per agent, a Q-table of local states ×
+    /// actions `f64` and a visit count per entry (`table_entries` = Σ_i local states · actions),
+    /// the learning curve (2 × episodes `f64`) and the coupling and step buffers (O(n + Σ_i
+    /// |N⁺(i)|), `coupling_entries`).
+    pub fn memory_estimate(
+        &self,
+        table_entries: u128,
+        episodes: u128,
+        coupling_entries: u128,
+    ) -> MemoryEstimate {
+        let mut need = MemoryEstimate::new("DR/DVF tables");
+        need.add_u128::<f64>(table_entries)
+            .add_u128::<u64>(table_entries)
+            .add_u128::<f64>(episodes.saturating_mul(2))
+            .add_u128::<f64>(coupling_entries.saturating_mul(2));
+        need
     }
 }
 
@@ -430,7 +453,9 @@ pub struct DistributedReport<V> {
 /// # Errors
 /// [`Error::InvalidConfig`] for an invalid `config`, an environment without agents, an
 /// agent without actions or local states, an asymmetric or out-of-range neighbourhood, or a
-/// total number of episodes that overflows; [`Error::InvalidAssignment`] when the view rejects a
+/// total number of episodes that overflows; [`Error::ResourceLimit`] when
+/// [`DistributedConfig::memory_estimate`] exceeds `config.memory_cap` (checked before the
+/// tables are allocated); [`Error::InvalidAssignment`] when the view rejects a
 /// state the environment produced; whatever the simulator's `step_into` reports.
 ///
 /// # Complexity
@@ -514,6 +539,20 @@ where
                 reason: format!("times {n} agents overflows"),
             })?;
 
+    let table_entries = action_counts
+        .iter()
+        .zip(&local_counts)
+        .fold(0u128, |acc, (&k, &m)| {
+            acc.saturating_add((k as u128).saturating_mul(m as u128))
+        });
+    let coupling_entries = neighbours.iter().fold(8 * n as u128, |acc, nb| {
+        acc.saturating_add(nb.len() as u128 + 1)
+    });
+    config.memory_cap.check(&config.memory_estimate(
+        table_entries,
+        episodes as u128,
+        coupling_entries,
+    ))?;
     let mut tables: Vec<Vec<f64>> = action_counts
         .iter()
         .zip(&local_counts)

@@ -11,6 +11,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::mdp::Simulator;
+use crate::memory::{MemoryCap, MemoryEstimate};
 use crate::qfunction::{LinearQFunction, SparseFeatures};
 
 /// Most entries of the score buffer one policy-gradient iteration keeps (2^27 f64, 1 GiB).
@@ -19,7 +20,8 @@ pub const MAX_SCORE_ENTRIES: usize = 1 << 27;
 /// Policy-gradient settings.
 ///
 /// Defaults: 30 iterations of 10 episodes of 100 steps, γ = 0.95, β = 5, step size 0.02 applied
-/// to the gradient of the per-agent return, per-time baseline on.
+/// to the gradient of the per-agent return, per-time baseline on, `memory_cap =`
+/// [`MemoryCap::DEFAULT`] (4 GiB).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct PolicyGradientConfig {
@@ -37,6 +39,9 @@ pub struct PolicyGradientConfig {
     pub step_size: f64,
     /// Subtract the mean return-to-go at each time step (across the iteration's episodes).
     pub baseline: bool,
+    /// Cap on the predicted memory of a run ([`PolicyGradientConfig::memory_estimate`]),
+    /// checked before anything is allocated.
+    pub memory_cap: MemoryCap,
 }
 
 impl Default for PolicyGradientConfig {
@@ -49,6 +54,7 @@ impl Default for PolicyGradientConfig {
             beta: 5.0,
             step_size: 0.02,
             baseline: true,
+            memory_cap: MemoryCap::DEFAULT,
         }
     }
 }
@@ -89,6 +95,22 @@ impl PolicyGradientConfig {
             );
         }
         Ok(())
+    }
+
+    /// The predicted dominant allocations of a run with `features` features: the score buffer
+    /// (episodes × length × features `f64`), per-step rewards and returns-to-go (2 × episodes
+    /// × length `f64`), the gradient and the best weights (2 × features `f64`) and the
+    /// learning curve (2 × iterations `f64`).
+    pub fn memory_estimate(&self, features: usize) -> MemoryEstimate {
+        let steps =
+            (self.episodes_per_iteration as u128).saturating_mul(self.episode_length as u128);
+        let mut need = MemoryEstimate::new("policy gradient");
+        need.add_u128::<f64>(steps.saturating_mul(features as u128))
+            .add_u128::<f64>(steps.saturating_mul(2))
+            .add::<usize>(self.episodes_per_iteration)
+            .add_u128::<f64>((features as u128).saturating_mul(2))
+            .add_u128::<f64>((self.iterations as u128).saturating_mul(2));
+        need
     }
 }
 
@@ -136,8 +158,10 @@ pub fn score_function(
 /// run seeded with good weights does not end on a noisy worse step.
 ///
 /// # Errors
-/// [`Error::InvalidConfig`] for a bad config or a diverging gradient; errors of the
-/// environment or of `q`.
+/// [`Error::InvalidConfig`] for a bad config; [`Error::ResourceLimit`] when
+/// [`PolicyGradientConfig::memory_estimate`] exceeds `config.memory_cap` or the score buffer
+/// exceeds [`MAX_SCORE_ENTRIES`] (both checked before allocating); [`Error::Diverged`] for a
+/// diverging gradient; errors of the environment or of `q`.
 ///
 /// # Complexity
 /// Per step: one sample pass and one sum pass with marginals over the coordination graph, plus
@@ -163,6 +187,7 @@ where
     let n = env.num_agents().max(1);
     let k = q.num_features();
     let (m, h) = (config.episodes_per_iteration, config.episode_length);
+    config.memory_cap.check(&config.memory_estimate(k))?;
     let score_entries = m
         .checked_mul(h)
         .and_then(|mh| mh.checked_mul(k))

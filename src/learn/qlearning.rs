@@ -35,6 +35,9 @@ pub struct QLearningConfig {
     pub exploration: Exploration,
     /// Use each agent's own reward for its own terms (the paper's local variant).
     pub local_rewards: bool,
+    /// Cap on the run's predicted memory (the learning curve, 2 × episodes `f64`, and the
+    /// per-agent step buffers), checked before allocating ([`crate::memory::MemoryCap::DEFAULT`]).
+    pub memory_cap: crate::memory::MemoryCap,
 }
 
 impl Default for QLearningConfig {
@@ -50,6 +53,7 @@ impl Default for QLearningConfig {
             },
             exploration: Exploration::default(),
             local_rewards: false,
+            memory_cap: crate::memory::MemoryCap::DEFAULT,
         }
     }
 }
@@ -146,6 +150,10 @@ where
     )?;
     let n = env.num_agents();
     let episodes = config.episodes_per_agent.saturating_mul(n.max(1));
+    let mut need = crate::memory::MemoryEstimate::new("coordinated Q-learning");
+    need.add_u128::<f64>((config.episodes_per_agent as u128 * n.max(1) as u128) * 2)
+        .add_u128::<f64>(n as u128 * 4);
+    config.memory_cap.check(&need)?;
     let mut run = Run {
         counts: env.action_counts().to_vec(),
         n,

@@ -13,12 +13,13 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::mdp::model::{FactoredMdp, check_values};
+use crate::memory::{MemoryCap, MemoryEstimate};
 
 /// Settings of the [`ExactSolver`].
 ///
 /// Defaults: `tolerance = 1e-10`, `max_iterations = 100_000`, `max_entries = 2^24`
 /// (16,777,216: SysAdmin with 5 machines has 59,049 × 32 = 1,889,568 state-action pairs, 6
-/// machines 34 million).
+/// machines 34 million), `memory_cap =` [`MemoryCap::DEFAULT`] (4 GiB).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct ExactConfig {
@@ -28,6 +29,9 @@ pub struct ExactConfig {
     pub max_iterations: usize,
     /// Cap on |S|·|A| and on the size of every intermediate table of the expectation.
     pub max_entries: u64,
+    /// Cap on the solver's predicted memory ([`ExactSolver::memory_estimate`]), checked in
+    /// [`ExactSolver::new`] before the flat tables are allocated.
+    pub memory_cap: MemoryCap,
 }
 
 impl Default for ExactConfig {
@@ -36,6 +40,7 @@ impl Default for ExactConfig {
             tolerance: 1e-10,
             max_iterations: 100_000,
             max_entries: 1 << 24,
+            memory_cap: MemoryCap::DEFAULT,
         }
     }
 }
@@ -361,7 +366,8 @@ impl ExactSolver {
     /// # Errors
     /// [`Error::InvalidConfig`] for an invalid `config`; [`Error::FlatSpaceTooLarge`] when
     /// |S|·|A| exceeds `config.max_entries`; [`Error::TableTooLarge`] when an intermediate table
-    /// would (its `width` is the number of variables in that table).
+    /// would (its `width` is the number of variables in that table); [`Error::ResourceLimit`]
+    /// when [`ExactSolver::memory_estimate`] exceeds `config.memory_cap`.
     pub fn new(mdp: &FactoredMdp, config: ExactConfig) -> Result<Self> {
         config.validate()?;
         let space = FlatSpace::new(mdp, config.max_entries)?;
@@ -465,6 +471,11 @@ impl ExactSolver {
             .collect();
         let sa_cards: Vec<usize> = id_cards[..m + k].to_vec();
 
+        config.memory_cap.check(&Self::memory_estimate(
+            space.num_states(),
+            space.num_joint_actions(),
+            buffer_len,
+        ))?;
         // R(x, a): each local reward broadcast over the (state, action) axes.
         let sa_len = space.num_states() * space.num_joint_actions();
         let mut rewards = vec![0.0; sa_len];
@@ -500,6 +511,24 @@ impl ExactSolver {
             rewards,
             buffer_len,
         })
+    }
+
+    /// The predicted dominant allocations of a solver over `states` flat states and
+    /// `joint_actions` joint actions whose largest intermediate table has `buffer_len` entries:
+    /// R(x, a) and Q(x, a) (2 · |S|·|A| `f64`), the stochastic-policy weights (|S|·|A| `f64`),
+    /// two intermediate buffers, and three value vectors and a policy over the states.
+    pub fn memory_estimate(
+        states: usize,
+        joint_actions: usize,
+        buffer_len: usize,
+    ) -> MemoryEstimate {
+        let sa = (states as u128).saturating_mul(joint_actions as u128);
+        let mut need = MemoryEstimate::new("exact solver");
+        need.add_u128::<f64>(sa.saturating_mul(3))
+            .add_u128::<f64>((buffer_len as u128).saturating_mul(2))
+            .add_u128::<f64>((states as u128).saturating_mul(3))
+            .add::<usize>(states);
+        need
     }
 
     /// The numbering of flat states and joint actions.

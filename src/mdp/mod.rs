@@ -36,5 +36,7 @@ pub use model::{
     MAX_CPT_ENTRIES, StateVar,
 };
 pub use policy::{Policy, UniformRandomPolicy, check_same_action_counts};
-pub use sample::{Sample, SampleCorpus, collect_samples};
+pub use sample::{
+    Sample, SampleCorpus, collect_samples, collect_samples_capped, sample_corpus_estimate,
+};
 pub use simulator::{Simulator, Step, StepStatus, check_discount_matches};

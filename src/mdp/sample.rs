@@ -6,6 +6,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::{Error, Result};
 use crate::mdp::policy::Policy;
 use crate::mdp::simulator::Simulator;
+use crate::memory::{MemoryCap, MemoryEstimate};
 
 /// One transition: state, joint action, per-agent rewards, next state and episode signals.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -180,8 +181,9 @@ impl<'a, S> IntoIterator for &'a SampleCorpus<S> {
 /// an episode that reaches `episode_length` is marked `truncated`.
 ///
 /// # Errors
-/// Whatever the policy's `act` and the simulator's `step` report (e.g. a policy built for
-/// another number of agents, or writing an out-of-range action).
+/// [`Error::ResourceLimit`] when the corpus would exceed [`MemoryCap::DEFAULT`] (see
+/// [`collect_samples_capped`]); whatever the policy's `act` and the simulator's `step` report
+/// (e.g. a policy built for another number of agents, or writing an out-of-range action).
 ///
 /// # Examples
 /// ```
@@ -207,6 +209,49 @@ where
     P: Policy<E::State>,
     R: Rng + ?Sized,
 {
+    collect_samples_capped(
+        env,
+        policy,
+        episodes,
+        episode_length,
+        MemoryCap::DEFAULT,
+        rng,
+    )
+}
+
+/// The predicted size of a corpus of `samples` samples of `env`: per sample the [`Sample`]
+/// itself, its joint action and rewards (one `usize` and one `f64` per agent) and the heap of
+/// its two states ([`Simulator::state_heap_bytes`]).
+pub fn sample_corpus_estimate<E: Simulator + ?Sized>(env: &E, samples: u128) -> MemoryEstimate {
+    let per_sample = (std::mem::size_of::<Sample<E::State>>() as u128)
+        .saturating_add((env.num_agents() as u128).saturating_mul(16))
+        .saturating_add((env.state_heap_bytes() as u128).saturating_mul(2));
+    let mut need = MemoryEstimate::new("sample corpus");
+    need.add_bytes(per_sample.saturating_mul(samples));
+    need
+}
+
+/// As [`collect_samples`], refusing before collecting anything when the corpus of
+/// `episodes · episode_length` samples ([`sample_corpus_estimate`]) would exceed `cap`.
+///
+/// # Errors
+/// [`Error::ResourceLimit`] naming the predicted bytes and the cap; otherwise as
+/// [`collect_samples`].
+pub fn collect_samples_capped<E, P, R>(
+    env: &E,
+    policy: &P,
+    episodes: usize,
+    episode_length: usize,
+    cap: MemoryCap,
+    rng: &mut R,
+) -> Result<SampleCorpus<E::State>>
+where
+    E: Simulator,
+    P: Policy<E::State>,
+    R: Rng + ?Sized,
+{
+    let samples = (episodes as u128).saturating_mul(episode_length as u128);
+    cap.check(&sample_corpus_estimate(env, samples))?;
     let mut corpus = SampleCorpus {
         samples: Vec::with_capacity(episodes.saturating_mul(episode_length).min(1 << 24)),
         discount: Some(env.discount()),

@@ -60,6 +60,13 @@ pub trait Simulator {
     /// The discount factor γ ∈ [0, 1) of the task.
     fn discount(&self) -> f64;
 
+    /// Heap bytes one state owns (e.g. `8 · len` for a `Vec<usize>` state), for the memory
+    /// predictions of sample collection and evaluation ([`crate::memory`]). The default, 0,
+    /// suits states without heap data; simulators with `Vec` states should override it.
+    fn state_heap_bytes(&self) -> usize {
+        0
+    }
+
     /// The agents, in order.
     fn agents(&self) -> std::iter::Map<std::ops::Range<usize>, fn(usize) -> AgentId> {
         (0..self.num_agents()).map(AgentId::new as fn(usize) -> AgentId)
@@ -118,6 +125,9 @@ macro_rules! forward_simulator {
             }
             fn discount(&self) -> f64 {
                 (**self).discount()
+            }
+            fn state_heap_bytes(&self) -> usize {
+                (**self).state_heap_bytes()
             }
             fn reset(&self, rng: &mut dyn Rng) -> Self::State {
                 (**self).reset(rng)
@@ -203,6 +213,11 @@ impl Simulator for FactoredMdp {
 
     fn discount(&self) -> f64 {
         FactoredMdp::discount(self)
+    }
+
+    fn state_heap_bytes(&self) -> usize {
+        self.num_state_vars()
+            .saturating_mul(std::mem::size_of::<usize>())
     }
 
     fn reset(&self, rng: &mut dyn Rng) -> Vec<usize> {

@@ -38,6 +38,7 @@ use crate::error::{Error, Result};
 use crate::factor::{Factor, VarId};
 use crate::graph::CoordinationGraph;
 use crate::mdp::FactoredMdp;
+use crate::memory::{MemoryCap, MemoryEstimate};
 use crate::qfunction::LinearQFunction;
 
 /// A linear program min c·x subject to A x ≤ b, every variable free, A stored by rows.
@@ -209,6 +210,9 @@ pub struct LpConfig {
     pub max_iterations: u32,
     /// Relative and absolute duality-gap and feasibility tolerance of the solver.
     pub tolerance: f64,
+    /// Cap on the LP's predicted memory ([`LpConfig::memory_estimate`]), checked in
+    /// [`FactoredLp::new`] once the LP's size is known and before its rows are allocated.
+    pub memory_cap: MemoryCap,
 }
 
 impl Default for LpConfig {
@@ -219,6 +223,7 @@ impl Default for LpConfig {
             max_constraints: 1 << 22,
             max_iterations: 200,
             tolerance: 1e-8,
+            memory_cap: MemoryCap::DEFAULT,
         }
     }
 }
@@ -245,6 +250,21 @@ impl LpConfig {
             });
         }
         Ok(())
+    }
+
+    /// The predicted dominant allocations of an LP with `variables` variables, `constraints`
+    /// rows and `nonzeros` coefficients: the program itself (an index and a value per nonzero,
+    /// a start and a right-hand side per row, an objective entry per variable) and, for the
+    /// interior-point solver, a factor of 4 on it for the KKT system, its factorisation and
+    /// the iterates (a rough bound, not a measurement of a particular solve).
+    pub fn memory_estimate(variables: u128, constraints: u128, nonzeros: u128) -> MemoryEstimate {
+        let program = nonzeros
+            .saturating_mul(16)
+            .saturating_add(constraints.saturating_mul(16))
+            .saturating_add(variables.saturating_mul(8));
+        let mut need = MemoryEstimate::new("factored LP");
+        need.add_bytes(program.saturating_mul(5));
+        need
     }
 }
 
@@ -417,7 +437,8 @@ impl FactoredLp {
     /// [`Error::InvalidConfig`] for an invalid `config` or a basis of another model;
     /// [`Error::LpTooLarge`] (or [`Error::TableTooLarge`] from the order heuristic) when the LP
     /// would have more than `config.max_constraints` constraints — found before anything is
-    /// allocated; the errors of [`backproject`].
+    /// allocated; [`Error::ResourceLimit`] when [`LpConfig::memory_estimate`] exceeds
+    /// `config.memory_cap` (also before the rows are allocated); the errors of [`backproject`].
     ///
     /// # Complexity
     /// O(Σ_steps |Z ∪ x_l| · (inputs + features)) time and memory: linear in the number of
@@ -597,6 +618,17 @@ fn symbolic(
     }
     let mut variables = num_weights as u128;
     let mut constraints = 1u128;
+    let mut nonzeros = 0u128;
+    // Coefficients each function puts in a row: a weighted function its k weights, a message
+    // its one variable, a constant none.
+    let mut widths: Vec<u128> = fns
+        .iter()
+        .map(|f| match &f.kind {
+            FnKind::Constant(_) => 0,
+            FnKind::Weighted { k, .. } => *k as u128,
+            FnKind::Message { .. } => 1,
+        })
+        .collect();
     let mut steps = Vec::new();
     for (p, v) in order.iter().enumerate() {
         let inputs = std::mem::take(&mut buckets[p]);
@@ -615,7 +647,10 @@ fn symbolic(
         if !is_const {
             let size: u128 = out.iter().map(|&u| cards[u] as u128).product();
             variables += size;
-            constraints += size * cards[var] as u128;
+            let rows = size * cards[var] as u128;
+            constraints += rows;
+            let width = inputs.iter().map(|&i| widths[i]).sum::<u128>() + 1;
+            nonzeros = nonzeros.saturating_add(rows.saturating_mul(width));
             if constraints > config.max_constraints as u128 {
                 return Err(Error::LpTooLarge {
                     variables,
@@ -628,6 +663,7 @@ fn symbolic(
         place(&out, id, &mut buckets, &mut finals);
         scopes.push(out.clone());
         constant.push(is_const);
+        widths.push(u128::from(!is_const));
         steps.push(Step {
             var,
             inputs,
@@ -635,6 +671,9 @@ fn symbolic(
             constant: is_const,
         });
     }
+    config
+        .memory_cap
+        .check(&LpConfig::memory_estimate(variables, constraints, nonzeros))?;
     let num_vars = usize::try_from(variables).map_err(|_| Error::LpTooLarge {
         variables,
         constraints,

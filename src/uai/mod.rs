@@ -34,8 +34,12 @@
 //! that a [`UaiModel`] turns directly into a [`CoordinationGraph`] whose factors are summed:
 //! a 0 entry becomes −∞. Negative entries, NaN, ∞ and anything that is not a number are errors.
 //! In a `BAYES` file the last variable of each scope is the child and the table is its
-//! conditional distribution; it is read exactly like a `MARKOV` potential (rows are not checked
-//! to sum to one).
+//! conditional distribution; it is read like a `MARKOV` potential and then validated
+//! ([`UaiModel::parse`]): there is exactly one function per variable, each variable is the child
+//! of exactly one function, every row (the child's entries for one parent assignment) sums to 1
+//! within [`BAYES_ROW_TOLERANCE`], and the parent → child edges have no directed cycle.
+//! [`UaiModel::parse_unchecked`] skips these checks (for tables that are potentials in all but
+//! name).
 //!
 //! Each factor keeps the scope order of the file as its
 //! [declared scope](crate::Factor::declared_scope), so a table refilled with
@@ -59,7 +63,10 @@
 //! Every malformed input, whatever its bytes, gives [`Error::Parse`](crate::Error::Parse) with the line and the token
 //! at fault; nothing panics. Declared counts are checked against the input that remains before
 //! anything is allocated for them, and no table may exceed [`MAX_TABLE_ENTRIES`] entries, so a
-//! short file cannot make the parser allocate much more than a few times its own size.
+//! short file cannot make the parser allocate much more than a few times its own size. Input is
+//! read through [`read_capped`], which refuses a file (or an endless stream such as
+//! `/dev/zero`) longer than a cap ([`DEFAULT_MAX_INPUT_BYTES`] unless told otherwise) instead of
+//! reading it until memory runs out.
 //!
 //! # Evidence and elimination
 //! [`UaiModel::condition`] reduces every factor on the evidence and gives each observed
@@ -82,6 +89,48 @@ pub use evidence::{Conditioned, evidence_to_string, parse_evidence, parse_eviden
 
 /// Largest table a UAI function may declare: 2^28 entries (2 GiB of `f64`).
 pub const MAX_TABLE_ENTRIES: usize = 1 << 28;
+
+/// How far a `BAYES` CPT row may sum from 1 (absolute): 1e-5, loose enough for tables printed
+/// with 6 significant digits (ten entries rounded to 6 decimals are off by at most 5e-6).
+pub const BAYES_ROW_TOLERANCE: f64 = 1e-5;
+
+/// The default cap of [`read_capped`] for model and evidence files: 1 GiB.
+pub const DEFAULT_MAX_INPUT_BYTES: u64 = 1 << 30;
+
+/// Reads all of `reader` into memory, refusing input longer than `max_bytes` bytes: at most
+/// `max_bytes + 1` bytes are ever read, so an endless stream ends in an error, not an OOM.
+///
+/// # Errors
+/// [`Error::ResourceLimit`](crate::Error::ResourceLimit) when the input is longer than
+/// `max_bytes` (`needed` is then `max_bytes + 1`, a lower bound);
+/// [`Error::Format`](crate::Error::Format) with the I/O error's message when reading fails.
+///
+/// # Examples
+/// ```
+/// use coordinated_rl::uai::read_capped;
+/// assert_eq!(read_capped(&b"MARKOV 0 0"[..], 100)?.len(), 10);
+/// assert!(read_capped(std::io::repeat(0), 1 << 10).is_err());
+/// # Ok::<(), coordinated_rl::Error>(())
+/// ```
+pub fn read_capped<R: std::io::Read>(reader: R, max_bytes: u64) -> Result<Vec<u8>> {
+    use std::io::Read as _;
+    let mut bytes = Vec::new();
+    reader
+        .take(max_bytes.saturating_add(1))
+        .read_to_end(&mut bytes)
+        .map_err(|e| crate::Error::Format {
+            what: "UAI input",
+            reason: e.to_string(),
+        })?;
+    if bytes.len() as u64 > max_bytes {
+        return Err(crate::Error::ResourceLimit {
+            what: "UAI input (bytes)".into(),
+            needed: u128::from(max_bytes) + 1,
+            cap: u128::from(max_bytes),
+        });
+    }
+    Ok(bytes)
+}
 
 /// The network type named on the first line of a UAI file.
 #[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -131,7 +180,10 @@ impl UaiModel {
     /// input) for any malformed file: a missing or non-numeric count, a cardinality of 0, a scope
     /// naming a variable that does not exist or naming one twice, a table whose declared size is
     /// not the product of its scope's cardinalities or exceeds [`MAX_TABLE_ENTRIES`], a negative,
-    /// NaN, infinite or non-numeric entry, a truncated table, or input after the last table.
+    /// NaN, infinite or non-numeric entry, a truncated table, or input after the last table;
+    /// for a `BAYES` file also a number of functions other than the number of variables, a
+    /// variable that is the child of two functions, a row that does not sum to 1 within
+    /// [`BAYES_ROW_TOLERANCE`], or a directed cycle (see the [module docs](self)).
     ///
     /// # Complexity
     /// O(size of the input + Σ table entries).
@@ -152,7 +204,16 @@ impl UaiModel {
     /// # Ok::<(), coordinated_rl::Error>(())
     /// ```
     pub fn parse(text: &str) -> Result<UaiModel> {
-        parser::Parser::new(text).model()
+        parser::Parser::new(text).model(true)
+    }
+
+    /// As [`UaiModel::parse`] without the `BAYES` checks (one CPT per variable, normalised
+    /// rows, no cycle): a `BAYES` file is then read exactly like a `MARKOV` one.
+    ///
+    /// # Errors
+    /// As [`UaiModel::parse`], but for the `BAYES` checks.
+    pub fn parse_unchecked(text: &str) -> Result<UaiModel> {
+        parser::Parser::new(text).model(false)
     }
 
     /// Parses a UAI model file given as bytes.

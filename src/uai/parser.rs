@@ -1,7 +1,7 @@
 //! The grammar of a UAI model file (see the [module docs](crate::uai) for the format).
 
 use super::lexer::{Lexer, Token};
-use super::{MAX_TABLE_ENTRIES, UaiKind, UaiModel};
+use super::{BAYES_ROW_TOLERANCE, MAX_TABLE_ENTRIES, UaiKind, UaiModel};
 use crate::error::{Error, Result};
 use crate::factor::{Factor, MAX_CARDINALITY, VarId};
 use crate::graph::CoordinationGraph;
@@ -60,7 +60,8 @@ impl<'a> Parser<'a> {
         }
     }
 
-    pub(super) fn model(mut self) -> Result<UaiModel> {
+    /// Parses a model; `check_bayes` validates a `BAYES` network (see [`check_bayes`]).
+    pub(super) fn model(mut self, check_bayes: bool) -> Result<UaiModel> {
         let tok = self.token("the network type MARKOV or BAYES")?;
         let kind = if tok.text.eq_ignore_ascii_case("MARKOV") {
             UaiKind::Markov
@@ -87,7 +88,16 @@ impl<'a> Parser<'a> {
         }
 
         // A function needs at least its arity, its table size and one entry.
-        let (m, _) = self.count("the number of functions", 3)?;
+        let (m, m_tok) = self.count("the number of functions", 3)?;
+        let bayes = check_bayes && kind == UaiKind::Bayes;
+        if bayes && m != n {
+            return Err(m_tok.error(format!(
+                "a BAYES network has exactly one function (CPT) per variable: {n} variables \
+                 but {m} functions"
+            )));
+        }
+        // child_of[v] = the function whose child (last scope variable) v is, for BAYES.
+        let mut child_of: Vec<Option<usize>> = if bayes { vec![None; n] } else { Vec::new() };
         let mut scopes: Vec<Vec<VarId>> = Vec::with_capacity(m);
         let mut sizes = Vec::with_capacity(m);
         // mark[v] == k + 1 while reading function k's scope, to find repeats in O(arity).
@@ -119,6 +129,22 @@ impl<'a> Parser<'a> {
                 }
                 scope.push(VarId::new(v));
             }
+            if bayes {
+                let Some(&child) = scope.last() else {
+                    return Err(tok.error(format!(
+                        "function {k} has an empty scope, but a BAYES CPT needs its child \
+                         variable (last in the scope)"
+                    )));
+                };
+                if let Some(j) = child_of[child.index()] {
+                    return Err(tok.error(format!(
+                        "variable {} is the child (last scope variable) of functions {j} and \
+                         {k}; a BAYES network has exactly one CPT per variable",
+                        child.index()
+                    )));
+                }
+                child_of[child.index()] = Some(k);
+            }
             if let Some(tok) = first_too_large {
                 let size = if size == u128::MAX {
                     "more than 2^128".to_string()
@@ -146,11 +172,33 @@ impl<'a> Parser<'a> {
             }
             // The capacity is bounded by the input, so a truncated file cannot reserve 2 GiB.
             let mut values = Vec::with_capacity(size.min(self.lex.max_tokens_left()));
+            // A BAYES table is the child's distribution per parent assignment: rows of
+            // card(child) consecutive entries (the child varies fastest).
+            let row_len = match scope.last() {
+                Some(c) if bayes => cards[c.index()],
+                _ => 0,
+            };
+            let mut row_sum = 0.0;
             for i in 0..size {
                 let tok = self.token(&format!(
                     "entry {i} of function {k}'s table of {size} (the table is truncated)"
                 ))?;
-                values.push(potential(&tok, i, k)?);
+                let ln = potential(&tok, i, k)?;
+                values.push(ln);
+                if row_len > 0 {
+                    row_sum += ln.exp();
+                    if (i + 1) % row_len == 0 {
+                        if (row_sum - 1.0).abs() > BAYES_ROW_TOLERANCE {
+                            return Err(tok.error(format!(
+                                "function {k} (the CPT of variable {}), row {}: the entries \
+                                 sum to {row_sum}, not 1 (tolerance {BAYES_ROW_TOLERANCE:e})",
+                                scope[scope.len() - 1].index(),
+                                i / row_len
+                            )));
+                        }
+                        row_sum = 0.0;
+                    }
+                }
             }
             let cards_k = scope.iter().map(|v| cards[v.index()]).collect();
             let f = Factor::new(scope.clone(), cards_k, values)
@@ -158,6 +206,13 @@ impl<'a> Parser<'a> {
             factors.push(f);
         }
         self.end("the last table")?;
+        if bayes {
+            check_acyclic(&scopes, n).map_err(|reason| Error::Parse {
+                line: m_tok.line,
+                token: m_tok.text.to_string(),
+                reason,
+            })?;
+        }
 
         let graph = CoordinationGraph::new(cards, factors).map_err(|e| Error::Parse {
             line: self.lex.last_line,
@@ -170,6 +225,40 @@ impl<'a> Parser<'a> {
             written_scopes: scopes,
         })
     }
+}
+
+/// Checks that the parent → child graph of a BAYES network (one function per variable, the
+/// child last in its scope; already checked) has no directed cycle, by Kahn's algorithm.
+fn check_acyclic(scopes: &[Vec<VarId>], n: usize) -> std::result::Result<(), String> {
+    let mut indegree = vec![0usize; n];
+    let mut children: Vec<Vec<usize>> = vec![Vec::new(); n];
+    for scope in scopes {
+        if let Some((child, parents)) = scope.split_last() {
+            indegree[child.index()] += parents.len();
+            for p in parents {
+                children[p.index()].push(child.index());
+            }
+        }
+    }
+    let mut ready: Vec<usize> = (0..n).filter(|&v| indegree[v] == 0).collect();
+    let mut done = 0;
+    while let Some(v) = ready.pop() {
+        done += 1;
+        for &c in &children[v] {
+            indegree[c] -= 1;
+            if indegree[c] == 0 {
+                ready.push(c);
+            }
+        }
+    }
+    if done == n {
+        return Ok(());
+    }
+    let on_cycle = (0..n).find(|&v| indegree[v] > 0).unwrap_or(0);
+    Err(format!(
+        "the BAYES network has a directed cycle through variable {on_cycle} (parents -> child \
+         edges must form a DAG)"
+    ))
 }
 
 /// Reads table entry `i` of function `k` and returns its natural log.

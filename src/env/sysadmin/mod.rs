@@ -40,7 +40,7 @@ pub use basis::{SysAdminBasis, sysadmin_basis, sysadmin_state_basis};
 use params::{DEAD, FAULTY, GOOD, SUCCESS};
 pub use params::{Load, NOOP, REBOOT, Status, SysAdminParams};
 pub use policy::SysAdminPolicy;
-pub use topology::Topology;
+pub use topology::{MAX_MACHINES, Topology};
 
 /// Largest status CPT [`SysAdmin::to_factored_mdp`] builds (entries); 3^(k+1)·2·3 for k parents.
 const MAX_CPT_ENTRIES: usize = 1 << 24;
@@ -110,7 +110,8 @@ impl SysAdmin {
     ///
     /// # Errors
     /// [`Error::InvalidConfig`] from [`Topology::parent_sets`] or
-    /// [`SysAdminParams::validate`].
+    /// [`SysAdminParams::validate`]; [`Error::ResourceLimit`] for more than [`MAX_MACHINES`]
+    /// machines.
     pub fn new(topology: Topology, params: SysAdminParams) -> Result<Self> {
         params.validate()?;
         let parents = topology.parent_sets()?;
@@ -396,6 +397,12 @@ impl Simulator for SysAdmin {
 
     fn discount(&self) -> f64 {
         self.params.discount
+    }
+
+    fn state_heap_bytes(&self) -> usize {
+        // (status, load) per machine.
+        self.num_machines()
+            .saturating_mul(2 * std::mem::size_of::<usize>())
     }
 
     fn reset(&self, _rng: &mut dyn Rng) -> Vec<usize> {

@@ -5,6 +5,11 @@ use serde::{Deserialize, Serialize};
 use crate::error::{Error, Result};
 use crate::mdp::AgentId;
 
+/// Most machines a topology may have: 2^20 (1,048,576). Every layer above allocates per
+/// machine (the parent lists here, CPTs, bases, simulator state), so a larger network is
+/// refused with [`Error::ResourceLimit`] before anything is allocated for it.
+pub const MAX_MACHINES: usize = 1 << 20;
+
 /// The directed network: whose status at t influences whom at t + 1.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[non_exhaustive]
@@ -76,7 +81,9 @@ impl Topology {
     ///
     /// # Errors
     /// [`Error::InvalidConfig`] when the size is too small for the topology, or a custom
-    /// parent list names a missing machine, repeats a parent or makes a machine its own parent.
+    /// parent list names a missing machine, repeats a parent or makes a machine its own parent;
+    /// [`Error::ResourceLimit`] for more than [`MAX_MACHINES`] machines (3 · rings for
+    /// ring-of-rings, computed without overflow).
     ///
     /// # Examples
     /// ```
@@ -88,6 +95,17 @@ impl Topology {
     /// # Ok::<(), coordinated_rl::Error>(())
     /// ```
     pub fn parent_sets(&self) -> Result<Vec<Vec<AgentId>>> {
+        let machines = match self {
+            Topology::RingOfRings { rings } => (*rings as u128) * 3,
+            other => other.num_machines() as u128,
+        };
+        if machines > MAX_MACHINES as u128 {
+            return Err(Error::ResourceLimit {
+                what: format!("machines of the {} topology", self.name()),
+                needed: machines,
+                cap: MAX_MACHINES as u128,
+            });
+        }
         let too_small = |name: &str, value: usize, min: usize, what: &str| Error::InvalidConfig {
             field: name.into(),
             value: value.to_string(),
@@ -120,13 +138,6 @@ impl Topology {
                 let k = *rings;
                 if k < 1 {
                     return Err(too_small("rings", k, 1, "rings"));
-                }
-                if k > usize::MAX / 3 {
-                    return Err(Error::InvalidConfig {
-                        field: "rings".into(),
-                        value: k.to_string(),
-                        reason: "too many rings".into(),
-                    });
                 }
                 let mut pa = vec![Vec::new(); 3 * k];
                 for j in 0..k {
