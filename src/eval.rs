@@ -129,7 +129,7 @@ impl EvalConfig {
     }
 
     /// The predicted dominant allocations of an evaluation of an environment with `agents`
-    /// agents on `threads` worker threads: one result per run (16 bytes) and, per thread, a
+    /// agents on `threads` worker threads: one `Result<f64>` per run and, per thread, a
     /// joint action, a reward vector and two states of `state_bytes` heap bytes each.
     pub fn memory_estimate(
         &self,
@@ -295,7 +295,7 @@ where
 /// The spec's training set: [`PROTOCOL_EPISODES_PER_AGENT`]·n episodes of
 /// [`PROTOCOL_EPISODE_LENGTH`] steps, each from [`Simulator::reset`] (SysAdmin: every machine
 /// Good with a completed job), under the uniformly random joint policy — 600·n samples when no
-/// episode ends early. A thin wrapper over [`collect_samples`].
+/// episode ends early. A thin wrapper over [`collect_samples`](crate::mdp::collect_samples).
 ///
 /// # Errors
 /// [`Error::InvalidConfig`] when an agent has no action; [`Error::ResourceLimit`] when the

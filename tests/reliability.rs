@@ -112,7 +112,7 @@ fn evaluation_refuses_absurd_run_counts() {
     // The prediction grows with what it claims to count.
     let e = EvalConfig::default();
     assert_eq!(
-        e.memory_estimate(3, 48, 2).bytes() + 16,
+        e.memory_estimate(3, 48, 2).bytes() + std::mem::size_of::<Result<f64>>() as u128,
         EvalConfig {
             runs: 21,
             ..e.clone()
