@@ -128,7 +128,12 @@ pub fn parse_args<A: clap::Parser>() -> A {
         Ok(a) => a,
         Err(e) if !e.use_stderr() => {
             let mut out = stdout();
-            write!(out, "{e}");
+            let text = e.to_string();
+            if text.ends_with('\n') {
+                write!(out, "{text}");
+            } else {
+                writeln!(out, "{text}");
+            }
             out.flush();
             std::process::exit(0)
         }

@@ -16,7 +16,7 @@
 #[path = "cli.rs"]
 pub mod cli;
 
-use std::io::IsTerminal;
+use std::io::{IsTerminal, Write as _};
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::time::Instant;
@@ -294,7 +294,9 @@ impl Progress {
         if self.visible && due {
             state.1 = Some(Instant::now());
             let secs = self.start.elapsed().as_secs();
-            eprint!(
+            // A progress line that cannot be drawn is not worth a panic.
+            let _ = write!(
+                std::io::stderr(),
                 "\r{} [{:02}:{:02}] {}/{} tasks",
                 self.name,
                 secs / 60,
@@ -308,7 +310,7 @@ impl Progress {
     /// Clears the line.
     fn finish(&self) {
         if self.visible {
-            eprint!("\r\x1b[2K");
+            let _ = write!(std::io::stderr(), "\r\x1b[2K");
         }
     }
 }
