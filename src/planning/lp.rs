@@ -254,16 +254,17 @@ impl LpConfig {
 
     /// The predicted dominant allocations of an LP with `variables` variables, `constraints`
     /// rows and `nonzeros` coefficients: the program itself (an index and a value per nonzero,
-    /// a start and a right-hand side per row, an objective entry per variable) and, for the
-    /// interior-point solver, a factor of 4 on it for the KKT system, its factorisation and
-    /// the iterates (a rough bound, not a measurement of a particular solve).
+    /// a start and a right-hand side per row, an objective entry per variable) times 16, for
+    /// the interior-point solver's KKT system, its factorisation and the iterates. The factor
+    /// is measured, not derived: SysAdmin ring n = 30,000 (1.32 M variables, 2.97 M
+    /// constraints, 8.8 M nonzeros, a 199 MB program) peaked at 2.9 GB resident.
     pub fn memory_estimate(variables: u128, constraints: u128, nonzeros: u128) -> MemoryEstimate {
         let program = nonzeros
             .saturating_mul(16)
             .saturating_add(constraints.saturating_mul(16))
             .saturating_add(variables.saturating_mul(8));
         let mut need = MemoryEstimate::new("factored LP");
-        need.add_bytes(program.saturating_mul(5));
+        need.add_bytes(program.saturating_mul(16));
         need
     }
 }

@@ -5,10 +5,10 @@ use serde::{Deserialize, Serialize};
 use crate::error::{Error, Result};
 use crate::mdp::AgentId;
 
-/// Most machines a topology may have: 2^20 (1,048,576). Every layer above allocates per
+/// Most machines a topology may have: 2^16 (65,536). Every layer above allocates per
 /// machine (the parent lists here, CPTs, bases, simulator state), so a larger network is
 /// refused with [`Error::ResourceLimit`] before anything is allocated for it.
-pub const MAX_MACHINES: usize = 1 << 20;
+pub const MAX_MACHINES: usize = 1 << 16;
 
 /// The directed network: whose status at t influences whom at t + 1.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
