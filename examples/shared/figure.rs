@@ -107,7 +107,8 @@ pub struct Stats {
 }
 
 impl Stats {
-    fn of(values: Vec<f64>) -> Stats {
+    /// The statistics of `values` (sample standard deviation; 0 for a single value).
+    pub fn of(values: Vec<f64>) -> Stats {
         let n = values.len() as f64;
         let mean = values.iter().sum::<f64>() / n;
         let var = if values.len() > 1 {
@@ -148,8 +149,18 @@ pub struct Figure {
     pub threads: usize,
 }
 
-/// Value per agent of one (size, set, method) task.
-fn task(
+/// The LP line's greedy Q-function on `sys`: the factored LP with the single basis, solved once
+/// (it is deterministic).
+pub fn lp_single_q(sys: &SysAdmin) -> Result<LinearQFunction, coordinated_rl::Error> {
+    let mdp = sys.to_factored_mdp()?;
+    let basis = sysadmin_state_basis(sys, &mdp, SysAdminBasis::Single)?;
+    let sol = FactoredLp::new(&mdp, &basis, &LpConfig::default())?.solve()?;
+    lp_q_function(&mdp, &basis, &sol.weights, &PlanOptions::default())
+}
+
+/// Value per agent of one (size, set, method) task on `sys` (whatever its parameters); `size`
+/// only enters the seeds, so instances given the same `size` share their random streams.
+pub fn task(
     sys: &SysAdmin,
     size: usize,
     set: usize,
@@ -308,15 +319,7 @@ pub fn run(
                     if args.no_lp {
                         return Ok(None);
                     }
-                    let mdp = sys.to_factored_mdp()?;
-                    let basis = sysadmin_state_basis(sys, &mdp, SysAdminBasis::Single)?;
-                    let sol = FactoredLp::new(&mdp, &basis, &LpConfig::default())?.solve()?;
-                    Ok(Some(lp_q_function(
-                        &mdp,
-                        &basis,
-                        &sol.weights,
-                        &PlanOptions::default(),
-                    )?))
+                    lp_single_q(sys).map(Some)
                 },
             )
             .collect::<Result<_, _>>()
@@ -458,7 +461,8 @@ fn plot(fig: &Figure, methods: &[Method]) -> Result<String, std::fmt::Error> {
     )?;
 
     // Grid, ticks and tick labels.
-    let x_ticks = nice_ticks(x0, x1, 10);
+    // The agent axis counts machines: whole-number ticks only.
+    let x_ticks = integer_ticks(x0, x1, 10);
     let y_ticks = nice_ticks(y0, y1, 10);
     svg += r##"<g stroke="#000000" stroke-opacity="0.12" stroke-width="1">"##;
     svg += "\n";
@@ -619,19 +623,22 @@ fn plot(fig: &Figure, methods: &[Method]) -> Result<String, std::fmt::Error> {
 }
 
 /// Tick positions over an axis range, at a step of 1, 2 or 5 times a power of ten.
-struct Ticks {
-    values: Vec<f64>,
-    decimals: usize,
+pub struct Ticks {
+    /// The positions, increasing.
+    pub values: Vec<f64>,
+    /// Decimals shown in the labels.
+    pub decimals: usize,
 }
 
 impl Ticks {
-    fn label(&self, v: f64) -> String {
+    /// The label of the tick at `v`.
+    pub fn label(&self, v: f64) -> String {
         format!("{:.*}", self.decimals, v)
     }
 }
 
-/// About `target` ticks (at most) covering `[lo, hi]`.
-fn nice_ticks(lo: f64, hi: f64, target: usize) -> Ticks {
+/// About `target` ticks (at most) covering `[lo, hi]`, for a real-valued axis.
+pub fn nice_ticks(lo: f64, hi: f64, target: usize) -> Ticks {
     let raw = (hi - lo) / target.max(1) as f64;
     let mag = 10f64.powf(raw.log10().floor());
     let step = [1.0, 2.0, 5.0, 10.0]
@@ -648,8 +655,40 @@ fn nice_ticks(lo: f64, hi: f64, target: usize) -> Ticks {
     }
 }
 
+/// About `target` ticks (at most) covering `[lo, hi]`, for an axis of whole numbers (the
+/// number of agents): the step is 1, 2 or 5 times a power of ten but never below 1, so every
+/// tick sits on an integer and its label has no decimals. A range holding no integer, or a
+/// non-finite one, gets no ticks.
+pub fn integer_ticks(lo: f64, hi: f64, target: usize) -> Ticks {
+    let none = Ticks {
+        values: Vec::new(),
+        decimals: 0,
+    };
+    if !(lo.is_finite() && hi.is_finite()) || hi < lo || hi - lo > 1e15 {
+        return none;
+    }
+    let raw = (hi - lo) / target.max(1) as f64;
+    // The largest power of ten at most `raw` (1 when raw < 1), in integers so that the step
+    // is exact.
+    let mut mag: i64 = 1;
+    while ((mag * 10) as f64) <= raw {
+        mag *= 10;
+    }
+    let step = [1, 2, 5, 10]
+        .iter()
+        .map(|m| m * mag)
+        .find(|s| *s as f64 >= raw)
+        .unwrap_or(10 * mag);
+    let first = (lo / step as f64).ceil() as i64;
+    let last = (hi / step as f64).floor() as i64;
+    Ticks {
+        values: (first..=last).map(|i| (i * step) as f64).collect(),
+        decimals: 0,
+    }
+}
+
 /// `text` with the characters XML reserves replaced by entities.
-fn escape(text: &str) -> String {
+pub fn escape(text: &str) -> String {
     text.replace('&', "&amp;")
         .replace('<', "&lt;")
         .replace('>', "&gt;")
@@ -680,4 +719,74 @@ pub fn print_table(fig: &Figure) {
         fig.threads,
         fig.config.out.display()
     );
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The integer ticks of `[lo, hi]` by brute force: the smallest step of the form
+    /// {1, 2, 5}·10^k with step ≥ (hi − lo)/target, then every integer of the range it divides.
+    fn brute_force(lo: f64, hi: f64, target: usize) -> Vec<i64> {
+        let raw = (hi - lo) / target as f64;
+        let step = (0..15)
+            .flat_map(|k| [1, 2, 5].map(|m| m * 10i64.pow(k)))
+            .find(|s| *s as f64 >= raw)
+            .unwrap();
+        (lo.ceil() as i64..=hi.floor() as i64)
+            .filter(|i| i % step == 0)
+            .collect()
+    }
+
+    #[test]
+    fn integer_ticks_are_whole_numbers_matching_brute_force() {
+        let ranges = [
+            (2.5, 15.5),
+            (2.5, 5.5),
+            (4.5, 5.5),
+            (1.5, 10.5),
+            (5.5, 18.5),
+            (0.5, 100.5),
+            (-3.2, 7.9),
+            (0.3, 0.7),
+            (1.5, 1000.5),
+        ];
+        for (lo, hi) in ranges {
+            for target in [3, 5, 10] {
+                let ticks = integer_ticks(lo, hi, target);
+                let want = brute_force(lo, hi, target);
+                let got: Vec<i64> = ticks.values.iter().map(|v| *v as i64).collect();
+                assert_eq!(got, want, "range [{lo}, {hi}], target {target}");
+                for v in &ticks.values {
+                    assert_eq!(v.fract(), 0.0);
+                    assert_eq!(ticks.label(*v), format!("{}", *v as i64));
+                }
+                assert!(ticks.values.len() <= target + 1, "[{lo}, {hi}] {target}");
+            }
+        }
+    }
+
+    #[test]
+    fn few_agents_get_integer_labels_where_value_ticks_would_not() {
+        // `--sizes 3,5`: the agent axis spans [2.5, 5.5].
+        let labels: Vec<String> = {
+            let t = integer_ticks(2.5, 5.5, 10);
+            t.values.iter().map(|v| t.label(*v)).collect()
+        };
+        assert_eq!(labels, ["3", "4", "5"]);
+        let real = nice_ticks(2.5, 5.5, 10);
+        assert!(real.values.iter().any(|v| v.fract() != 0.0));
+        // The default star sizes keep the labels they had.
+        let t = integer_ticks(2.5, 15.5, 10);
+        let labels: Vec<String> = t.values.iter().map(|v| t.label(*v)).collect();
+        assert_eq!(labels, ["4", "6", "8", "10", "12", "14"]);
+    }
+
+    #[test]
+    fn degenerate_ranges_get_no_integer_ticks() {
+        assert!(integer_ticks(f64::NAN, 3.0, 10).values.is_empty());
+        assert!(integer_ticks(5.0, 3.0, 10).values.is_empty());
+        assert!(integer_ticks(0.2, 0.8, 10).values.is_empty());
+        assert_eq!(integer_ticks(3.0, 3.0, 10).values, [3.0]);
+    }
 }
