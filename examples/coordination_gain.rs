@@ -17,8 +17,12 @@
 //! (`shared/figure.rs`, `figure::task`): 600·n samples from 40·n random episodes of 15 steps,
 //! LSPI with the single and the pair basis, DR, DVF, the factored LP (single basis) and
 //! "reboot when dead", each evaluated by 20 runs of 100 steps, over 10 independent sample sets.
-//! The reported gains are paired by sample set, e.g. (LSPI pair − DR)_s for s = 0..sets, with
-//! their mean, standard deviation and standard error.
+//! Two hand-written references join them: "reboot when faulty or dead" (a good local rule) and
+//! "reboot with parents" (reboot when the machine or one of its parents is Faulty or Dead, a
+//! non-local rule under which no fault spreads). The reported gains are paired by sample set,
+//! e.g. (LSPI pair − DR)_s for s = 0..sets, with their mean, standard deviation and standard
+//! error; the SVG draws LSPI (pair) − DR, − DVF and − LSPI (single), one row of panels per
+//! topology and one panel per sweep. The README's "When coordination pays" reads the results.
 //!
 //! Seeds: the streams depend on (agents, set, method) only, exactly as in the star figure, so
 //! every point of a sweep uses the same random numbers (common random numbers: the curves are
@@ -812,4 +816,113 @@ fn print_table(study: &Study) {
         study.threads,
         study.config.figure.out.display()
     );
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(extra: &[&str]) -> Args {
+        Args::try_parse_from(std::iter::once("coordination_gain").chain(extra.iter().copied()))
+            .expect("arguments parse")
+    }
+
+    #[test]
+    fn bad_arguments_are_refused_before_computing() {
+        assert!(validate(&parse(&[])).is_ok());
+        for bad in [
+            &["--agents", "1"][..],
+            &["--fail-bonuses", "1.5"],
+            &["--dead-bonuses=-0.1"],
+            &["--dead-bonuses", "NaN"],
+            &["--sets", "0"],
+            &["--sets", "1001"],
+            &["--threads", "0"],
+        ] {
+            assert!(validate(&parse(bad)).is_err(), "{bad:?} accepted");
+        }
+    }
+
+    #[test]
+    fn reboot_with_parents_matches_its_definition_on_every_status_pattern() {
+        let n = 4;
+        for topology in [Topology::Ring { n }, Topology::Star { n }] {
+            let sys = SysAdmin::new(topology.clone(), SysAdminParams::default()).unwrap();
+            let policy = RebootWithParents::new(&sys);
+            // Parents written out independently of `parent_sets`.
+            let parent = |i: usize| -> Vec<usize> {
+                match topology {
+                    Topology::Ring { .. } => vec![(i + n - 1) % n],
+                    _ if i == 0 => vec![],
+                    _ => vec![0],
+                }
+            };
+            let mut rng = coordinated_rl::eval::stream_rng(0, 0);
+            let mut action = vec![9; n];
+            for code in 0..3usize.pow(n as u32) {
+                let status: Vec<usize> = (0..n).map(|i| code / 3usize.pow(i as u32) % 3).collect();
+                let state: Vec<usize> = status.iter().flat_map(|&s| [s, 1]).collect();
+                policy.act(&state, &mut action, &mut rng).unwrap();
+                for i in 0..n {
+                    let want = status[i] > 0 || parent(i).iter().any(|&p| status[p] > 0);
+                    assert_eq!(action[i], usize::from(want), "{topology:?} {status:?} {i}");
+                }
+            }
+            assert!(policy.act(&vec![0; 3], &mut action, &mut rng).is_err());
+        }
+    }
+
+    #[test]
+    fn a_small_study_writes_consistent_files() {
+        let out =
+            std::env::temp_dir().join(format!("coordination_gain_test_{}", std::process::id()));
+        let out_s = out.to_str().unwrap();
+        let args = parse(&[
+            "--agents",
+            "3",
+            "--sets",
+            "2",
+            "--runs",
+            "2",
+            "--horizon",
+            "10",
+            "--no-lp",
+            "--fail-bonuses",
+            "0,1",
+            "--dead-bonuses",
+            "0.3",
+            "--out",
+            out_s,
+        ]);
+        run(&args).unwrap();
+        let csv = fs::read_to_string(out.join("coordination_gain.csv")).unwrap();
+        // 2 topologies × 3 points; per point 5 methods + 2 references + utopic, and the gains
+        // whose both sides exist (the LP ones do not).
+        let per_point = 5 + 2 + 1 + (GAINS.len() - 2);
+        assert_eq!(csv.lines().count(), 1 + 2 * 3 * per_point);
+        // Every gain is the mean of the paired differences of its two sides.
+        let json: serde_json::Value =
+            serde_json::from_str(&fs::read_to_string(out.join("coordination_gain.json")).unwrap())
+                .unwrap();
+        for p in json["points"].as_array().unwrap() {
+            let mean = |key: &str| {
+                let list = p["methods"].as_array().unwrap();
+                list.iter().find(|q| q["key"] == key).unwrap()["mean"]
+                    .as_f64()
+                    .unwrap()
+            };
+            for g in p["gains"].as_array().unwrap() {
+                let key = g["key"].as_str().unwrap();
+                let (a, b) = key.split_once('-').unwrap();
+                let got = g["mean"].as_f64().unwrap();
+                assert!((got - (mean(a) - mean(b))).abs() < 1e-12, "{key}: {got}");
+            }
+        }
+        assert!(
+            fs::read_to_string(out.join("coordination_gain.svg"))
+                .unwrap()
+                .ends_with("</svg>\n")
+        );
+        fs::remove_dir_all(&out).unwrap();
+    }
 }
