@@ -605,11 +605,12 @@ fn star_writes_one_complete_set_and_survives_a_kill() {
     let first = assert_complete_set(&out, "star");
 
     // A slower run killed while it computes leaves the previous set, complete.
+    // Slow enough (tens of seconds) that the kill at 300 ms lands while it computes.
     let slow = [
         "--sizes",
-        "3,4,5",
+        "3,4,5,6,7,8,9,10,11,12,13,14,15",
         "--sets",
-        "4",
+        "10",
         "--threads",
         "1",
         "--out",
