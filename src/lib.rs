@@ -58,7 +58,7 @@
 //!   [`Simulator`] and [`Policy`] traits, samples, generic local views, an exact solver.
 //! - [`basis`]: basis functions with scopes (indicators, tables, closures, backprojections)
 //!   and the generic local bases of any factored MDP ([`local_basis`]).
-//! - [`env`](mod@env): applications of the library — the SysAdmin benchmark. The generic
+//! - [`env`](mod@env): applications of the library — the SysAdmin and FireFightingGraph benchmarks. The generic
 //!   layers above never import it.
 //! - [`qfunction`]: linear factored Q-functions; greedy and softmax queries through the engine.
 //! - [`learn`]: multiagent LSPI, coordinated Q-learning, softmax policy gradient, and the
@@ -120,6 +120,8 @@ pub use qfunction::{GreedyPolicy, LinearQFunction, QWorkspace, TdSession};
 
 // The SysAdmin benchmark (also under `env::sysadmin`).
 pub use env::sysadmin::{SysAdmin, SysAdminParams, SysAdminPolicy, Topology};
+// The FireFightingGraph benchmark (also under `env::firefighting`).
+pub use env::firefighting::{FireFightingGraph, FireFightingParams, FireFightingPolicy};
 
 /// The README's code example, compiled and run as a doctest.
 #[cfg(doctest)]
