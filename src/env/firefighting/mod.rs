@@ -356,7 +356,7 @@ impl ExactReference {
     ///
     /// # Errors
     /// The policy's first error; the errors of [`ExactSolver::evaluate_policy`].
-    pub fn value_per_agent<P: Policy<[usize]> + ?Sized>(&self, policy: &P) -> Result<f64> {
+    pub fn value_per_agent<P: Policy<Vec<usize>> + ?Sized>(&self, policy: &P) -> Result<f64> {
         let eval = self.solver.evaluate_policy(self.tabulate(policy)?)?;
         Ok(self.solver.initial_value(&eval.values)? / self.num_agents as f64)
     }
@@ -366,7 +366,7 @@ impl ExactReference {
     ///
     /// # Errors
     /// As [`ExactReference::value_per_agent`].
-    pub fn value_per_agent_horizon<P: Policy<[usize]> + ?Sized>(
+    pub fn value_per_agent_horizon<P: Policy<Vec<usize>> + ?Sized>(
         &self,
         policy: &P,
         horizon: usize,
@@ -396,7 +396,7 @@ impl ExactReference {
 
     /// The policy's joint action in every flat state, as a closure for the solver (the policy's
     /// first error is returned instead).
-    fn tabulate<P: Policy<[usize]> + ?Sized>(
+    fn tabulate<P: Policy<Vec<usize>> + ?Sized>(
         &self,
         policy: &P,
     ) -> Result<impl FnMut(&[usize], &mut [usize]) + use<P>> {
