@@ -1,8 +1,9 @@
-//! SysAdmin simulators (machine-steps per second) and the exact solver.
+//! SysAdmin and FireFightingGraph simulators (agent-steps per second) and the exact solver.
 
 use std::hint::black_box;
 use std::time::Duration;
 
+use coordinated_rl::env::firefighting::{FireFightingGraph, FireFightingParams};
 use coordinated_rl::env::sysadmin::{SysAdmin, SysAdminParams, Topology};
 use coordinated_rl::mdp::{ExactConfig, ExactSolver, Simulator};
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
@@ -71,6 +72,47 @@ fn simulators(c: &mut Criterion) {
     });
 }
 
+/// FireFightingGraph's dedicated simulator (`step/ffg/n`, next to SysAdmin's `step/ring/n`) and
+/// the generic simulator of its factored model (`generic_step/ffg/n`); throughput is n
+/// agent-steps (n + 1 houses). The joint actions are uniformly random, which keeps houses
+/// burning (a good policy would put every fire out and leave only the level-0 cases).
+fn firefighting(c: &mut Criterion) {
+    for (group_name, sizes) in [
+        ("step", &[10usize, 100, 1000, 10_000][..]),
+        ("generic_step", &[10, 100, 1000][..]),
+    ] {
+        let mut group = c.benchmark_group(group_name);
+        for &n in sizes {
+            let env = FireFightingGraph::new(n, FireFightingParams::default()).unwrap();
+            let sim: Box<dyn Simulator<State = Vec<usize>>> = if group_name == "step" {
+                Box::new(env)
+            } else {
+                Box::new(env.to_factored_mdp().unwrap())
+            };
+            let mut rng = Xoshiro256PlusPlus::seed_from_u64(n as u64);
+            let actions: Vec<Vec<usize>> = (0..16)
+                .map(|_| (0..n).map(|_| rng.random_range(0..2)).collect())
+                .collect();
+            let mut x = sim.reset(&mut rng);
+            let mut next = x.clone();
+            let mut rewards = vec![0.0; n];
+            group.throughput(Throughput::Elements(n as u64));
+            group.bench_function(format!("ffg/{n}"), |b| {
+                let mut k = 0;
+                b.iter(|| {
+                    let a = &actions[k % actions.len()];
+                    k += 1;
+                    sim.step_into(&x, black_box(a), &mut next, &mut rewards, &mut rng)
+                        .unwrap();
+                    std::mem::swap(&mut x, &mut next);
+                    black_box(&rewards);
+                })
+            });
+        }
+        group.finish();
+    }
+}
+
 fn exact(c: &mut Criterion) {
     let mut group = c.benchmark_group("exact");
     group.sample_size(10);
@@ -97,6 +139,6 @@ criterion_group! {
     config = Criterion::default()
         .warm_up_time(Duration::from_millis(500))
         .measurement_time(Duration::from_secs(2));
-    targets = simulators, exact
+    targets = simulators, firefighting, exact
 }
 criterion_main!(benches);

@@ -12,6 +12,7 @@ use coordinated_rl::env::firefighting::{
     ExactReference, FIGHT_LEFT, FIGHT_RIGHT, FireFightingGraph, FireFightingParams,
     FireFightingPolicy,
 };
+use coordinated_rl::env::firefighting::{firefighting_basis, firefighting_state_basis};
 use coordinated_rl::eval::{collect_protocol_samples, stream_rng};
 use coordinated_rl::learn::baselines::{DistributedConfig, DistributedScheme, train_distributed};
 use coordinated_rl::learn::lspi::{LspiConfig, lspi};
@@ -421,6 +422,62 @@ fn bad_inputs_are_typed_errors() {
     assert!(ffg(12, 3).exact_reference(&ExactConfig::default()).is_err());
 }
 
+/// The pair basis's state functions are linearly independent (with the constant), and the
+/// generic pair basis coincides with the single one on this model.
+#[test]
+fn pair_basis_is_free_of_redundancy() {
+    for n in 2..=3 {
+        let env = ffg(n, 3);
+        let mdp = env.to_factored_mdp().unwrap();
+        let basis = firefighting_state_basis(&env, &mdp, BasisKind::Pair).unwrap();
+        let k = basis.num_features();
+        let cards = vec![3; n + 1];
+        let ns: usize = cards.iter().product();
+        // Feature j on every state, by unit weights.
+        let mut rows: Vec<Vec<f64>> = Vec::with_capacity(k);
+        for j in 0..k {
+            let mut w = vec![0.0; k];
+            w[j] = 1.0;
+            rows.push(
+                (0..ns)
+                    .map(|s| basis.value(&w, &decode(s, &cards)).unwrap())
+                    .collect(),
+            );
+        }
+        assert_eq!(rank(rows), k, "n {n}");
+        assert_eq!(
+            local_basis(&mdp, BasisKind::Pair).unwrap().num_features(),
+            firefighting_basis(&env, &mdp, BasisKind::Single)
+                .unwrap()
+                .num_features()
+        );
+    }
+}
+
+/// Rank by Gaussian elimination with partial pivoting.
+fn rank(mut rows: Vec<Vec<f64>>) -> usize {
+    let cols = rows.first().map_or(0, Vec::len);
+    let mut r = 0;
+    for c in 0..cols {
+        let Some(p) =
+            (r..rows.len()).max_by(|&a, &b| rows[a][c].abs().total_cmp(&rows[b][c].abs()))
+        else {
+            break;
+        };
+        if rows[p][c].abs() < 1e-9 {
+            continue;
+        }
+        rows.swap(r, p);
+        let pivot = rows[r].clone();
+        for row in rows.iter_mut().skip(r + 1) {
+            let f = row[c] / pivot[c];
+            row.iter_mut().zip(&pivot).for_each(|(x, y)| *x -= f * y);
+        }
+        r += 1;
+    }
+    r
+}
+
 // ----- learning floors (issue 12): exact evaluation of the greedy policies -----
 
 struct Setup {
@@ -440,11 +497,11 @@ fn setup(n: usize) -> Setup {
     }
 }
 
-/// LSPI with the pair basis on the spec's sample protocol, seed `seed`.
+/// LSPI with the FireFightingGraph pair basis on the spec's sample protocol, seed `seed`.
 fn lspi_q(s: &Setup, seed: u64) -> LinearQFunction {
     let corpus = collect_protocol_samples(&s.env, &mut stream_rng(seed, 0)).unwrap();
     let mut q = LinearQFunction::new(
-        local_basis(&s.mdp, BasisKind::Pair).unwrap(),
+        firefighting_basis(&s.env, &s.mdp, BasisKind::Pair).unwrap(),
         &PlanOptions::default(),
     )
     .unwrap();
@@ -499,14 +556,16 @@ fn floor_lspi_pair_and_policy_gradient_seeded_from_it() {
 fn floor_factored_lp() {
     for n in 3..=5 {
         let s = setup(n);
-        let basis = local_state_basis(&s.mdp, BasisKind::Pair).unwrap();
+        // The single basis: the generic pair basis is the same on this model, and the
+        // FireFightingGraph pair basis is no better for the LP and 10-30 times slower.
+        let basis = local_state_basis(&s.mdp, BasisKind::Single).unwrap();
         let lp = FactoredLp::new(&s.mdp, &basis, &LpConfig::default())
             .unwrap()
             .solve()
             .unwrap();
         let q = lp_q_function(&s.mdp, &basis, &lp.weights, &PlanOptions::default()).unwrap();
         let share = q_of(&s, &GreedyPolicy::new(q));
-        println!("n {n}: q(LP pair) {share:.4}");
+        println!("n {n}: q(LP single) {share:.4}");
         assert!(share >= 0.95, "n {n}: q(LP) = {share}");
     }
 }

@@ -107,7 +107,7 @@ pub struct Stats {
 }
 
 impl Stats {
-    fn of(values: Vec<f64>) -> Stats {
+    pub fn of(values: Vec<f64>) -> Stats {
         let n = values.len() as f64;
         let mean = values.iter().sum::<f64>() / n;
         let var = if values.len() > 1 {
@@ -208,7 +208,7 @@ fn task(
 }
 
 /// Writes `contents` to `path` atomically: a temporary file in the same folder, then a rename.
-fn write_atomic(path: &Path, contents: &[u8]) -> std::io::Result<()> {
+pub fn write_atomic(path: &Path, contents: &[u8]) -> std::io::Result<()> {
     let tmp = path.with_extension(format!(
         "{}.tmp",
         path.extension().and_then(|e| e.to_str()).unwrap_or("out")
@@ -223,7 +223,7 @@ fn write_atomic(path: &Path, contents: &[u8]) -> std::io::Result<()> {
 
 /// A one-line progress report on stderr (`name [mm:ss] done/total tasks`), drawn only when
 /// stderr is a terminal and at most every 100 ms.
-struct Progress {
+pub struct Progress {
     name: String,
     total: usize,
     start: Instant,
@@ -233,7 +233,7 @@ struct Progress {
 }
 
 impl Progress {
-    fn new(name: &str, total: usize) -> Progress {
+    pub fn new(name: &str, total: usize) -> Progress {
         Progress {
             name: name.to_string(),
             total,
@@ -243,7 +243,7 @@ impl Progress {
         }
     }
 
-    fn inc(&self) {
+    pub fn inc(&self) {
         let Ok(mut state) = self.state.lock() else {
             return;
         };
@@ -266,7 +266,7 @@ impl Progress {
     }
 
     /// Clears the line.
-    fn finish(&self) {
+    pub fn finish(&self) {
         if self.visible {
             eprint!("\r\x1b[2K");
         }
@@ -409,13 +409,70 @@ fn write_outputs(
     Ok(())
 }
 
+/// One line of a [`Chart`]: its legend label and its points (agents, mean, std).
+pub struct Line {
+    pub label: String,
+    pub points: Vec<(f64, f64, f64)>,
+}
+
+/// What [`plot_chart`] draws: coloured lines with error bars, and a thin black reference line
+/// (the utopic maximum, the exact optimum) without them.
+pub struct Chart {
+    pub title: String,
+    pub y_label: String,
+    pub lines: Vec<Line>,
+    pub reference: Option<Line>,
+    /// Room left below the lowest line for the legend, as a share of the data range.
+    pub legend_room: f64,
+}
+
 /// The figure as SVG: value per agent against the number of agents, one line per method with
-/// ±1 standard-deviation error bars over the sample sets, the utopic maximum, axes with ticks
-/// and a light grid, and a legend in the lower right corner.
+/// ±1 standard-deviation error bars over the sample sets, and the utopic maximum.
+fn plot(fig: &Figure, methods: &[Method]) -> Result<String, std::fmt::Error> {
+    let lines = methods
+        .iter()
+        .map(|&m| Line {
+            label: m.label().to_string(),
+            points: fig
+                .rows
+                .iter()
+                .map(|r| {
+                    let st = &r
+                        .methods
+                        .iter()
+                        .find(|(k, _)| k == m.key())
+                        .expect("method")
+                        .1;
+                    (r.agents as f64, st.mean, st.std)
+                })
+                .collect(),
+        })
+        .collect();
+    plot_chart(&Chart {
+        title: format!(
+            "SysAdmin {}: estimated value per agent",
+            fig.name.replace('_', "-")
+        ),
+        y_label: "estimated value per agent (100 steps, γ = 0.95)".to_string(),
+        lines,
+        reference: Some(Line {
+            label: "utopic maximum".to_string(),
+            points: fig
+                .rows
+                .iter()
+                .map(|r| (r.agents as f64, r.utopic, 0.0))
+                .collect(),
+        }),
+        legend_room: 0.45,
+    })
+}
+
+/// A chart as SVG: axes with ticks and a light grid, the lines, and a legend in the lower
+/// right corner.
 ///
 /// Hand-written (a few dozen SVG elements) rather than drawn with a plotting crate, so that the
 /// examples' first build stays small.
-fn plot(fig: &Figure, methods: &[Method]) -> Result<String, std::fmt::Error> {
+pub fn plot_chart(chart: &Chart) -> Result<String, std::fmt::Error> {
     use std::fmt::Write as _;
     const WIDTH: f64 = 800.0;
     const HEIGHT: f64 = 560.0;
@@ -423,20 +480,25 @@ fn plot(fig: &Figure, methods: &[Method]) -> Result<String, std::fmt::Error> {
     // the title.
     let (left, right, top, bottom) = (80.0, 786.0, 44.0, 508.0);
 
-    let xs: Vec<f64> = fig.rows.iter().map(|r| r.agents as f64).collect();
-    let (x0, x1) = (xs[0] - 0.5, xs[xs.len() - 1] + 0.5);
+    let all = || {
+        chart
+            .lines
+            .iter()
+            .chain(&chart.reference)
+            .flat_map(|l| &l.points)
+    };
+    let (x0, x1) = all().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
+        (a.min(p.0 - 0.5), b.max(p.0 + 0.5))
+    });
     let mut lo = f64::INFINITY;
     let mut hi = f64::NEG_INFINITY;
-    for r in &fig.rows {
-        hi = hi.max(r.utopic);
-        for (_, st) in &r.methods {
-            lo = lo.min(st.mean - st.std);
-            hi = hi.max(st.mean + st.std);
-        }
+    for &(_, mean, std) in all() {
+        lo = lo.min(mean - std);
+        hi = hi.max(mean + std);
     }
     let pad = 0.05 * (hi - lo).max(0.1);
     // Room below the lowest line for the legend.
-    let legend_room = 0.45 * (hi - lo).max(0.1);
+    let legend_room = chart.legend_room * (hi - lo).max(0.1);
     let (y0, y1) = (lo - legend_room, hi + pad);
     let sx = |x: f64| left + (x - x0) / (x1 - x0) * (right - left);
     let sy = |y: f64| bottom - (y - y0) / (y1 - y0) * (bottom - top);
@@ -452,9 +514,9 @@ fn plot(fig: &Figure, methods: &[Method]) -> Result<String, std::fmt::Error> {
     )?;
     writeln!(
         svg,
-        r##"<text x="{:.1}" y="28" font-size="20" text-anchor="middle">SysAdmin {}: estimated value per agent</text>"##,
+        r##"<text x="{:.1}" y="28" font-size="20" text-anchor="middle">{}</text>"##,
         WIDTH / 2.0,
-        escape(&fig.name.replace('_', "-"))
+        escape(&chart.title)
     )?;
 
     // Grid, ticks and tick labels.
@@ -527,30 +589,20 @@ fn plot(fig: &Figure, methods: &[Method]) -> Result<String, std::fmt::Error> {
     )?;
     writeln!(
         svg,
-        r#"<text transform="translate(20 {:.1}) rotate(-90)" font-size="13" text-anchor="middle">estimated value per agent (100 steps, γ = 0.95)</text>"#,
-        (top + bottom) / 2.0
+        r#"<text transform="translate(20 {:.1}) rotate(-90)" font-size="13" text-anchor="middle">{}</text>"#,
+        (top + bottom) / 2.0,
+        escape(&chart.y_label)
     )?;
 
     // The lines: mean with ±1 std error bars, then the utopic maximum.
     let palette = [
-        "#1F77B4", "#FF7F0E", "#2CA02C", "#D62728", "#9467BD", "#8C564B",
+        "#1F77B4", "#FF7F0E", "#2CA02C", "#D62728", "#9467BD", "#8C564B", "#E377C2", "#7F7F7F",
+        "#BCBD22", "#17BECF",
     ];
     let mut legend: Vec<(&str, &str, f64)> = Vec::new();
-    for (c, &m) in methods.iter().enumerate() {
+    for (c, l) in chart.lines.iter().enumerate() {
         let color = palette[c % palette.len()];
-        let pts: Vec<(f64, f64, f64)> = fig
-            .rows
-            .iter()
-            .map(|r| {
-                let st = &r
-                    .methods
-                    .iter()
-                    .find(|(k, _)| k == m.key())
-                    .expect("method")
-                    .1;
-                (r.agents as f64, st.mean, st.std)
-            })
-            .collect();
+        let pts = &l.points;
         writeln!(svg, r#"<g stroke="{color}" fill="{color}">"#)?;
         let line: Vec<String> = pts
             .iter()
@@ -561,7 +613,7 @@ fn plot(fig: &Figure, methods: &[Method]) -> Result<String, std::fmt::Error> {
             r#"<polyline fill="none" stroke-width="2" points="{}"/>"#,
             line.join(" ")
         )?;
-        for &(x, y, s) in &pts {
+        for &(x, y, s) in pts {
             let (px, lo, hi) = (sx(x), sy(y - s), sy(y + s));
             writeln!(
                 svg,
@@ -574,19 +626,21 @@ fn plot(fig: &Figure, methods: &[Method]) -> Result<String, std::fmt::Error> {
             )?;
         }
         svg += "</g>\n";
-        legend.push((m.label(), color, 2.0));
+        legend.push((&l.label, color, 2.0));
     }
-    let utopic: Vec<String> = fig
-        .rows
-        .iter()
-        .map(|r| format!("{:.1},{:.1}", sx(r.agents as f64), sy(r.utopic)))
-        .collect();
-    writeln!(
-        svg,
-        r##"<polyline fill="none" stroke="#000000" stroke-width="1" points="{}"/>"##,
-        utopic.join(" ")
-    )?;
-    legend.push(("utopic maximum", "#000000", 1.0));
+    if let Some(r) = &chart.reference {
+        let pts: Vec<String> = r
+            .points
+            .iter()
+            .map(|&(x, y, _)| format!("{:.1},{:.1}", sx(x), sy(y)))
+            .collect();
+        writeln!(
+            svg,
+            r##"<polyline fill="none" stroke="#000000" stroke-width="1" points="{}"/>"##,
+            pts.join(" ")
+        )?;
+        legend.push((&r.label, "#000000", 1.0));
+    }
 
     // Legend, lower right.
     let row_h = 20.0;

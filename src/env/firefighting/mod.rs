@@ -60,6 +60,7 @@
 //! # Ok::<(), coordinated_rl::Error>(())
 //! ```
 
+mod basis;
 mod params;
 mod policy;
 
@@ -72,6 +73,7 @@ use crate::mdp::{
 };
 use crate::memory::MemoryEstimate;
 
+pub use basis::{FireFightingBasis, firefighting_basis, firefighting_state_basis};
 pub use params::{
     FIGHT_LEFT, FIGHT_RIGHT, FireFightingParams, MAX_FIRE_LEVELS, P_EXTINGUISH_ALONE,
     P_EXTINGUISH_NEIGHBOUR_BURNS, P_SPREAD_ALONE, P_SPREAD_NEIGHBOUR_BURNS,
