@@ -464,7 +464,9 @@ fn write_outputs(
             label: "exact optimum".to_string(),
             points: optimal,
         }),
-        legend_room: 1.3,
+        // The random line falls far below the others at small n, leaving room for the legend
+        // at the lower right.
+        legend_room: 0.1,
     })?;
     figure::write_atomic(&out.join("ffg.svg"), svg.as_bytes())?;
     Ok(())
