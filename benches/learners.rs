@@ -3,12 +3,15 @@
 //! - `lspi_iteration/star/15`: one LSPI iteration (greedy next actions, accumulation, solve)
 //!   on 9 000 samples;
 //! - `lspi_run/ring/N`: a full LSPI run on 600·N samples;
-//! - `qlearning/ring/N`, `policy_gradient/ring/N`: environment steps per second.
+//! - `qlearning/ring/N`, `policy_gradient/ring/N`: environment steps per second (`qlearning/ring/N`
+//!   on the independent pair basis; `qlearning/ring/N/one-hot` on the one-hot pair basis the
+//!   `sysadmin` example uses).
 
 use std::hint::black_box;
 
+use coordinated_rl::basis::IndicatorCoding;
 use coordinated_rl::elimination::PlanOptions;
-use coordinated_rl::env::sysadmin::{SysAdminBasis, sysadmin_basis};
+use coordinated_rl::env::sysadmin::{SysAdminBasis, sysadmin_basis, sysadmin_basis_coded};
 use coordinated_rl::eval::{collect_protocol_samples, stream_rng};
 use coordinated_rl::learn::baselines::Exploration;
 use coordinated_rl::learn::lspi::{LspiConfig, lspi};
@@ -81,6 +84,20 @@ fn online_benches(c: &mut Criterion) {
         group.bench_function(format!("ring/{n}"), |b| {
             b.iter_batched_ref(
                 || q.clone(),
+                |q| black_box(coordinated_q_learning(&sys, q, &cfg, &mut rng).unwrap()),
+                BatchSize::LargeInput,
+            )
+        });
+        // The basis the `sysadmin` example trains Q-learning on: pair, one-hot indicators.
+        let mdp = sys.to_factored_mdp().unwrap();
+        let hot = LinearQFunction::new(
+            sysadmin_basis_coded(&sys, &mdp, SysAdminBasis::Pair, IndicatorCoding::OneHot).unwrap(),
+            &PlanOptions::default(),
+        )
+        .unwrap();
+        group.bench_function(format!("ring/{n}/one-hot"), |b| {
+            b.iter_batched_ref(
+                || hot.clone(),
                 |q| black_box(coordinated_q_learning(&sys, q, &cfg, &mut rng).unwrap()),
                 BatchSize::LargeInput,
             )

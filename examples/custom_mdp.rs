@@ -22,7 +22,7 @@ mod cli;
 use std::process::ExitCode;
 
 use clap::Parser;
-use coordinated_rl::basis::{BasisKind, local_basis};
+use coordinated_rl::basis::{BasisKind, IndicatorCoding, local_basis, local_basis_coded};
 use coordinated_rl::elimination::PlanOptions;
 use coordinated_rl::eval::{collect_protocol_samples, stream_rng};
 use coordinated_rl::learn::baselines::{DistributedConfig, DistributedScheme, train_distributed};
@@ -164,7 +164,9 @@ fn run(args: &Args) -> Result<Vec<(&'static str, f64)>, cli::Failure> {
     rows.push(("lp", exact_value(&solver, &GreedyPolicy::new(q_lp), n)?));
 
     // Online learners in the model's simulator.
-    let mut q = LinearQFunction::new(local_basis(&mdp, BasisKind::Single)?, &opts)?;
+    // Gradient learners want one-hot indicators (see `IndicatorCoding`).
+    let one_hot = local_basis_coded(&mdp, BasisKind::Single, IndicatorCoding::OneHot)?;
+    let mut q = LinearQFunction::new(one_hot, &opts)?;
     coordinated_q_learning(
         &mdp,
         &mut q,

@@ -14,7 +14,8 @@
 //!   spec's sample protocol (600·n samples from 40·n random episodes of 15 steps; both bases
 //!   learn from the same samples);
 //! - softmax policy gradient started from the LSPI (pair basis) weights of the same set;
-//! - coordinated Q-learning (single basis) with the library's defaults;
+//! - coordinated Q-learning with the library's defaults on the single basis with one-hot
+//!   indicators (`IndicatorCoding::OneHot`: what gradient learners need);
 //! - the DR and DVF baselines (tabular, on the environment's local view) with their defaults;
 //! - the factored LP (single basis; model-based and deterministic, solved once per size — the
 //!   pair basis is no better for it here, and 10–30 times slower);
@@ -38,7 +39,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use clap::Parser;
-use coordinated_rl::basis::{BasisKind, local_basis};
+use coordinated_rl::basis::{BasisKind, IndicatorCoding, local_basis, local_basis_coded};
 use coordinated_rl::elimination::PlanOptions;
 use coordinated_rl::env::firefighting::{
     FireFightingGraph, FireFightingParams, FireFightingPolicy, firefighting_basis,
@@ -255,7 +256,9 @@ fn run_task(
             Ok(out)
         }
         Method::QLearning => {
-            let mut q = LinearQFunction::new(local_basis(&mdp, BasisKind::Single)?, &opts)?;
+            // Gradient steps want every joint value its own indicator (`IndicatorCoding`).
+            let basis = local_basis_coded(&mdp, BasisKind::Single, IndicatorCoding::OneHot)?;
+            let mut q = LinearQFunction::new(basis, &opts)?;
             coordinated_q_learning(
                 env,
                 &mut q,

@@ -30,10 +30,11 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use clap::{Parser, ValueEnum};
+use coordinated_rl::basis::IndicatorCoding;
 use coordinated_rl::elimination::PlanOptions;
 use coordinated_rl::env::sysadmin::sysadmin_state_basis;
 use coordinated_rl::env::sysadmin::{SysAdmin, SysAdminParams, SysAdminPolicy, Topology};
-use coordinated_rl::env::sysadmin::{SysAdminBasis, sysadmin_basis};
+use coordinated_rl::env::sysadmin::{SysAdminBasis, sysadmin_basis_coded};
 use coordinated_rl::eval::{
     EvalConfig, collect_protocol_samples_capped, derive_seed, evaluate_with_seed, stream_rng,
 };
@@ -92,6 +93,17 @@ enum BasisArg {
     Pair,
 }
 
+/// How the basis codes each scope's indicators (see `basis::IndicatorCoding`).
+#[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]
+enum IndicatorsArg {
+    /// One-hot for coordinated Q-learning (a gradient learner), independent for the others.
+    Auto,
+    /// Linearly independent (one joint value per scope left to the constant).
+    Independent,
+    /// Every joint value its own indicator.
+    OneHot,
+}
+
 /// Reference policies.
 #[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]
 enum PolicyArg {
@@ -139,6 +151,10 @@ struct Args {
     /// Basis of LSPI, Q-learning, policy gradient and the LP.
     #[arg(long, value_enum, default_value = "pair")]
     basis: BasisArg,
+    /// Indicator coding of the Q-function basis (auto: one-hot for qlearning, independent
+    /// otherwise; the LP always uses the independent state basis).
+    #[arg(long, value_enum, default_value = "auto")]
+    indicators: IndicatorsArg,
     /// Independent sample sets (training repetitions) for the learners.
     #[arg(long, default_value_t = 10)]
     samples: usize,
@@ -159,10 +175,12 @@ struct Args {
 
 /// Trains `learner` on sample set `set` and returns the protocol value per agent of its greedy
 /// policy.
+#[allow(clippy::too_many_arguments)]
 fn learn_once(
     env: &SysAdmin,
     learner: LearnerArg,
     basis: SysAdminBasis,
+    coding: IndicatorCoding,
     set: u64,
     seed: u64,
     cap: MemoryCap,
@@ -176,7 +194,10 @@ fn learn_once(
     let train_rng = || stream_rng(derive_seed(seed, 2 * set), 0);
     let fresh_q = || -> Result<LinearQFunction, coordinated_rl::Error> {
         let mdp = env.to_factored_mdp()?;
-        LinearQFunction::new(sysadmin_basis(env, &mdp, basis)?, &PlanOptions::default())
+        LinearQFunction::new(
+            sysadmin_basis_coded(env, &mdp, basis, coding)?,
+            &PlanOptions::default(),
+        )
     };
     let lspi_q = || -> Result<LinearQFunction, coordinated_rl::Error> {
         let mut q = fresh_q()?;
@@ -250,6 +271,14 @@ fn run_learner(env: &SysAdmin, args: &Args, learner_name: &str) -> Result<(), cl
         BasisArg::Single => SysAdminBasis::Single,
         BasisArg::Pair => SysAdminBasis::Pair,
     };
+    // The LP's state basis is always independent (an LP needs unique weights).
+    let coding = match (args.indicators, args.learner) {
+        (IndicatorsArg::Independent, _) | (_, LearnerArg::Lp) => IndicatorCoding::Independent,
+        (IndicatorsArg::OneHot, _) | (IndicatorsArg::Auto, LearnerArg::Qlearning) => {
+            IndicatorCoding::OneHot
+        }
+        (IndicatorsArg::Auto, _) => IndicatorCoding::Independent,
+    };
     let threads = cli::thread_count(args.threads, args.memory_cap)?;
     let pool = cli::thread_pool(threads)?;
     let started = Instant::now();
@@ -278,6 +307,7 @@ fn run_learner(env: &SysAdmin, args: &Args, learner_name: &str) -> Result<(), cl
                     env,
                     args.learner,
                     basis,
+                    coding,
                     set,
                     args.seed,
                     args.memory_cap,
@@ -300,6 +330,7 @@ fn run_learner(env: &SysAdmin, args: &Args, learner_name: &str) -> Result<(), cl
         "n": n,
         "learner": learner_name,
         "basis": if matches!(args.learner, LearnerArg::Dr | LearnerArg::Dvf) { "local-tabular" } else { match basis { SysAdminBasis::Single => "single", _ => "pair" } },
+        "indicators": match coding { IndicatorCoding::OneHot => "one-hot", _ => "independent" },
         "value_per_agent": mean,
         "std": std,
         "values": values,

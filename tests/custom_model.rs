@@ -9,7 +9,7 @@
 //!
 //! `cargo test --release --test custom_model -- --nocapture` prints the measured values.
 
-use coordinated_rl::basis::{BasisKind, local_basis};
+use coordinated_rl::basis::{BasisKind, IndicatorCoding, local_basis, local_basis_coded};
 use coordinated_rl::elimination::PlanOptions;
 use coordinated_rl::eval::{collect_protocol_samples, stream_rng};
 use coordinated_rl::learn::baselines::{DistributedConfig, DistributedScheme, train_distributed};
@@ -189,16 +189,15 @@ fn online_learners_improve_on_random() {
     let _ = uniform;
 }
 
-/// Coordinated Q-learning with its SysAdmin-tuned defaults does *worse than random* here
-/// (measured: 6.48 against 6.84 random and 8.58 optimal), as it does on the fire-fighting line:
-/// the open issue on learners beyond SysAdmin. Kept as a failing check, run with `--ignored`.
+/// Coordinated Q-learning with the library's defaults and the one-hot local basis. (With the
+/// former SysAdmin-tuned defaults and the independent basis it did worse than random here:
+/// 6.48 against 6.84 random and 8.58 optimal.)
 #[test]
-#[ignore = "coordinated Q-learning fails off SysAdmin (open issue: learners beyond SysAdmin)"]
 fn coordinated_q_learning_improves_on_random() {
     let mdp = pumps(3);
     let n = mdp.num_agents();
     let r = reference(&mdp);
-    let basis = local_basis(&mdp, BasisKind::Single).unwrap();
+    let basis = local_basis_coded(&mdp, BasisKind::Single, IndicatorCoding::OneHot).unwrap();
     let mut q = LinearQFunction::new(basis, &PlanOptions::default()).unwrap();
     let cfg = QLearningConfig {
         discount: GAMMA,
@@ -210,7 +209,7 @@ fn coordinated_q_learning_improves_on_random() {
         "coordinated Q-learning: {vq:.4} (gap closed {:.3})",
         gap_closed(&r, vq)
     );
-    assert!(gap_closed(&r, vq) > 0.5, "Q-learning {vq}");
+    assert!(gap_closed(&r, vq) > 0.9, "Q-learning {vq}");
 }
 
 #[test]

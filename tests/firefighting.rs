@@ -6,7 +6,7 @@
 //!
 //! `cargo test --release --test firefighting -- --nocapture` prints the measured values.
 
-use coordinated_rl::basis::{BasisKind, local_basis};
+use coordinated_rl::basis::{BasisKind, IndicatorCoding, local_basis, local_basis_coded};
 use coordinated_rl::elimination::PlanOptions;
 use coordinated_rl::env::firefighting::{
     ExactReference, FIGHT_LEFT, FIGHT_RIGHT, FireFightingGraph, FireFightingParams,
@@ -598,20 +598,17 @@ fn floor_dr_and_dvf() {
     }
 }
 
-/// Issue 12's Q-learning floor, with the defaults the examples use. Disabled until the
-/// coordinated Q-learning fix (issue 12, item 2) lands; that change enables it.
+/// Issue 12's Q-learning floor, with the defaults the examples use (the library's config and
+/// the one-hot single basis).
 #[test]
-#[ignore = "enabled by the coordinated Q-learning fix (issue 12, item 2)"]
 fn floor_coordinated_q_learning() {
     for n in 3..=5 {
         let s = setup(n);
         let shares: Vec<f64> = (0..SEEDS)
             .map(|seed| {
-                let mut q = LinearQFunction::new(
-                    local_basis(&s.mdp, BasisKind::Single).unwrap(),
-                    &PlanOptions::default(),
-                )
-                .unwrap();
+                let basis =
+                    local_basis_coded(&s.mdp, BasisKind::Single, IndicatorCoding::OneHot).unwrap();
+                let mut q = LinearQFunction::new(basis, &PlanOptions::default()).unwrap();
                 coordinated_q_learning(
                     &s.env,
                     &mut q,

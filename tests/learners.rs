@@ -131,12 +131,14 @@ fn reference_q_learning(
     let episodes = config.episodes_per_agent * n;
     let (mut action, mut rewards) = (vec![0; n], vec![0.0; n]);
     let mut steps = 0u64;
+    let mut tail = Tail::new(config, episodes, q.num_features());
     for episode in 0..episodes {
         let eps = config.exploration.at(episode, episodes);
         let mut state = sys.reset(&mut rng);
         let mut next = state.clone();
         for _ in 0..config.episode_length {
             if steps == max_steps {
+                tail.fold(&mut q, config, false);
                 return (q, steps);
             }
             if rng.random::<f64>() < eps {
@@ -151,13 +153,67 @@ fn reference_q_learning(
                 .unwrap();
             let alpha = config.learning_rate.at(steps);
             steps += 1;
-            let target =
-                rewards.iter().sum::<f64>() + config.discount * q.greedy(&mut ws, &next).unwrap();
+            let r = tail.centre(rewards.iter().sum::<f64>());
+            let target = r + config.discount * q.greedy(&mut ws, &next).unwrap();
             q.lms_step(&mut ws, &state, &action, target, alpha).unwrap();
             std::mem::swap(&mut state, &mut next);
         }
+        tail.add(episode, q.weights());
     }
+    tail.fold(&mut q, config, true);
     (q, steps)
+}
+
+/// The learner's reward centering, tail averaging and final offset, written out for the
+/// reference loops: r̄ ← r̄ + η (r − r̄); the mean of the end-of-episode weights from the first
+/// episode at the final ε; r̄/(1 − γ) added to the constant feature (feature 0 here).
+struct Tail {
+    offset: f64,
+    eta: f64,
+    from: usize,
+    sum: Vec<f64>,
+    count: usize,
+}
+
+impl Tail {
+    fn new(config: &QLearningConfig, episodes: usize, k: usize) -> Self {
+        let from = if config.average_weights {
+            ((config.exploration.decay_fraction * episodes as f64).ceil() as usize)
+                .min(episodes - 1)
+        } else {
+            usize::MAX
+        };
+        Tail {
+            offset: 0.0,
+            eta: config.reward_centering,
+            from,
+            sum: vec![0.0; k],
+            count: 0,
+        }
+    }
+
+    fn centre(&mut self, r: f64) -> f64 {
+        let c = r - self.offset;
+        self.offset += self.eta * c;
+        c
+    }
+
+    fn add(&mut self, episode: usize, w: &[f64]) {
+        if episode >= self.from {
+            self.sum.iter_mut().zip(w).for_each(|(s, w)| *s += w);
+            self.count += 1;
+        }
+    }
+
+    /// The final weights: averaged when `completed` (and averaging ran), then offset.
+    fn fold(&self, q: &mut LinearQFunction, config: &QLearningConfig, completed: bool) {
+        if completed && self.count > 0 {
+            let mean: Vec<f64> = self.sum.iter().map(|s| s / self.count as f64).collect();
+            q.set_weights(&mean).unwrap();
+        }
+        assert_eq!(q.basis().blocks()[0].name(), "constant");
+        q.weights_mut()[0] += self.offset / (1.0 - config.discount);
+    }
 }
 
 /// Asserts equal weights up to floating-point association.
@@ -213,7 +269,9 @@ fn session_q_learning(
     let episodes = config.episodes_per_agent * n;
     let (mut action, mut rewards) = (vec![0; n], vec![0.0; n]);
     let mut steps = 0u64;
+    let mut tail = Tail::new(config, episodes, q.num_features());
     let mut session = TdSession::new(&mut q);
+    let mut completed = true;
     'run: for episode in 0..episodes {
         let eps = config.exploration.at(episode, episodes);
         let mut state = sys.reset(&mut rng);
@@ -221,6 +279,7 @@ fn session_q_learning(
         let mut ep = session.start(&state).unwrap();
         for _ in 0..config.episode_length {
             if steps == max_steps {
+                completed = false;
                 break 'run;
             }
             if rng.random::<f64>() < eps {
@@ -236,16 +295,19 @@ fn session_q_learning(
             let alpha = config.learning_rate.at(steps);
             steps += 1;
             let mut step = ep.step(&action, &next).unwrap();
-            let target = rewards.iter().sum::<f64>() + config.discount * step.max_value().unwrap();
+            let r = tail.centre(rewards.iter().sum::<f64>());
+            let target = r + config.discount * step.max_value().unwrap();
             step.update(target, alpha).unwrap();
             std::mem::swap(&mut state, &mut next);
         }
+        tail.add(episode, session.weights());
     }
     if finish {
         session.finish();
     } else {
         drop(session);
     }
+    tail.fold(&mut q, config, completed);
     (q, steps)
 }
 

@@ -66,6 +66,50 @@ impl std::str::FromStr for BasisKind {
     }
 }
 
+/// How a generic local basis parametrises the functions of each scope.
+///
+/// Both codings span the same functions. They differ in what gradient learners see:
+/// least-squares and LP solutions depend only on the span (LSPI, the factored LP), but an
+/// online gradient step w ← w + α δ φ moves every (x, a) by α δ φ(x, a)·φ(x', a'), and that
+/// inner product depends on the coding. With [`Independent`](Self::Independent) coding the
+/// last joint value of each scope has no feature of its own (the constant stands for it), so
+/// a step that lowers Q everywhere lowers it *less* where the last value is likely: while the
+/// values are still moving from their zero start toward a negative level, the greedy action
+/// drifts toward the last value, whatever it means in the model (in a fire-fighting line whose
+/// reward is the current fire level, the highest level: with the former step-size schedule,
+/// which had decayed to its floor long before the values settled, coordinated Q-learning
+/// learned a policy worse than random).
+/// [`OneHot`](Self::OneHot) gives every joint value its own indicator, which makes the
+/// inner product symmetric in the values; the features are then linearly dependent, which
+/// gradient steps do not mind and least squares does.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+#[non_exhaustive]
+pub enum IndicatorCoding {
+    /// Linearly independent: the linear-dependence rule of [`local_indicator_blocks`]. For
+    /// LSPI, the LP and every least-squares use.
+    #[default]
+    Independent,
+    /// Every joint value of every scope its own indicator (linearly dependent). For online
+    /// gradient learners: coordinated Q-learning, policy gradient from scratch.
+    OneHot,
+}
+
+impl std::str::FromStr for IndicatorCoding {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "independent" => Ok(IndicatorCoding::Independent),
+            "one-hot" => Ok(IndicatorCoding::OneHot),
+            _ => Err(Error::InvalidConfig {
+                field: "indicator coding".into(),
+                value: s.into(),
+                reason: "expected independent or one-hot".into(),
+            }),
+        }
+    }
+}
+
 /// One block of a generic indicator basis: 0/1 state functions over `scope`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct IndicatorBlock {
@@ -129,6 +173,21 @@ pub fn pair_scopes(mdp: &FactoredMdp) -> Vec<(AgentId, AgentId, Vec<StateVar>)> 
 /// [`MAX_SCOPE_VARS`] variables or its block could exceed [`MAX_BLOCK_ENTRIES`] entries
 /// (joint values squared: 4096 joint values at most).
 pub fn local_indicator_blocks(mdp: &FactoredMdp, kind: BasisKind) -> Result<Vec<IndicatorBlock>> {
+    local_indicator_blocks_coded(mdp, kind, IndicatorCoding::Independent)
+}
+
+/// The indicator blocks of the generic basis of `kind` for `mdp` in `coding`:
+/// [`IndicatorCoding::Independent`] is [`local_indicator_blocks`];
+/// [`IndicatorCoding::OneHot`] gives every scope (in the same order) the indicators of all
+/// its joint values.
+///
+/// # Errors
+/// As [`local_indicator_blocks`].
+pub fn local_indicator_blocks_coded(
+    mdp: &FactoredMdp,
+    kind: BasisKind,
+    coding: IndicatorCoding,
+) -> Result<Vec<IndicatorBlock>> {
     let mut scopes: Vec<(String, AgentId, Vec<StateVar>)> = (0..mdp.num_agents())
         .map(AgentId::new)
         .map(|a| {
@@ -189,7 +248,13 @@ pub fn local_indicator_blocks(mdp: &FactoredMdp, kind: BasisKind) -> Result<Vec<
             .collect();
         let strides = row_major_strides(&cards);
         let mut tables = Vec::new();
-        if new.len() == masks.len() {
+        if coding == IndicatorCoding::OneHot {
+            for e in 0..size {
+                let mut t = vec![0.0; size];
+                t[e] = 1.0;
+                tables.push(t);
+            }
+        } else if new.len() == masks.len() {
             for e in 0..size - 1 {
                 let mut t = vec![0.0; size];
                 t[e] = 1.0;
@@ -260,10 +325,24 @@ pub fn local_indicator_blocks(mdp: &FactoredMdp, kind: BasisKind) -> Result<Vec<
 /// # Ok::<(), coordinated_rl::Error>(())
 /// ```
 pub fn local_basis(mdp: &FactoredMdp, kind: BasisKind) -> Result<Basis> {
+    local_basis_coded(mdp, kind, IndicatorCoding::Independent)
+}
+
+/// [`local_basis`] with the indicators in `coding`: the constant, the local rewards, and the
+/// backprojections of [`local_indicator_blocks_coded`]. [`IndicatorCoding::OneHot`] is the
+/// basis for online gradient learners (see [`IndicatorCoding`] for why).
+///
+/// # Errors
+/// As [`local_basis`].
+pub fn local_basis_coded(
+    mdp: &FactoredMdp,
+    kind: BasisKind,
+    coding: IndicatorCoding,
+) -> Result<Basis> {
     let mut basis = Basis::for_mdp(mdp);
     basis.add_constant("constant", AgentId::new(0))?;
     basis.add_rewards(mdp)?;
-    for block in local_indicator_blocks(mdp, kind)? {
+    for block in local_indicator_blocks_coded(mdp, kind, coding)? {
         basis.add_backprojection(block.name, block.owner, mdp, &block.scope, &block.tables)?;
     }
     Ok(basis)
@@ -375,5 +454,58 @@ mod tests {
             let _ = cards;
             assert_eq!(base, 21);
         }
+    }
+
+    /// One-hot blocks: every scope of the independent coding (and the pair scopes it drops as
+    /// spanned) with the indicator of every joint value; the tables of a block sum to 1.
+    #[test]
+    fn one_hot_blocks_cover_every_joint_value() {
+        let mdp = line();
+        for kind in [BasisKind::Single, BasisKind::Pair] {
+            let blocks = local_indicator_blocks_coded(&mdp, kind, IndicatorCoding::OneHot).unwrap();
+            let singles = blocks
+                .iter()
+                .filter(|b| b.name.starts_with("single"))
+                .count();
+            assert_eq!(singles, 3);
+            let pairs = blocks.iter().filter(|b| b.name.starts_with("pair")).count();
+            assert_eq!(
+                pairs,
+                if kind == BasisKind::Pair {
+                    pair_scopes(&mdp).len()
+                } else {
+                    0
+                }
+            );
+            for b in &blocks {
+                let size: usize = b
+                    .scope
+                    .iter()
+                    .map(|v| mdp.state_cards()[v.index()])
+                    .product();
+                assert_eq!(b.tables.len(), size, "{}", b.name);
+                for (e, t) in b.tables.iter().enumerate() {
+                    assert_eq!(t.len(), size);
+                    assert!(
+                        t.iter()
+                            .enumerate()
+                            .all(|(j, &x)| x == f64::from(u8::from(j == e)))
+                    );
+                }
+            }
+            // The independent coding of the same model has fewer features.
+            let indep: usize = local_indicator_blocks(&mdp, kind)
+                .unwrap()
+                .iter()
+                .map(|b| b.tables.len())
+                .sum();
+            let hot: usize = blocks.iter().map(|b| b.tables.len()).sum();
+            assert!(indep < hot);
+        }
+        assert_eq!(
+            "one-hot".parse::<IndicatorCoding>().unwrap(),
+            IndicatorCoding::OneHot
+        );
+        assert!("onehot".parse::<IndicatorCoding>().is_err());
     }
 }

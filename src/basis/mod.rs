@@ -24,7 +24,8 @@ mod local;
 
 pub use backproject::{Backprojection, backproject};
 pub use local::{
-    BasisKind, IndicatorBlock, MAX_SCOPE_VARS, local_basis, local_indicator_blocks, pair_scopes,
+    BasisKind, IndicatorBlock, IndicatorCoding, MAX_SCOPE_VARS, local_basis, local_basis_coded,
+    local_indicator_blocks, local_indicator_blocks_coded, pair_scopes,
 };
 use std::sync::Arc;
 

@@ -2,24 +2,53 @@
 //! Q-learning whose every maximisation — the greedy action and max_a' Q(x', a') in the TD
 //! target — is a max pass over the coordination graph, never a loop over joint actions.
 //!
-//! With the global reward, Δ = r + γ max_a' Q(x', a') − Q(x, a) and w ← w + α Δ φ(x, a) / ‖φ‖²
-//! (normalised LMS: the step does not grow with the number of agents). With local rewards,
-//! each agent j's terms use their own error Δ_j = r_j + γ Q_j(x', a'*) − Q_j(x, a), where a'* is
-//! the joint greedy action, and Q_j sums the blocks j owns.
+//! With the global reward, Δ = r − r̄ + γ max_a' Q(x', a') − Q(x, a) and
+//! w ← w + α Δ φ(x, a) / max(1, ‖φ‖²) (normalised LMS: the step does not grow with the number
+//! of agents). With local rewards, each agent j's terms use their own error
+//! Δ_j = r_j − r̄_j + γ Q_j(x', a'*) − Q_j(x, a), where a'* is the joint greedy action, and Q_j
+//! sums the blocks j owns.
+//!
+//! # What makes it work beyond SysAdmin
+//! Three parts of the learner, each measured on SysAdmin and the fire-fighting graph (the
+//! closing note of the issue "learners beyond SysAdmin" has the numbers):
+//! - **Reward centering** (Naik, Wan, Tomar & Sutton, *Reward Centering*, RLC 2024): r̄ is a
+//!   running average of the reward (step [`QLearningConfig::reward_centering`]), so the weights
+//!   learn Q − r̄/(1 − γ) and never have to travel to the large common offset r̄/(1 − γ) —
+//!   negative in the fire-fighting graph, positive in SysAdmin. At the end r̄/(1 − γ) is added
+//!   to the basis' constant feature, if it has one, so `q` again estimates discounted values.
+//! - **Iterate averaging** (Polyak–Ruppert): the returned weights are the mean of the
+//!   weights at the end of each episode once ε has finished decaying, which removes most of
+//!   the noise a constant step size leaves in the last iterate.
+//! - **A constant step size** α = 0.1: the former schedule 0.5·(1+k)^−½ reached its floor
+//!   0.01 within 2 500 steps, too small to learn values over a 1/(1 − γ) = 20-step horizon.
+//!
+//! The basis matters too: use [`crate::basis::IndicatorCoding::OneHot`] indicators
+//! ([`crate::basis::local_basis_coded`]); with the independent coding of LSPI a gradient
+//! step favours the last value of each scope (see [`crate::basis::IndicatorCoding`]).
+//!
+//! # Divergence
+//! Q-learning with function approximation can diverge. The learner stops with
+//! [`Error::Diverged`] when a TD error is not finite, or when |Q(x, a)| exceeds
+//! [`QLearningConfig::divergence_factor`] × max |r − r̄| / (1 − γ) (a true value is at most
+//! max |r − r̄| / (1 − γ) in the centred scale, so an estimate a thousand times larger has
+//! exploded).
 
 use rand::{Rng, RngExt};
 use serde::{Deserialize, Serialize};
 
 use super::baselines::{Exploration, LearningRate};
+use crate::basis::BlockKind;
 use crate::error::{Error, Result};
 use crate::mdp::{Simulator, StepStatus};
 use crate::qfunction::{LinearQFunction, SparseFeatures, TdSession};
 
 /// Coordinated Q-learning settings.
 ///
-/// Defaults: 40 episodes per agent of 100 steps (4 000·n steps), γ = 0.95, step size
-/// α_k = max(0.01, 0.5·(1+k)^−0.5) over steps k, ε from 1 to 0.05 over the first half of
-/// training, global reward.
+/// Defaults: 100 episodes per agent of 100 steps (10 000·n steps), γ = 0.95, a constant step
+/// size α = 0.1, ε from 1 to 0.05 over the first half of training, global reward, reward
+/// centering with step 0.01, averaging of the weights over the second half, divergence factor
+/// 1000. They are the same on SysAdmin and the fire-fighting graph (measured with the
+/// one-hot local basis: see the module docs).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct QLearningConfig {
@@ -35,25 +64,36 @@ pub struct QLearningConfig {
     pub exploration: Exploration,
     /// Use each agent's own reward for its own terms (the paper's local variant).
     pub local_rewards: bool,
-    /// Cap on the run's predicted memory (the learning curve, 2 × episodes `f64`, and the
+    /// Cap on the run's predicted memory (the four per-episode traces, the averaged weights and the
     /// per-agent step buffers), checked before allocating ([`crate::memory::MemoryCap::DEFAULT`]).
     pub memory_cap: crate::memory::MemoryCap,
+    /// Step size η of the running average reward r̄ ← r̄ + η (r − r̄) that centres the TD
+    /// target, in [0, 1]; 0 turns centering off.
+    pub reward_centering: f64,
+    /// Return the mean of the end-of-episode weights over the episodes after ε's decay
+    /// (Polyak–Ruppert averaging) instead of the last weights.
+    pub average_weights: bool,
+    /// |Q(x, a)| above this multiple of max |r − r̄| / (1 − γ) is divergence (> 1).
+    pub divergence_factor: f64,
 }
 
 impl Default for QLearningConfig {
     fn default() -> Self {
         QLearningConfig {
-            episodes_per_agent: 40,
+            episodes_per_agent: 100,
             episode_length: 100,
             discount: 0.95,
             learning_rate: LearningRate {
-                initial: 0.5,
-                exponent: 0.5,
-                min: 0.01,
+                initial: 0.1,
+                exponent: 0.0,
+                min: 0.1,
             },
             exploration: Exploration::default(),
             local_rewards: false,
             memory_cap: crate::memory::MemoryCap::DEFAULT,
+            reward_centering: 0.01,
+            average_weights: true,
+            divergence_factor: 1000.0,
         }
     }
 }
@@ -86,6 +126,20 @@ impl QLearningConfig {
                 reason: "must lie in [0, 1)".into(),
             });
         }
+        if !(0.0..=1.0).contains(&self.reward_centering) {
+            return Err(Error::InvalidConfig {
+                field: "QLearningConfig.reward_centering".into(),
+                value: self.reward_centering.to_string(),
+                reason: "must lie in [0, 1]".into(),
+            });
+        }
+        if self.divergence_factor.is_nan() || self.divergence_factor <= 1.0 {
+            return Err(Error::InvalidConfig {
+                field: "QLearningConfig.divergence_factor".into(),
+                value: self.divergence_factor.to_string(),
+                reason: "must be above 1 (infinity turns the check off)".into(),
+            });
+        }
         self.learning_rate
             .validate()
             .map_err(|e| in_field("QLearningConfig.learning_rate", e))?;
@@ -107,7 +161,7 @@ fn in_field(field: &str, e: Error) -> Error {
     }
 }
 
-/// The learning curve of a run.
+/// The learning curve of a run, with the traces that show whether it is converging.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct QLearningReport {
     /// Per training episode, (1/n) Σ_t γ^t r_t of the exploratory behaviour.
@@ -116,22 +170,37 @@ pub struct QLearningReport {
     pub epsilons: Vec<f64>,
     /// Environment steps taken.
     pub steps: u64,
+    /// Per episode, the root mean square of its TD errors (with local rewards: of the agents'
+    /// errors). A run that diverges shows it here first.
+    pub td_error_rms: Vec<f64>,
+    /// Per episode, the Euclidean norm of the weights at its end.
+    pub weight_norms: Vec<f64>,
+    /// The final average reward r̄ per step (the sum over agents' r̄_j with local rewards; 0
+    /// without centering). r̄/(1 − γ) was added to the constant feature when `q` has one.
+    pub reward_offset: f64,
+    /// Whether r̄/(1 − γ) went into a constant feature (false: `q` estimates Q − r̄/(1 − γ)).
+    pub offset_in_constant: bool,
+    /// Episodes whose end weights were averaged into the result (0: the last weights).
+    pub averaged_episodes: usize,
 }
 
 /// Trains `q` online in `env` by coordinated Q-learning, starting from its current weights.
 ///
 /// With the global reward the steps run through a [`TdSession`] (one sweep over the blocks
 /// per step); with local rewards, through the per-feature primitives of [`LinearQFunction`].
+/// On success `q` holds the averaged weights (or the last ones, without averaging), with the
+/// reward offset r̄/(1 − γ) added to its constant feature when it has one.
 ///
 /// # Errors
 /// [`Error::InvalidConfig`] for a bad config; [`Error::Diverged`] when a TD error becomes
-/// non-finite (the step size or the rewards made the weights diverge); errors of the
-/// environment or of `q` (a state or action that does not fit). On an error `q` holds the
-/// weights after every completed step.
+/// non-finite or |Q(x, a)| explodes (see the module docs); errors of the environment or of
+/// `q` (a state or action that does not fit). On an error `q` holds the weights after every
+/// completed step (not averaged), with the reward offset added as on success.
 ///
 /// # Complexity
 /// Per step: a max pass for the behaviour's greedy action, the forward half of one for
-/// max_a' Q(x', a'), and O(nnz φ).
+/// max_a' Q(x', a'), and O(nnz φ). Per episode: O(number of features) for the traces and the
+/// average.
 pub fn coordinated_q_learning<E, R>(
     env: &E,
     q: &mut LinearQFunction,
@@ -151,8 +220,14 @@ where
     let n = env.num_agents();
     let episodes = config.episodes_per_agent.saturating_mul(n.max(1));
     let mut need = crate::memory::MemoryEstimate::new("coordinated Q-learning");
-    need.add_u128::<f64>((config.episodes_per_agent as u128 * n.max(1) as u128) * 2)
-        .add_u128::<f64>(n as u128 * 4);
+    // Four per-episode traces, the sum of averaged weights, the per-agent step buffers.
+    need.add_u128::<f64>((config.episodes_per_agent as u128 * n.max(1) as u128) * 4)
+        .add::<f64>(if config.average_weights {
+            q.num_features()
+        } else {
+            0
+        })
+        .add_u128::<f64>(n as u128 * 5);
     config.memory_cap.check(&need)?;
     let mut run = Run {
         counts: env.action_counts().to_vec(),
@@ -160,18 +235,101 @@ where
         action: vec![0; n],
         next_state: Vec::new(),
         rewards: vec![0.0; n],
+        offsets: vec![0.0; n],
+        reward_scale: 0.0,
+        squared_errors: (0.0, 0),
+        average: Average::new(config, episodes, q.num_features()),
         report: QLearningReport {
             episode_returns: Vec::with_capacity(episodes),
             epsilons: Vec::with_capacity(episodes),
             steps: 0,
+            td_error_rms: Vec::with_capacity(episodes),
+            weight_norms: Vec::with_capacity(episodes),
+            reward_offset: 0.0,
+            offset_in_constant: false,
+            averaged_episodes: 0,
         },
     };
-    if config.local_rewards {
-        run.local_rewards(env, q, config, episodes, rng)?;
+    let result = if config.local_rewards {
+        run.local_rewards(env, q, config, episodes, rng)
     } else {
-        run.global_reward(env, q, config, episodes, rng)?;
+        run.global_reward(env, q, config, episodes, rng)
+    };
+    if result.is_ok() {
+        run.report.averaged_episodes = run.average.count;
+        if let Some(mean) = run.average.mean() {
+            q.set_weights(&mean)?;
+        }
     }
-    Ok(run.report)
+    let offset: f64 = run.offsets.iter().sum();
+    run.report.reward_offset = offset;
+    if offset != 0.0 {
+        if let Some(c) = constant_feature(q) {
+            q.weights_mut()[c] += offset / (1.0 - config.discount);
+            run.report.offset_in_constant = true;
+        }
+    }
+    result.map(|()| run.report)
+}
+
+/// The index of a constant feature of `q` (a block over no state variable and no agent whose
+/// one feature is 1), if it has one.
+fn constant_feature(q: &LinearQFunction) -> Option<usize> {
+    q.basis().blocks().iter().enumerate().find_map(|(k, b)| {
+        let constant = b.state_scope().is_empty()
+            && b.agent_scope().is_empty()
+            && match b.kind() {
+                BlockKind::Tables {
+                    num_features: 1,
+                    values,
+                } => values.as_slice() == [1.0],
+                BlockKind::Indicator => true,
+                _ => false,
+            };
+        if constant { q.feature_offset(k) } else { None }
+    })
+}
+
+/// The running mean of the end-of-episode weights after ε's decay.
+struct Average {
+    /// The first episode averaged (`usize::MAX`: averaging off).
+    from: usize,
+    sum: Vec<f64>,
+    count: usize,
+}
+
+impl Average {
+    fn new(config: &QLearningConfig, episodes: usize, k: usize) -> Self {
+        if !config.average_weights {
+            return Average {
+                from: usize::MAX,
+                sum: Vec::new(),
+                count: 0,
+            };
+        }
+        // The first episode whose ε is the final one ([`Exploration::at`]).
+        let span = config.exploration.decay_fraction * episodes as f64;
+        let from = (span.ceil() as usize).min(episodes.saturating_sub(1));
+        Average {
+            from,
+            sum: vec![0.0; k],
+            count: 0,
+        }
+    }
+
+    /// Adds the weights at the end of `episode` if it is averaged.
+    fn add(&mut self, episode: usize, weights: &[f64]) {
+        if episode >= self.from {
+            for (s, w) in self.sum.iter_mut().zip(weights) {
+                *s += w;
+            }
+            self.count += 1;
+        }
+    }
+
+    fn mean(&self) -> Option<Vec<f64>> {
+        (self.count > 0).then(|| self.sum.iter().map(|s| s / self.count as f64).collect())
+    }
 }
 
 /// The buffers and report of a run.
@@ -181,6 +339,13 @@ struct Run {
     action: Vec<usize>,
     next_state: Vec<usize>,
     rewards: Vec<f64>,
+    /// The running average reward r̄ (global reward: in `offsets[0]`; local: r̄_j per agent).
+    offsets: Vec<f64>,
+    /// max |r − r̄| seen so far (the scale of the divergence check).
+    reward_scale: f64,
+    /// Σ δ² and the number of errors in the current episode.
+    squared_errors: (f64, u64),
+    average: Average,
     report: QLearningReport,
 }
 
@@ -230,10 +395,50 @@ impl Run {
         Ok((r, alpha, status))
     }
 
-    /// Ends an episode.
-    fn record(&mut self, ret: (f64, f64), eps: f64) {
+    /// The centred reward r − r̄ of `offset` r̄, which then moves toward r; widens the
+    /// divergence scale.
+    fn centre(&mut self, slot: usize, r: f64, config: &QLearningConfig) -> f64 {
+        let offset = &mut self.offsets[slot];
+        let centred = r - *offset;
+        *offset += config.reward_centering * centred;
+        if centred.abs() > self.reward_scale {
+            self.reward_scale = centred.abs();
+        }
+        centred
+    }
+
+    /// Refuses an exploded estimate: |Q(x, a)| above the divergence factor times
+    /// max |r − r̄| / (1 − γ).
+    fn check_explosion(&self, value: f64, config: &QLearningConfig, episode: usize) -> Result<()> {
+        let bound = config.divergence_factor * self.reward_scale / (1.0 - config.discount);
+        if self.reward_scale > 0.0 && value.abs() > bound {
+            return Err(Error::Diverged {
+                learner: LEARNER,
+                at: format!("step {} (episode {episode})", self.report.steps),
+                quantity: format!(
+                    "Q(x, a) (above {} × max |r − r̄| / (1 − γ) = {bound:e})",
+                    config.divergence_factor
+                ),
+                value,
+            });
+        }
+        Ok(())
+    }
+
+    /// Ends an episode: its return, ε, TD-error RMS and weight norm, and the average.
+    fn record(&mut self, ret: (f64, f64), eps: f64, episode: usize, weights: &[f64]) {
         self.report.episode_returns.push(ret.0);
         self.report.epsilons.push(eps);
+        let (sq, count) = std::mem::take(&mut self.squared_errors);
+        self.report.td_error_rms.push(if count > 0 {
+            (sq / count as f64).sqrt()
+        } else {
+            0.0
+        });
+        self.report
+            .weight_norms
+            .push(weights.iter().map(|w| w * w).sum::<f64>().sqrt());
+        self.average.add(episode, weights);
     }
 
     /// Global-reward Q-learning through a TD session. An early return drops the session,
@@ -262,28 +467,33 @@ impl Run {
                     self.action.copy_from_slice(ep.action());
                 }
                 let (r, alpha, status) = self.act(env, &state, config, &mut ret, rng)?;
+                let r = self.centre(0, r, config);
                 let mut step = ep.step(&self.action, &self.next_state)?;
+                self.check_explosion(step.current().value, config, episode)?;
                 let target = if status.terminated {
                     r
                 } else {
                     r + config.discount * step.max_value()?
                 };
                 let steps = self.report.steps;
-                step.update(target, alpha)
+                let lms = step
+                    .update(target, alpha)
                     .map_err(|e| relabel(e, steps, episode))?;
+                self.squared_errors.0 += lms.delta * lms.delta;
+                self.squared_errors.1 += 1;
                 std::mem::swap(&mut state, &mut self.next_state);
                 if status.terminated || status.truncated {
                     break;
                 }
             }
-            self.record(ret, eps);
+            self.record(ret, eps, episode, session.weights());
         }
         session.finish();
         Ok(())
     }
 
     /// Local-reward Q-learning: each agent's terms move with their own error
-    /// Δ_j = r_j + γ Q_j(x', a'*) − Q_j(x, a).
+    /// Δ_j = r_j − r̄_j + γ Q_j(x', a'*) − Q_j(x, a).
     fn local_rewards<E, R>(
         &mut self,
         env: &E,
@@ -312,8 +522,11 @@ impl Run {
                 }
                 let (_, alpha, status) = self.act(env, &state, config, &mut ret, rng)?;
                 q.features_into(&mut ws, &state, &self.action, &mut phi)?;
+                self.check_explosion(phi.dot(q.weights()), config, episode)?;
                 let norm2 = phi.values.iter().map(|v| v * v).sum::<f64>().max(1.0);
-                delta_j.copy_from_slice(&self.rewards);
+                for (j, d) in delta_j.iter_mut().enumerate() {
+                    *d = self.centre(j, self.rewards[j], config);
+                }
                 for (&i, &v) in phi.indices.iter().zip(&phi.values) {
                     delta_j[owner[i]] -= q.weights()[i] * v;
                 }
@@ -333,6 +546,8 @@ impl Run {
                         value: delta_j[j],
                     });
                 }
+                self.squared_errors.0 += delta_j.iter().map(|d| d * d).sum::<f64>();
+                self.squared_errors.1 += self.n as u64;
                 let w = q.weights_mut();
                 for (&i, &v) in phi.indices.iter().zip(&phi.values) {
                     w[i] += alpha * delta_j[owner[i]] * v / norm2;
@@ -342,7 +557,7 @@ impl Run {
                     break;
                 }
             }
-            self.record(ret, eps);
+            self.record(ret, eps, episode, q.weights());
         }
         Ok(())
     }

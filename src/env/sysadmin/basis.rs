@@ -1,6 +1,6 @@
 //! SysAdmin's bases: the generic local bases of [`crate::basis`] applied to SysAdmin.
 
-use crate::basis::{Basis, BasisKind, local_basis};
+use crate::basis::{Basis, BasisKind, IndicatorCoding, local_basis, local_basis_coded};
 use crate::error::Result;
 use crate::mdp::FactoredMdp;
 use crate::planning::{StateBasis, local_state_basis};
@@ -46,6 +46,22 @@ pub type SysAdminBasis = BasisKind;
 pub fn sysadmin_basis(sys: &SysAdmin, mdp: &FactoredMdp, kind: SysAdminBasis) -> Result<Basis> {
     check_model(sys, mdp)?;
     local_basis(mdp, kind)
+}
+
+/// [`sysadmin_basis`] with the indicators in `coding` ([`IndicatorCoding::OneHot`]: all 9
+/// indicators per machine and all 9 of (S_p, S_i) per edge — the basis for coordinated
+/// Q-learning; see [`IndicatorCoding`]).
+///
+/// # Errors
+/// As [`sysadmin_basis`].
+pub fn sysadmin_basis_coded(
+    sys: &SysAdmin,
+    mdp: &FactoredMdp,
+    kind: SysAdminBasis,
+    coding: IndicatorCoding,
+) -> Result<Basis> {
+    check_model(sys, mdp)?;
+    local_basis_coded(mdp, kind, coding)
 }
 
 /// The SysAdmin value basis of the factored-LP approach, with one constant: the generic

@@ -36,7 +36,7 @@ use crate::mdp::{
     AgentId, FactoredMdp, FactoredMdpBuilder, LocalView, Simulator, StateVar, StepStatus,
 };
 
-pub use basis::{SysAdminBasis, sysadmin_basis, sysadmin_state_basis};
+pub use basis::{SysAdminBasis, sysadmin_basis, sysadmin_basis_coded, sysadmin_state_basis};
 use params::{DEAD, FAULTY, GOOD, SUCCESS};
 pub use params::{Load, NOOP, REBOOT, Status, SysAdminParams};
 pub use policy::SysAdminPolicy;
