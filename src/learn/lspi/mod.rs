@@ -31,13 +31,22 @@
 //! of shards of the corpus whose partial sums are added in shard order: the result does not
 //! depend on the number of threads.
 
+mod corpus;
+mod iterative;
+mod krylov;
+mod tape;
+
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::linalg;
 use crate::mdp::{Sample, SampleCorpus};
+use crate::memory::{MemoryCap, MemoryEstimate};
 use crate::qfunction::{LinearQFunction, SparseFeatures};
+
+pub use corpus::LspiCorpus;
+pub use iterative::lspi_corpus;
 
 /// Most features an LSTDQ system may have: A is a dense k × k matrix of `f64`, and at this cap
 /// one copy takes 2 GiB (LSPI holds a few: the system, and per shard a partial sum).
@@ -98,7 +107,49 @@ pub struct LspiConfig {
     pub shards: usize,
     /// When to stop.
     pub stop_rule: LspiStopRule,
+    /// How each LSTDQ system is solved (default [`LspiSolver::Auto`]).
+    pub solver: LspiSolver,
+    /// Relative residual ‖(A + λI) w − b‖ / ‖b‖ at which a Krylov solve stops, in (0, 1)
+    /// (default 1e-8).
+    pub krylov_tolerance: f64,
+    /// Krylov vectors kept before GMRES restarts, at least 1 (default 200; restarting
+    /// earlier doubled the products on SysAdmin rings).
+    pub krylov_restart: usize,
+    /// Most matrix–vector products per Krylov solve, at least 1 (default 2 000). A solve that
+    /// stops here above its tolerance is reported in [`LspiIteration::solve_converged`].
+    pub krylov_max_iterations: usize,
+    /// Cap on the predicted bytes of the dense systems or of the feature tape.
+    pub memory_cap: MemoryCap,
 }
+
+/// How [`lspi`] solves each LSTDQ system.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[non_exhaustive]
+pub enum LspiSolver {
+    /// Dense below [`KRYLOV_MIN_FEATURES`] features (and whenever the basis has a custom
+    /// block), Krylov above it or when the dense systems would exceed the memory cap.
+    #[default]
+    Auto,
+    /// Dense A accumulated with GEMM and an LU solve: O(samples · k²) then O(k³), k² memory.
+    Dense,
+    /// Matrix-free GMRES over a feature tape: O(samples · scopes) per product, no k × k matrix.
+    Krylov,
+}
+
+/// The solver a run used (in [`LspiReport::solver`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[non_exhaustive]
+pub enum LspiMethod {
+    /// [`LspiSolver::Dense`] (every report before the Krylov solver existed).
+    #[default]
+    Dense,
+    /// [`LspiSolver::Krylov`].
+    Krylov,
+}
+
+/// Features from which [`LspiSolver::Auto`] picks the Krylov solver (measured on SysAdmin
+/// rings with the pair basis, see the README's scaling table).
+pub const KRYLOV_MIN_FEATURES: usize = 600;
 
 impl Default for LspiConfig {
     fn default() -> Self {
@@ -109,6 +160,11 @@ impl Default for LspiConfig {
             ridge: 1e-2,
             shards: 8,
             stop_rule: LspiStopRule::default(),
+            solver: LspiSolver::default(),
+            krylov_tolerance: 1e-8,
+            krylov_restart: 200,
+            krylov_max_iterations: 2000,
+            memory_cap: MemoryCap::DEFAULT,
         }
     }
 }
@@ -127,7 +183,9 @@ impl LspiConfig {
     ///
     /// # Errors
     /// [`Error::InvalidConfig`] naming the first bad field (`LspiConfig.max_iterations`,
-    /// `LspiConfig.shards`, `LspiConfig.weight_tolerance`, `LspiConfig.ridge`); the discount is
+    /// `LspiConfig.shards`, `LspiConfig.weight_tolerance`, `LspiConfig.ridge`,
+    /// `LspiConfig.krylov_tolerance`, `LspiConfig.krylov_restart`,
+    /// `LspiConfig.krylov_max_iterations`); the discount is
     /// checked by the learners' shared discount check.
     pub fn validate(&self) -> Result<()> {
         super::check_discount("LspiConfig.discount", self.discount)?;
@@ -147,6 +205,19 @@ impl LspiConfig {
         if !self.ridge.is_finite() || self.ridge < 0.0 {
             return Err(bad_field("ridge", self.ridge, "must be finite and >= 0"));
         }
+        if !(self.krylov_tolerance > 0.0 && self.krylov_tolerance < 1.0) {
+            return Err(bad_field(
+                "krylov_tolerance",
+                self.krylov_tolerance,
+                "must lie in (0, 1)",
+            ));
+        }
+        if self.krylov_restart == 0 {
+            return Err(bad_field("krylov_restart", 0, "must be at least 1"));
+        }
+        if self.krylov_max_iterations == 0 {
+            return Err(bad_field("krylov_max_iterations", 0, "must be at least 1"));
+        }
         Ok(())
     }
 }
@@ -163,8 +234,21 @@ pub struct LspiIteration {
     pub greedy_changes: usize,
     /// ‖(A + λI) w − b‖ / ‖b‖ of the solve.
     pub residual: f64,
-    /// max/min |pivot| of the LU factor; above 1e12 the system is ill-conditioned.
+    /// Dense solver: max/min |pivot| of the LU factor; above 1e12 the system is
+    /// ill-conditioned. Krylov solver (no factor is formed): max/min |A_ii + λ|.
     pub condition_estimate: f64,
+    /// Matrix–vector products of the Krylov solve (0 for a dense solve).
+    #[serde(default)]
+    pub solver_iterations: usize,
+    /// Whether the solve reached its tolerance (a dense solve always does; a Krylov solve
+    /// that ran out of [`LspiConfig::krylov_max_iterations`] did not, and its `residual`
+    /// says by how much).
+    #[serde(default = "yes")]
+    pub solve_converged: bool,
+}
+
+fn yes() -> bool {
+    true
 }
 
 /// Why LSPI stopped.
@@ -191,6 +275,12 @@ pub struct LspiReport {
     /// The stop rule in force (reports serialised before it existed load with the default).
     #[serde(default)]
     pub stop_rule: LspiStopRule,
+    /// The solver that ran ([`LspiSolver::Auto`] resolved).
+    #[serde(default)]
+    pub solver: LspiMethod,
+    /// Krylov solves that stopped above their tolerance (0 for the dense solver).
+    #[serde(default)]
+    pub unconverged_solves: usize,
 }
 
 impl LspiReport {
@@ -651,10 +741,18 @@ fn greedy_actions(
 /// Runs multiagent LSPI on `corpus`, starting from `q`'s weights, and leaves the last weights
 /// in `q`.
 ///
-/// Each iteration accumulates the LSTDQ system of the greedy policy of the current weights
-/// (incrementally: only samples whose greedy next action changed update A) and solves it as
-/// [`LstdqSystem::solve`] does with [`Ridge::Relative`]`(config.ridge)`. It stops by
+/// Each iteration evaluates the greedy policy π of the current weights by LSTDQ, solving
+/// (A + λI) w = b with λ as [`Ridge::Relative`]`(config.ridge)`, and stops by
 /// [`LspiConfig::stop_rule`] or after [`LspiConfig::max_iterations`] iterations.
+/// [`LspiConfig::solver`] picks how (the choice is in [`LspiReport::solver`]):
+///
+/// - **dense**: A is accumulated once and then updated only for the samples whose greedy next
+///   action changed, and solved by LU as [`LstdqSystem::solve`] does;
+/// - **Krylov**: the corpus is stored as a feature tape ([`LspiCorpus`]) and each system is
+///   solved by GMRES, warm-started from the current weights, with products A·v computed from
+///   the tape (never forming A) and a Jacobi preconditioner, as [`lspi_corpus`] does.
+///   [`LspiSolver::Auto`] takes it from [`KRYLOV_MIN_FEATURES`] features or when the dense
+///   systems would exceed [`LspiConfig::memory_cap`].
 ///
 /// # Arguments
 /// * `q` — the Q-function structure (basis and coordination graph) and the initial weights.
@@ -669,7 +767,8 @@ fn greedy_actions(
 /// - [`Error::InvalidConfig`] for a bad config field (the discount: as
 ///   [`LspiConfig::validate`]).
 /// - [`Error::EmptyCorpus`] for an empty corpus.
-/// - [`Error::ResourceLimit`] for more than [`MAX_LSTDQ_FEATURES`] features.
+/// - [`Error::ResourceLimit`] for more than [`MAX_LSTDQ_FEATURES`] features (dense), or when
+///   the predicted memory of the chosen solver exceeds [`LspiConfig::memory_cap`].
 /// - [`Error::InvalidAssignment`] for samples that do not fit `q`.
 /// - [`Error::Diverged`] when the accumulated system holds a non-finite entry (non-finite
 ///   rewards in the corpus), naming the iteration.
@@ -678,9 +777,9 @@ fn greedy_actions(
 /// On an error `q` keeps the weights of the last completed iteration.
 ///
 /// # Complexity
-/// Per iteration: one max pass per sample plus, for the samples whose greedy action changed,
-/// O(nnz(φ) · (nnz(φ') + nnz(φ'_old))); the first iteration accumulates every sample. The solve
-/// is O(k³) for k features.
+/// Per iteration: one max pass per sample. Dense: for the samples whose greedy action changed,
+/// O(nnz(φ) · (nnz(φ') + nnz(φ'_old))) (the first iteration accumulates every sample), and an
+/// O(k³) solve. Krylov: O(samples · scopes + Σ table entries · features) per product.
 pub fn lspi(
     q: &mut LinearQFunction,
     corpus: &SampleCorpus<Vec<usize>>,
@@ -690,10 +789,52 @@ pub fn lspi(
     if let Some(model) = corpus.discount() {
         crate::mdp::check_discount_matches("LspiConfig.discount", config.discount, model)?;
     }
-    let samples = corpus.samples();
-    if samples.is_empty() {
+    if corpus.is_empty() {
         return Err(Error::EmptyCorpus { what: "lspi" });
     }
+    let dense_need = dense_estimate(q, corpus.len(), config);
+    let tabulated = tape::Layout::new(q).is_some();
+    let method = match config.solver {
+        LspiSolver::Dense => LspiMethod::Dense,
+        LspiSolver::Krylov => LspiMethod::Krylov,
+        _ if !tabulated => LspiMethod::Dense,
+        _ if q.num_features() >= KRYLOV_MIN_FEATURES
+            || config.memory_cap.check(&dense_need).is_err() =>
+        {
+            LspiMethod::Krylov
+        }
+        _ => LspiMethod::Dense,
+    };
+    match method {
+        LspiMethod::Dense => {
+            config.memory_cap.check(&dense_need)?;
+            lspi_dense(q, corpus, config)
+        }
+        LspiMethod::Krylov => {
+            let mut stored = LspiCorpus::from_corpus(q, corpus, config)?;
+            lspi_corpus(q, &mut stored, config)
+        }
+    }
+}
+
+/// Predicted bytes of the dense solver: per shard and for the system a k × k matrix, the LU
+/// copy, and two joint actions per sample.
+fn dense_estimate(q: &LinearQFunction, samples: usize, config: &LspiConfig) -> MemoryEstimate {
+    let k = q.num_features() as u128;
+    let n = q.basis().action_counts().len() as u128;
+    let mut e = MemoryEstimate::new("LSPI dense LSTDQ systems");
+    e.add_u128::<f64>((config.shards.min(samples) as u128 + 3) * k * k);
+    e.add_u128::<usize>(2 * samples as u128 * n);
+    e
+}
+
+/// [`lspi`] with the dense solver.
+fn lspi_dense(
+    q: &mut LinearQFunction,
+    corpus: &SampleCorpus<Vec<usize>>,
+    config: &LspiConfig,
+) -> Result<LspiReport> {
+    let samples = corpus.samples();
     let k = q.num_features();
     let mut system = LstdqSystem::zeros(k)?;
     let n = q.basis().action_counts().len();
@@ -722,6 +863,8 @@ pub fn lspi(
         iterations: Vec::new(),
         stop: LspiStop::MaxIterations,
         stop_rule: config.stop_rule,
+        solver: LspiMethod::Dense,
+        unconverged_solves: 0,
     };
     let mut changes = samples.iter().filter(|s| !s.terminated).count();
     let mut new_actions = vec![0usize; samples.len() * n];
@@ -776,6 +919,8 @@ pub fn lspi(
             greedy_changes: changes,
             residual: sol.residual,
             condition_estimate: sol.condition_estimate,
+            solver_iterations: 0,
+            solve_converged: true,
         });
         let converged = match config.stop_rule {
             LspiStopRule::StableOrRelative => change <= config.weight_tolerance * norm.max(1.0),
