@@ -2,19 +2,23 @@
 //!
 //! - `lspi_iteration/star/15`: one LSPI iteration (greedy next actions, accumulation, solve)
 //!   on 9 000 samples;
-//! - `lspi_run/ring/N`: a full LSPI run on 600·N samples;
+//! - `lspi_run/ring/N`: a full LSPI run on 600·N samples (N = 10, 30: dense; N = 100, 300:
+//!   the Krylov solver, as [`LspiSolver::Auto`] picks it), from the stored corpus
+//!   ([`LspiCorpus`], built outside the timed routine) for N = 300;
 //! - `qlearning/ring/N`, `policy_gradient/ring/N`: environment steps per second.
 
 use std::hint::black_box;
 
 use coordinated_rl::elimination::PlanOptions;
 use coordinated_rl::env::sysadmin::{SysAdminBasis, sysadmin_basis};
+use coordinated_rl::eval::{PROTOCOL_EPISODE_LENGTH, PROTOCOL_EPISODES_PER_AGENT};
 use coordinated_rl::eval::{collect_protocol_samples, stream_rng};
 use coordinated_rl::learn::baselines::Exploration;
-use coordinated_rl::learn::lspi::{LspiConfig, lspi};
+use coordinated_rl::learn::lspi::{LspiConfig, LspiCorpus, LspiSolver, lspi, lspi_corpus};
 use coordinated_rl::learn::policy_gradient::{PolicyGradientConfig, policy_gradient};
 use coordinated_rl::learn::qlearning::{QLearningConfig, coordinated_q_learning};
 use coordinated_rl::mdp::SampleCorpus;
+use coordinated_rl::mdp::UniformRandomPolicy;
 use coordinated_rl::qfunction::LinearQFunction;
 use coordinated_rl::{SysAdmin, SysAdminParams, Topology};
 use criterion::{BatchSize, Criterion, Throughput, criterion_group, criterion_main};
@@ -58,6 +62,35 @@ fn lspi_benches(c: &mut Criterion) {
             })
         });
     }
+    // n = 300: a corpus of `Vec<usize>` states would take ~2.6 GB; the stored corpus ~0.2 GB.
+    let n = 300;
+    let sys = SysAdmin::new(Topology::Ring { n }, SysAdminParams::default()).unwrap();
+    let mdp = sys.to_factored_mdp().unwrap();
+    let q = LinearQFunction::new(
+        sysadmin_basis(&sys, &mdp, SysAdminBasis::Pair).unwrap(),
+        &PlanOptions::default(),
+    )
+    .unwrap();
+    let config = LspiConfig {
+        solver: LspiSolver::Krylov,
+        ..LspiConfig::default()
+    };
+    let mut corpus = LspiCorpus::collect(
+        &sys,
+        &UniformRandomPolicy::new(vec![2; n]).unwrap(),
+        PROTOCOL_EPISODES_PER_AGENT * n,
+        PROTOCOL_EPISODE_LENGTH,
+        &q,
+        &config,
+        &mut stream_rng(1, 0),
+    )
+    .unwrap();
+    group.bench_function(format!("ring/{n}"), |b| {
+        b.iter(|| {
+            let mut q = q.clone();
+            black_box(lspi_corpus(&mut q, &mut corpus, &config).unwrap())
+        })
+    });
     group.finish();
 }
 

@@ -30,6 +30,14 @@
 //! SysAdmin (whose features are dense within blocks). It runs in parallel over a fixed number
 //! of shards of the corpus whose partial sums are added in shard order: the result does not
 //! depend on the number of threads.
+//!
+//! That dense path costs O(samples · k²) time and O(shards · k²) memory. From
+//! [`KRYLOV_MIN_FEATURES`] features [`lspi`] switches to the matrix-free solver
+//! ([`LspiSolver`]): the corpus becomes a feature tape ([`LspiCorpus`], one entry index per
+//! feature group and sample for φ and for φ'), each product A·v costs O(samples · groups), and
+//! GMRES warm-started from the previous weights solves each system without forming A. For
+//! corpora too large to hold as vectors, [`LspiCorpus::collect`] streams samples straight into
+//! the tape and [`lspi_corpus`] runs LSPI on it.
 
 mod corpus;
 mod iterative;
@@ -793,7 +801,12 @@ pub fn lspi(
         return Err(Error::EmptyCorpus { what: "lspi" });
     }
     let dense_need = dense_estimate(q, corpus.len(), config);
-    let tabulated = tape::Layout::new(q).is_some();
+    let tabulated = q.basis().blocks().iter().all(|b| {
+        matches!(
+            b.kind(),
+            crate::basis::BlockKind::Indicator | crate::basis::BlockKind::Tables { .. }
+        )
+    });
     let method = match config.solver {
         LspiSolver::Dense => LspiMethod::Dense,
         LspiSolver::Krylov => LspiMethod::Krylov,
