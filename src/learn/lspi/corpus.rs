@@ -72,7 +72,7 @@ pub(super) enum AnyTape {
 /// A sample corpus stored for LSPI's matrix-free solver: per sample, one entry per feature
 /// scope for φ(x, a) and one for φ(x', π(x')) (1, 2 or 4 bytes each), the reward, whether x'
 /// is terminal, and x' bit-packed (for the greedy pass). At SysAdmin ring n = 1 000 with the
-/// pair basis this is ~7 KB per sample where a [`SampleCorpus`] of `Vec<usize>` states takes
+/// pair basis this is ~4.5 KB per sample where a [`SampleCorpus`] of `Vec<usize>` states takes
 /// ~48 KB.
 ///
 /// Built for one Q-function structure (its basis); [`lspi_corpus`](super::lspi_corpus) runs

@@ -43,6 +43,13 @@ pub fn lspi_corpus(
         return Err(Error::EmptyCorpus { what: "lspi" });
     }
     check_corpus(q, corpus)?;
+    // GMRES keeps the Krylov basis and its preconditioned directions, plus a few k-vectors.
+    let mut need = crate::memory::MemoryEstimate::new("LSPI Krylov vectors");
+    need.add_u128::<f64>(
+        (2 * config.krylov_restart.min(config.krylov_max_iterations) as u128 + 8)
+            * q.num_features() as u128,
+    );
+    config.memory_cap.check(&need)?;
     let LspiCorpus {
         tape, next_states, ..
     } = corpus;
