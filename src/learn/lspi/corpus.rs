@@ -8,7 +8,7 @@ use super::{LspiConfig, bad_field};
 use crate::error::{Error, Result};
 use crate::mdp::{Policy, Sample, SampleCorpus, Simulator};
 use crate::memory::MemoryEstimate;
-use crate::qfunction::{LinearQFunction, SparseFeatures};
+use crate::qfunction::LinearQFunction;
 
 /// States bit-packed, ⌈log₂ cardinality⌉ bits per variable, no variable straddling a word.
 #[derive(Clone, Debug)]
@@ -213,8 +213,6 @@ pub(super) fn layout_of(q: &LinearQFunction) -> Result<Layout> {
 struct Builder {
     tape: AnyTape,
     next_states: PackedStates,
-    ws: crate::qfunction::QWorkspace,
-    scratch: SparseFeatures,
     k: usize,
 }
 
@@ -239,21 +237,17 @@ impl Builder {
         Ok(Builder {
             tape,
             next_states: PackedStates::new(q.basis().state_cards(), samples),
-            ws: q.workspace(),
-            scratch: SparseFeatures::default(),
             k: q.num_features(),
         })
     }
 
     fn push(&mut self, q: &LinearQFunction, s: &Sample<Vec<usize>>) -> Result<()> {
-        // The checks of `features_into`, for both states.
-        q.features_into(&mut self.ws, &s.state, &s.joint_action, &mut self.scratch)?;
-        q.features_into(
-            &mut self.ws,
-            &s.next_state,
-            &s.joint_action,
-            &mut self.scratch,
-        )?;
+        // The checks of `features_into` (lengths and ranges), for both states, without
+        // computing the features (which cost 2/3 of the collection at n = 1 000).
+        let basis = q.basis();
+        check_values("state", &s.state, basis.state_cards())?;
+        check_values("next state", &s.next_state, basis.state_cards())?;
+        check_values("joint action", &s.joint_action, basis.action_counts())?;
         let r = s.reward();
         fn push_to<I: Idx>(t: &mut Tape<I>, s: &Sample<Vec<usize>>, r: f64) {
             t.push(&s.state, &s.joint_action, r, s.terminated);
@@ -280,6 +274,28 @@ impl Builder {
             num_features: self.k,
         }
     }
+}
+
+/// [`Error::InvalidAssignment`] unless `values` has one entry below each of `cards`.
+fn check_values(what: &str, values: &[usize], cards: &[usize]) -> Result<()> {
+    if values.len() != cards.len() {
+        return Err(Error::InvalidAssignment {
+            reason: format!(
+                "{what} has {} values for {} variables",
+                values.len(),
+                cards.len()
+            ),
+        });
+    }
+    if let Some(i) = values.iter().zip(cards).position(|(x, c)| x >= c) {
+        return Err(Error::InvalidAssignment {
+            reason: format!(
+                "{what}: value {} at {i} but the cardinality is {}",
+                values[i], cards[i]
+            ),
+        });
+    }
+    Ok(())
 }
 
 /// Refuses a corpus stored for another basis size.
