@@ -424,7 +424,7 @@ fn run(args: &Args) -> Result<(), Box<dyn std::error::Error>> {
         config: args,
         topologies,
         base_params: SysAdminParams::default(),
-        lspi: LspiConfig::default(),
+        lspi: figure::lspi_config(&args.figure),
         distributed: DistributedConfig::default(),
         lp: LpConfig::default(),
         points,

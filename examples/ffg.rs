@@ -198,6 +198,14 @@ fn distributed_config(args: &Args) -> DistributedConfig {
 }
 
 /// See [`pg_config`].
+fn lspi_config(args: &Args) -> LspiConfig {
+    LspiConfig {
+        memory_cap: args.figure.memory_cap,
+        ..LspiConfig::default()
+    }
+}
+
+/// See [`pg_config`].
 fn lp_config(args: &Args) -> LpConfig {
     LpConfig {
         memory_cap: args.figure.memory_cap,
@@ -240,11 +248,11 @@ fn run_task(
             )?;
             let mut out = Vec::new();
             let mut q = LinearQFunction::new(local_basis(&mdp, BasisKind::Single)?, &opts)?;
-            lspi(&mut q, &data, &LspiConfig::default())?;
+            lspi(&mut q, &data, &lspi_config(args))?;
             out.push(value(Method::LspiSingle, &GreedyPolicy::new(&q))?);
             let basis = firefighting_basis(env, &mdp, BasisKind::Pair)?;
             let mut q = LinearQFunction::new(basis, &opts)?;
-            lspi(&mut q, &data, &LspiConfig::default())?;
+            lspi(&mut q, &data, &lspi_config(args))?;
             out.push(value(Method::LspiPair, &GreedyPolicy::new(&q))?);
             policy_gradient(
                 env,
@@ -423,7 +431,7 @@ fn run(args: &Args) -> Result<FfgFigure<'_>, cli::Failure> {
         config: args,
         params,
         eval: eval_config(args),
-        lspi: LspiConfig::default(),
+        lspi: lspi_config(args),
         policy_gradient: pg_config(args),
         qlearning: ql_config(args),
         distributed: distributed_config(args),

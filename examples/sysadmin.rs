@@ -202,7 +202,11 @@ fn learn_once(
     let lspi_q = || -> Result<LinearQFunction, coordinated_rl::Error> {
         let mut q = fresh_q()?;
         let data = collect_protocol_samples_capped(env, cap, &mut train_rng())?;
-        lspi(&mut q, &data, &LspiConfig::default())?;
+        let config = LspiConfig {
+            memory_cap: cap,
+            ..LspiConfig::default()
+        };
+        lspi(&mut q, &data, &config)?;
         Ok(q)
     };
     let q = match learner {

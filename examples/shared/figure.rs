@@ -212,7 +212,7 @@ pub fn task(
             args.memory_cap,
             &mut stream_rng(args.seed, stream),
         )?;
-        lspi(&mut q, &data, &LspiConfig::default())?;
+        lspi(&mut q, &data, &lspi_config(args))?;
         Ok(evaluate_with_seed(sys, &GreedyPolicy::new(q), &eval, id(1))?.mean)
     };
     match method {
@@ -268,6 +268,14 @@ fn distributed_config(args: &FigureArgs) -> DistributedConfig {
 }
 
 /// The LP settings (the defaults, under the run's memory cap).
+/// The LSPI config of a figure run (the defaults under its memory cap).
+pub fn lspi_config(args: &FigureArgs) -> LspiConfig {
+    LspiConfig {
+        memory_cap: args.memory_cap,
+        ..Default::default()
+    }
+}
+
 /// The LP config of a figure run (its memory cap).
 pub fn lp_config(args: &FigureArgs) -> LpConfig {
     LpConfig {
@@ -427,7 +435,7 @@ pub fn run(
         name: name.to_string(),
         config: args.clone(),
         params: SysAdminParams::default(),
-        lspi: LspiConfig::default(),
+        lspi: lspi_config(args),
         distributed: distributed_config(args),
         lp: lp_config(args),
         rows,
