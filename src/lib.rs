@@ -109,12 +109,13 @@ pub use mdp::{
 };
 
 // The RL core: bases, Q-functions, learners, planner, evaluation.
-pub use basis::{Basis, BasisKind, local_basis};
+pub use basis::{Basis, BasisKind, IndicatorCoding, local_basis, local_basis_coded};
 pub use eval::{EvalConfig, EvalResult, evaluate, evaluate_with_seed};
 pub use learn::baselines::{DistributedConfig, DistributedScheme, train_distributed};
-pub use learn::lspi::{LspiConfig, LspiReport, LstdqSystem, lspi};
+pub use learn::lspi::{LspiConfig, LspiCorpus, LspiReport, LspiSolver, LstdqSystem, lspi};
 pub use learn::policy_gradient::{PolicyGradientConfig, policy_gradient};
 pub use learn::qlearning::{QLearningConfig, coordinated_q_learning};
+pub use memory::MemoryCap;
 pub use planning::{FactoredLp, LpConfig, StateBasis, local_state_basis, lp_q_function};
 pub use qfunction::{GreedyPolicy, LinearQFunction, QWorkspace, TdSession};
 

@@ -98,14 +98,7 @@ impl Policy<[usize]> for SysAdminPolicy {
     }
 
     fn check_action_counts(&self, action_counts: &[usize]) -> Result<()> {
-        match action_counts.iter().position(|&k| k != 2) {
-            Some(i) => Err(Error::ShapeMismatch {
-                what: format!("number of actions of agent {i} (SysAdmin policies need 2)"),
-                expected: "2".into(),
-                got: action_counts[i].to_string(),
-            }),
-            None => Ok(()),
-        }
+        crate::env::require_action_counts(action_counts, 2, "SysAdmin")
     }
 }
 
