@@ -521,7 +521,11 @@ impl<I: Idx> Tape<I> {
                     }
                 }
             });
-        let (first, rest) = hs.split_first_mut().expect("at least one shard");
+        // No shard (an empty corpus) leaves the product at zero.
+        let Some((first, rest)) = hs.split_first_mut() else {
+            y.fill(0.0);
+            return;
+        };
         for h in rest.iter() {
             first.iter_mut().zip(h).for_each(|(a, b)| *a += b);
         }
