@@ -7,6 +7,9 @@
 //! - `refill`: every factor refilled in declared order (`Workspace::set_factor_values`) plus a
 //!   max pass; `refill/sorted/..` keeps the scopes as built, `refill/reversed/..` declares every
 //!   pairwise scope the other way round, so each refill goes through the declared-to-stored map;
+//! - `maxplus`: a max-plus solve (default options: damping 0.5, up to 200 iterations) on a ring of
+//!   10 000 ternary agents and a 30×30 binary grid (induced width 30: past the exact plan's cap);
+//!   the setup prints its value against the exact optimum where that is computable;
 //! - `brute`: enumeration of all joint actions, for n ≤ 16 (exponential vs linear).
 //!
 //! Throughput is reported in combined-table entries per pass (`Elements`).
@@ -16,7 +19,7 @@ mod common;
 use std::hint::black_box;
 
 use common::{Topology, brute_max, pairwise_graph};
-use coordinated_rl::elimination::{EliminationPlan, PlanOptions};
+use coordinated_rl::elimination::{EliminationPlan, MaxPlus, MaxPlusOptions, PlanOptions};
 use coordinated_rl::{CoordinationGraph, Factor, FactorId, VarId};
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use rand::SeedableRng;
@@ -189,5 +192,40 @@ fn brute(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, passes, refill, compile, brute);
+fn maxplus(c: &mut Criterion) {
+    let mut group = c.benchmark_group("maxplus");
+    group.sample_size(10);
+    for (t, n, a) in [(Topology::Ring, 10_000, 3), (Topology::Grid, 900, 2)] {
+        let graph = pairwise_graph(t, n, a, 1);
+        let options = MaxPlusOptions::default();
+        let mut solver = MaxPlus::new(&graph, &options).unwrap();
+        let r = solver.solve();
+        let exact = EliminationPlan::new(&graph, &PlanOptions::default())
+            .ok()
+            .map(|plan| plan.max(&mut plan.workspace()).unwrap());
+        let gap = exact.map_or(
+            "exact optimum not computable (plan above the cap)".into(),
+            |e| {
+                format!(
+                    "exact {e:.6}, gap {:.4}%",
+                    100.0 * (e - r.value) / e.abs() + 0.0
+                )
+            },
+        );
+        eprintln!(
+            "maxplus/{}: value {:.6}, converged {}, {} iterations, residual {:.3e}; {gap}",
+            label(t, n, a),
+            r.value,
+            r.converged,
+            r.iterations,
+            r.residual
+        );
+        group.bench_function(label(t, n, a), |b| {
+            b.iter(|| black_box(solver.solve().value))
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, passes, refill, compile, maxplus, brute);
 criterion_main!(benches);

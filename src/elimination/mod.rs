@@ -9,6 +9,7 @@
 //! | sum | ln Σ_x exp(β Σ_k f_k(x)) | [`EliminationPlan::ln_partition`] |
 //! | sum + backward | ln Z and marginals over every factor scope and variable | [`EliminationPlan::marginals`] |
 //! | sample | exact draws from p(x) ∝ exp(β Σ_k f_k(x)) | [`EliminationPlan::sample`] |
+//! | max-plus | an approximate argmax with its exact value, past the cap | [`MaxPlus::solve`], [`maximize`] |
 //!
 //! Every pass costs O(Σ entries of the intermediate tables): exponential in the induced width of
 //! the elimination order, linear in the number of variables, and allocation-free.
@@ -19,17 +20,21 @@
 //!
 //! Files: [`order`](self::EliminationOrder) heuristics, `plan` (compiled structure and
 //! workspace), `layout` (declared versus stored factor layouts), `kernel` (the shared loop),
-//! `max_sum`, `sum_product`, `sample`.
+//! `max_sum`, `sum_product`, `sample`; `maxplus` (message passing, when the exact plan is too big).
 
 mod kernel;
 mod layout;
 mod max_sum;
+mod maxplus;
 mod order;
 mod plan;
 mod sample;
 mod sum_product;
 
 pub use layout::FactorLayout;
+pub use maxplus::{
+    MaxPlus, MaxPlusOptions, MaxPlusResult, MaxPlusSchedule, MaxSolution, MaxSolver, maximize,
+};
 pub use order::{EliminationOrder, OrderHeuristic};
 pub use plan::{DEFAULT_MAX_ENTRIES, EliminationPlan, PlanOptions, Workspace};
 pub use sum_product::UNDERFLOW_GUARD;

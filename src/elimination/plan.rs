@@ -17,6 +17,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use serde::{Deserialize, Serialize};
 
 use super::layout::{FactorLayout, InputLayout};
+use super::maxplus::MaxPlusOptions;
 use super::order::{EliminationOrder, OrderHeuristic};
 use crate::error::{Error, Result};
 use crate::factor::VarId;
@@ -32,7 +33,8 @@ pub const DEFAULT_MAX_ENTRIES: u64 = 1 << 28;
 
 /// How to compile an [`EliminationPlan`].
 ///
-/// Defaults: min-fill ordering, no user order, a cap of [`DEFAULT_MAX_ENTRIES`] table entries.
+/// Defaults: min-fill ordering, no user order, a cap of [`DEFAULT_MAX_ENTRIES`] table entries,
+/// no max-plus fallback.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct PlanOptions {
@@ -43,6 +45,10 @@ pub struct PlanOptions {
     /// Largest total number of combined-table entries the plan may create; compilation fails
     /// with [`Error::TableTooLarge`] before allocating anything bigger.
     pub max_entries: u64,
+    /// Off (`None`) by default. When set, [`maximize`](super::maximize) answers a graph whose
+    /// exact plan exceeds `max_entries` with [`MaxPlus`](super::MaxPlus) under these options
+    /// instead of failing, and says so in its result. [`EliminationPlan::new`] ignores it.
+    pub max_plus_fallback: Option<MaxPlusOptions>,
 }
 
 impl Default for PlanOptions {
@@ -51,6 +57,7 @@ impl Default for PlanOptions {
             heuristic: OrderHeuristic::MinFill,
             order: None,
             max_entries: DEFAULT_MAX_ENTRIES,
+            max_plus_fallback: None,
         }
     }
 }
