@@ -22,6 +22,7 @@
 //! workspace), `layout` (declared versus stored factor layouts), `kernel` (the shared loop),
 //! `max_sum`, `sum_product`, `sample`; `maxplus` (message passing, when the exact plan is too big).
 
+mod exp;
 mod kernel;
 mod layout;
 mod max_sum;

@@ -3,7 +3,8 @@
 //!
 //! # Numerics
 //! The fast path works in *linear* space: each input table is exponentiated once, relative to
-//! its maximum (`exp(β (f − max f))`, one `exp` per input entry), and each message is rescaled by
+//! its maximum (`exp(β (f − max f))`, one `exp` per input entry, by a branch-free polynomial
+//! that runs in SIMD lanes, within 1e-15 relative of `f64::exp`), and each message is rescaled by
 //! its maximum, the logs of the scales adding up to ln Z. Products of numbers ≤ 1 cannot
 //! overflow; they can underflow, so every raw message entry is checked against
 //! [`UNDERFLOW_GUARD`]. If one falls below it (extreme dynamic range, or exact zeros from −∞
@@ -17,6 +18,7 @@
 //! belief onto each input's scope gives that factor's marginal, and for a message input, divided
 //! by that message, the message to send down to the step that produced it.
 
+use super::exp::exp_nonpos;
 use super::kernel::{at, at_mut, sweep};
 use super::plan::{EliminationPlan, SumState, Workspace};
 use crate::error::{Error, Result};
@@ -156,8 +158,8 @@ impl EliminationPlan {
                 return Some(f64::NEG_INFINITY); // a factor that forbids everything: Z = 0
             }
             for (d, &x) in sum_arena[off..off + len].iter_mut().zip(src) {
-                // The maximum maps to exactly 1: one exp fewer per table.
-                *d = if x == m { 1.0 } else { (beta * (x - m)).exp() };
+                // Branch-free (SIMD lanes); the maximum maps to exactly 1.
+                *d = exp_nonpos(beta * (x - m));
             }
             ln_z += beta * m;
         }
@@ -235,7 +237,7 @@ impl EliminationPlan {
                 msg[o] = if m == f64::NEG_INFINITY {
                     m
                 } else {
-                    m + row.iter().map(|&l| (l - m).exp()).sum::<f64>().ln()
+                    m + row.iter().map(|&l| exp_nonpos(l - m)).sum::<f64>().ln()
                 };
             });
         }
