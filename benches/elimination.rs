@@ -7,6 +7,9 @@
 //! - `refill`: every factor refilled in declared order (`Workspace::set_factor_values`) plus a
 //!   max pass; `refill/sorted/..` keeps the scopes as built, `refill/reversed/..` declares every
 //!   pairwise scope the other way round, so each refill goes through the declared-to-stored map;
+//! - `max_batch/ring/1000/2/B`, `sum_batch/ring/1000/2/B` (B = 1, 16, 256): the max pass (values
+//!   and assignments) and the forward sum pass (ln Z only, no marginals) for B instances at once
+//!   on one plan; per-instance time is the median divided by B;
 //! - `maxplus`: a max-plus solve (default options: damping 0.5, up to 200 iterations) on a ring of
 //!   10 000 ternary agents and a 30×30 binary grid (induced width 30: past the exact plan's cap);
 //!   the setup prints its value against the exact optimum where that is computable;
@@ -20,6 +23,7 @@ use std::hint::black_box;
 
 use common::{Topology, brute_max, pairwise_graph};
 use coordinated_rl::elimination::{EliminationPlan, MaxPlus, MaxPlusOptions, PlanOptions};
+use coordinated_rl::memory::MemoryCap;
 use coordinated_rl::{CoordinationGraph, Factor, FactorId, VarId};
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use rand::SeedableRng;
@@ -192,6 +196,34 @@ fn brute(c: &mut Criterion) {
     group.finish();
 }
 
+fn batch(c: &mut Criterion) {
+    let graph = pairwise_graph(Topology::Ring, 1000, 2, 1);
+    let plan = EliminationPlan::new(&graph, &PlanOptions::default()).unwrap();
+    for pass in ["max_batch", "sum_batch"] {
+        let mut group = c.benchmark_group(pass);
+        for b in [1, 16, 256] {
+            let mut ws = plan.batch_workspace(b, MemoryCap::DEFAULT).unwrap();
+            // Distinct instances: shift each one's tables a little.
+            let base = plan.workspace().sorted_factor_tables().to_vec();
+            for i in 0..b {
+                let t: Vec<f64> = base.iter().map(|x| x + i as f64 * 1e-3).collect();
+                ws.set_sorted_tables(i, &t).unwrap();
+            }
+            group.throughput(Throughput::Elements(plan.total_entries() as u64 * b as u64));
+            group.bench_function(format!("ring/1000/2/{b}"), |bch| {
+                if pass == "max_batch" {
+                    bch.iter(|| black_box(plan.max_batch(black_box(&mut ws)).unwrap()[0]))
+                } else {
+                    bch.iter(|| {
+                        black_box(plan.ln_partition_batch(black_box(&mut ws), 1.0).unwrap()[0])
+                    })
+                }
+            });
+        }
+        group.finish();
+    }
+}
+
 fn maxplus(c: &mut Criterion) {
     let mut group = c.benchmark_group("maxplus");
     group.sample_size(10);
@@ -227,5 +259,5 @@ fn maxplus(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, passes, refill, compile, maxplus, brute);
+criterion_group!(benches, passes, refill, compile, batch, maxplus, brute);
 criterion_main!(benches);

@@ -134,3 +134,40 @@ fn queries_do_not_allocate() {
         assert_eq!(ws.sum_in_log_space(), with_zeros);
     }
 }
+
+fn ws_tables(plan: &EliminationPlan) -> Vec<f64> {
+    plan.workspace().sorted_factor_tables().to_vec()
+}
+
+#[test]
+fn batched_queries_do_not_allocate() {
+    use coordinated_rl::memory::MemoryCap;
+    for with_zeros in [false, true] {
+        let g = graph(with_zeros);
+        let plan = EliminationPlan::new(&g, &PlanOptions::default()).unwrap();
+        let mut bws = plan.batch_workspace(11, MemoryCap::DEFAULT).unwrap();
+        let declared: Vec<f64> = g.factors()[51].declared_values();
+        let mut tables = ws_tables(&plan);
+        let n = count(|| {
+            for step in 0..10 {
+                tables[step] += 0.25;
+                bws.set_sorted_tables(step % 8, &tables).unwrap();
+                bws.set_factor_values(step % 8, FactorId::new(51), &declared)
+                    .unwrap();
+                plan.max_batch(&mut bws).unwrap();
+                // With zeros, every instance goes through the single-instance log-space pass.
+                plan.ln_partition_batch(&mut bws, 1.5).unwrap();
+            }
+        });
+        assert_eq!(
+            n, 0,
+            "{n} heap allocations during batched queries (with_zeros = {with_zeros})"
+        );
+        assert!(
+            plan.ln_partition_batch(&mut bws, 1.0)
+                .unwrap()
+                .iter()
+                .all(|z| z.is_finite())
+        );
+    }
+}

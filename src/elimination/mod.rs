@@ -9,6 +9,7 @@
 //! | sum | ln Σ_x exp(β Σ_k f_k(x)) | [`EliminationPlan::ln_partition`] |
 //! | sum + backward | ln Z and marginals over every factor scope and variable | [`EliminationPlan::marginals`] |
 //! | sample | exact draws from p(x) ∝ exp(β Σ_k f_k(x)) | [`EliminationPlan::sample`] |
+//! | batched max / sum | the same for B instances at once, bit-identical | [`EliminationPlan::max_batch`], [`EliminationPlan::ln_partition_batch`] |
 //! | max-plus | an approximate argmax with its exact value, past the cap | [`MaxPlus::solve`], [`maximize`] |
 //!
 //! Every pass costs O(Σ entries of the intermediate tables): exponential in the induced width of
@@ -20,8 +21,9 @@
 //!
 //! Files: [`order`](self::EliminationOrder) heuristics, `plan` (compiled structure and
 //! workspace), `layout` (declared versus stored factor layouts), `kernel` (the shared loop),
-//! `max_sum`, `sum_product`, `sample`; `maxplus` (message passing, when the exact plan is too big).
+//! `max_sum`, `sum_product`, `sample`, `batch` (B instances in SIMD lanes), `exp`; `maxplus` (message passing, when the exact plan is too big).
 
+mod batch;
 mod exp;
 mod kernel;
 mod layout;
@@ -32,6 +34,7 @@ mod plan;
 mod sample;
 mod sum_product;
 
+pub use batch::{BatchWorkspace, LANES};
 pub use layout::FactorLayout;
 pub use maxplus::{
     MaxPlus, MaxPlusOptions, MaxPlusResult, MaxPlusSchedule, MaxSolution, MaxSolver, maximize,

@@ -677,6 +677,12 @@ impl Workspace {
         &mut self.arena[..len]
     }
 
+    /// Where factor `id`'s stored table lies in the input prefix of the arena.
+    pub(super) fn factor_range(&self, id: FactorId) -> Result<std::ops::Range<usize>> {
+        let k = self.layout.check_id(id)?;
+        Ok(self.layout.range(k))
+    }
+
     /// Stored-layout values of factor `k`, whatever its declared order, for crate code that
     /// builds its factors over sorted scopes. Empty if out of range.
     #[cfg(test)]
