@@ -522,3 +522,98 @@ fn heuristic_names_parse_with_typed_errors() {
             if field == "PlanOptions.heuristic" && value == "fastest"
     ));
 }
+
+/// A star: hub 0 and `leaves` leaves, one random pairwise factor per leaf (entries in [-2, 2]),
+/// a unary factor on the hub; the hub's elimination step has one input per leaf.
+fn star(leaves: usize, card: usize, seed: u64) -> CoordinationGraph {
+    let mut s = seed;
+    let mut next = || {
+        s = s
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        4.0 * ((s >> 11) as f64 / (1u64 << 53) as f64) - 2.0
+    };
+    let mut factors: Vec<Factor> = (1..=leaves)
+        .map(|i| {
+            let values = (0..card * card).map(|_| next()).collect();
+            Factor::new(vec![VarId::new(0), VarId::new(i)], vec![card; 2], values).unwrap()
+        })
+        .collect();
+    factors.push(
+        Factor::new(
+            vec![VarId::new(0)],
+            vec![card],
+            (0..card).map(|_| next()).collect(),
+        )
+        .unwrap(),
+    );
+    CoordinationGraph::new(vec![card; leaves + 1], factors).unwrap()
+}
+
+/// Steps with many inputs multiply with exponent tracking: small stars against brute force.
+#[test]
+fn hub_steps_match_brute_force() {
+    for (leaves, card, seed) in [(17, 2, 1), (17, 2, 2)] {
+        let graph = star(leaves, card, seed);
+        for beta in [1.0, 2.5] {
+            check_graph(&graph, &PlanOptions::default(), beta).unwrap();
+        }
+    }
+}
+
+/// A star of 5 000 leaves stays in linear space (a plain product over the hub's inputs would
+/// underflow) and agrees with an independent log-space computation; samples follow the hub's
+/// marginal.
+#[test]
+fn large_star_stays_linear_and_exact() {
+    use coordinated_rl::factor::log_sum_exp;
+    use rand::SeedableRng;
+    let (leaves, card) = (5000, 3);
+    let graph = star(leaves, card, 7);
+    let plan = EliminationPlan::new(&graph, &PlanOptions::default()).unwrap();
+    let mut ws = plan.workspace();
+    let beta = 1.0;
+    let ln_z = plan.marginals(&mut ws, beta).unwrap();
+    assert!(!ws.sum_in_log_space());
+    // Reference: ln Z = lse_x0 [u(x0) + Σ_i lse_xi f_i(x0, xi)].
+    let f = graph.factors();
+    let inner: Vec<f64> = (0..card)
+        .map(|x0| {
+            f[leaves].values()[x0]
+                + f[..leaves]
+                    .iter()
+                    .map(|fi| log_sum_exp((0..card).map(|xi| fi.values()[x0 * card + xi])))
+                    .sum::<f64>()
+        })
+        .collect();
+    let want = log_sum_exp(inner.iter().copied());
+    assert!((ln_z - want).abs() <= 1e-9 * want.abs(), "{ln_z} vs {want}");
+    let hub: Vec<f64> = inner.iter().map(|l| (l - want).exp()).collect();
+    for (g, w) in ws.var_marginal(VarId::new(0)).iter().zip(&hub) {
+        assert!((g - w).abs() < 1e-9, "hub marginal {g} vs {w}");
+    }
+    // Leaf 1's factor marginal: P(x0) · exp(f(x0, x1)) / Σ_x1 exp(f(x0, x1)).
+    let f1 = f[0].values();
+    let got = ws.factor_marginal(FactorId::new(0)).unwrap();
+    for x0 in 0..card {
+        let l = log_sum_exp((0..card).map(|x| f1[x0 * card + x]));
+        for x1 in 0..card {
+            let w = hub[x0] * (f1[x0 * card + x1] - l).exp();
+            assert!((got[x0 * card + x1] - w).abs() < 1e-9);
+        }
+    }
+    // Samples: the hub's frequencies within 5 standard errors of its marginal.
+    let mut rng = rand::rngs::Xoshiro256PlusPlus::seed_from_u64(11);
+    let draws = 2000;
+    let mut counts = vec![0usize; card];
+    for _ in 0..draws {
+        counts[plan.sample(&mut ws, beta, &mut rng).unwrap()[0]] += 1;
+    }
+    for (c, p) in counts.iter().zip(&hub) {
+        let se = (p * (1.0 - p) / draws as f64).sqrt().max(1e-3);
+        assert!(
+            (*c as f64 / draws as f64 - p).abs() < 5.0 * se,
+            "{counts:?} vs {hub:?}"
+        );
+    }
+}

@@ -172,3 +172,30 @@ fn batched_queries_do_not_allocate() {
         );
     }
 }
+
+/// The hub of a large star (exponent-tracked products in every sum pass) allocates nothing.
+#[test]
+fn hub_steps_do_not_allocate() {
+    let n = 3000;
+    let factors: Vec<Factor> = (1..n)
+        .map(|i| {
+            Factor::from_fn(vec![VarId::new(0), VarId::new(i)], vec![2, 2], |a| {
+                ((a[0] * 3 + a[1] + i) % 4) as f64 * 0.7
+            })
+            .unwrap()
+        })
+        .collect();
+    let g = CoordinationGraph::new(vec![2; n], factors).unwrap();
+    let plan = EliminationPlan::new(&g, &PlanOptions::default()).unwrap();
+    let mut ws = plan.workspace();
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(5);
+    let allocations = count(|| {
+        for step in 0..5 {
+            ws.factor_values_mut(FactorId::new(step)).unwrap()[0] += 0.5;
+            plan.marginals(&mut ws, 1.0).unwrap();
+            plan.sample(&mut ws, 1.0, &mut rng).unwrap();
+        }
+    });
+    assert_eq!(allocations, 0);
+    assert!(!ws.sum_in_log_space(), "the hub stayed in linear space");
+}

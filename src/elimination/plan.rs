@@ -435,6 +435,17 @@ impl EliminationPlan {
             bases: vec![0; 2 * self.max_inputs + 1], // offsets, then strides of v
             row: vec![0.0; self.max_card],
             prefix: vec![0.0; self.max_inputs],
+            pre_exp: vec![0; self.max_inputs],
+            row_exp: vec![0; self.max_card],
+            msg_exp: vec![
+                0;
+                self.steps
+                    .iter()
+                    .filter(|s| s.num_inputs > super::sum_product::HUB_INPUTS)
+                    .map(|s| s.msg_len)
+                    .max()
+                    .unwrap_or(0)
+            ],
             clique: Vec::new(),
             sum_state: SumState::Stale,
             marginals_ready: false,
@@ -567,6 +578,11 @@ pub struct Workspace {
     pub(super) row: Vec<f64>,
     /// Prefix products over one step's inputs (backward pass).
     pub(super) prefix: Vec<f64>,
+    /// Powers of two moved out of `prefix`, of `row` and of a hub step's message entries
+    /// (exponent tracking in steps with many inputs, see `sum_product`).
+    pub(super) pre_exp: Vec<i64>,
+    pub(super) row_exp: Vec<i64>,
+    pub(super) msg_exp: Vec<i64>,
     /// Scratch for one combined table, allocated on the first log-space downward pass.
     pub(super) clique: Vec<f64>,
     pub(super) sum_state: SumState,

@@ -9,6 +9,7 @@ use rand::Rng;
 
 use super::kernel::bases_at;
 use super::plan::{EliminationPlan, SumState, Workspace};
+use super::sum_product::{HUB_INPUTS, combine_tracked, mul_tracked};
 use crate::error::{Error, Result};
 
 /// A uniform draw in [0, 1) from the top 53 bits of one `u64`: portable and value-stable.
@@ -73,6 +74,7 @@ impl EliminationPlan {
             sample,
             bases,
             row,
+            row_exp,
             ..
         } = ws;
         for s in self.steps.iter().rev() {
@@ -80,7 +82,17 @@ impl EliminationPlan {
             let inputs = self.step_inputs(s);
             let w = &mut row[..s.card];
             let mut total = 0.0;
-            if linear {
+            if linear && s.num_inputs > HUB_INPUTS {
+                // Exponent tracking, as in the forward pass of a hub step.
+                let we = &mut row_exp[..s.card];
+                for (x, (wx, e)) in w.iter_mut().zip(we.iter_mut()).enumerate() {
+                    (*wx, *e) = (1.0, 0);
+                    for (inp, &b) in inputs.iter().zip(bases.iter()) {
+                        mul_tracked(wx, e, sum_arena[b + x * inp.stride_v]);
+                    }
+                }
+                total = combine_tracked(w, we).0;
+            } else if linear {
                 for (x, wx) in w.iter_mut().enumerate() {
                     let mut p = 1.0;
                     for (inp, &b) in inputs.iter().zip(bases.iter()) {

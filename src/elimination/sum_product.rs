@@ -8,7 +8,11 @@
 //! its maximum, the logs of the scales adding up to ln Z. Products of numbers ≤ 1 cannot
 //! overflow; they can underflow, so every raw message entry is checked against
 //! [`UNDERFLOW_GUARD`]. If one falls below it (extreme dynamic range, or exact zeros from −∞
-//! entries), the pass is redone exactly in *log* space. Either way the answer is accurate to
+//! entries), the pass is redone exactly in *log* space. A step with more than [`HUB_INPUTS`]
+//! inputs (the hub of a star: thousands of messages whose plain product would underflow although
+//! each is well inside the range) multiplies with *exponent tracking*, moving exact powers of two
+//! out of its running products, in the forward, backward and sample passes; its down message is
+//! kept as δ·2^e, so no out-of-range power of two is ever formed. Either way the answer is accurate to
 //! rounding; the log path costs an `exp` per combined-table entry.
 //!
 //! # Marginals
@@ -36,13 +40,67 @@ fn check_beta(beta: f64) -> Result<()> {
 }
 
 /// The e with x = m·2^e, m in [0.5, 1), for a positive normal `x`.
-fn exponent(x: f64) -> i32 {
+pub(super) fn exponent(x: f64) -> i32 {
     ((x.to_bits() >> 52) & 0x7ff) as i32 - 1022
 }
 
 /// 2^e exactly, for e in the normal range.
-fn pow2(e: i32) -> f64 {
+pub(super) fn pow2(e: i32) -> f64 {
     f64::from_bits(((1023 + e) as u64) << 52)
+}
+
+/// Steps with more inputs than this (the hub of a star) multiply their inputs with exponent
+/// tracking: a product of thousands of numbers ≤ 1 would underflow even when every one of them is
+/// well inside the range, and send the whole pass to log space.
+pub(super) const HUB_INPUTS: usize = 16;
+
+/// 2^-256: a tracked product is renormalised when it falls below this.
+const RENORM: f64 = f64::from_bits((1023 - 256) << 52);
+
+/// `p ← p·x`, keeping a non-zero `p` at least [`RENORM`] by moving powers of two into `e` (exact).
+/// False when the product underflowed (a non-zero `x` below about 2^-766).
+#[inline(always)]
+pub(super) fn mul_tracked(p: &mut f64, e: &mut i64, x: f64) -> bool {
+    *p *= x;
+    if *p < RENORM {
+        if *p == 0.0 {
+            return x == 0.0;
+        }
+        if *p < f64::MIN_POSITIVE {
+            return false;
+        }
+        let k = exponent(*p);
+        *p *= pow2(-k);
+        *e += k as i64;
+    }
+    true
+}
+
+/// x · 2^e for any e (saturating to 0 or ∞ far outside the range), exact while the result is
+/// normal.
+#[inline(always)]
+pub(super) fn scale2(x: f64, e: i64) -> f64 {
+    let e = e.clamp(-2044, 2044) as i32;
+    let h = e / 2;
+    x * pow2(h) * pow2(e - h)
+}
+
+/// Combines tracked terms (p_x, e_x) into Σ p_x 2^(e_x − emax) and emax (0 when all are zero).
+#[inline(always)]
+pub(super) fn combine_tracked(p: &mut [f64], e: &[i64]) -> (f64, i64) {
+    let emax = p
+        .iter()
+        .zip(e)
+        .filter(|&(&p, _)| p != 0.0)
+        .map(|(_, &e)| e)
+        .max()
+        .unwrap_or(0);
+    let mut acc = 0.0;
+    for (p, &e) in p.iter_mut().zip(e) {
+        *p = scale2(*p, e - emax);
+        acc += *p;
+    }
+    (acc, emax)
 }
 
 fn normalize_sum(xs: &mut [f64]) {
@@ -148,6 +206,9 @@ impl EliminationPlan {
             scale_exp,
             counters,
             bases,
+            row,
+            row_exp,
+            msg_exp,
             ..
         } = ws;
         let mut ln_z = 0.0;
@@ -169,6 +230,11 @@ impl EliminationPlan {
             let (read, write) = sum_arena.split_at_mut(s.msg_offset);
             let msg = &mut write[..s.msg_len];
             let card = view.card;
+            if s.num_inputs > HUB_INPUTS {
+                *e = hub_forward(&view, read, msg, counters, bases, row, row_exp, msg_exp)?;
+                total_exp += *e as i64;
+                continue;
+            }
             let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
             sweep(&view, counters, bases, |o, bases, sv| {
                 let mut acc = 0.0;
@@ -306,13 +372,19 @@ impl EliminationPlan {
             counters,
             bases,
             prefix,
+            pre_exp,
             ..
         } = ws;
+        // A hub step's down message is kept as δ̃ = δ · 2^e (δ itself may be out of range).
         for &r in &self.roots {
             let off = self.steps[r].msg_offset;
-            dual[off] = pow2(-scale_exp[r]) / sum_arena[off];
+            dual[off] = if self.steps[r].num_inputs > HUB_INPUTS {
+                1.0 / sum_arena[off]
+            } else {
+                pow2(-scale_exp[r]) / sum_arena[off]
+            };
         }
-        for s in self.steps.iter().rev() {
+        for (si, s) in self.steps.iter().enumerate().rev() {
             self.clear_targets(s, dual, var_marginals);
             let view = self.view(s);
             let card = view.card;
@@ -322,32 +394,62 @@ impl EliminationPlan {
             let vm = &mut var_marginals[vo..vo + card];
             let sa = &sum_arena[..];
             let pre = &mut prefix[..];
-            sweep(&view, counters, bases, |o, bases, sv| {
-                let d = at(down, o);
-                if d == 0.0 {
-                    return;
-                }
-                let m = bases.len();
-                for (x, vmx) in vm.iter_mut().enumerate() {
-                    let mut acc = d;
-                    for k in 0..m {
-                        *at_mut(pre, k) = acc;
-                        acc *= at(sa, at(bases, k) + x * at(sv, k));
+            if s.num_inputs > HUB_INPUTS {
+                let pe = &mut pre_exp[..];
+                let e0 = -(scale_exp[si] as i64);
+                sweep(&view, counters, bases, |o, bases, sv| {
+                    let d = at(down, o);
+                    if d == 0.0 {
+                        return;
                     }
-                    *vmx += acc;
-                    let mut suffix = 1.0;
-                    for k in (0..m).rev() {
-                        let i = at(bases, k) + x * at(sv, k);
-                        *at_mut(targets, i) += at(pre, k) * suffix;
-                        suffix *= at(sa, i);
+                    let m = bases.len();
+                    for (x, vmx) in vm.iter_mut().enumerate() {
+                        let (mut acc, mut ae) = (d, e0);
+                        for k in 0..m {
+                            *at_mut(pre, k) = acc;
+                            *at_mut(pe, k) = ae;
+                            mul_tracked(&mut acc, &mut ae, at(sa, at(bases, k) + x * at(sv, k)));
+                        }
+                        *vmx += scale2(acc, ae);
+                        let (mut suffix, mut se) = (1.0, 0i64);
+                        for k in (0..m).rev() {
+                            let i = at(bases, k) + x * at(sv, k);
+                            *at_mut(targets, i) += scale2(at(pre, k) * suffix, at(pe, k) + se);
+                            mul_tracked(&mut suffix, &mut se, at(sa, i));
+                        }
                     }
-                }
-            });
+                });
+            } else {
+                sweep(&view, counters, bases, |o, bases, sv| {
+                    let d = at(down, o);
+                    if d == 0.0 {
+                        return;
+                    }
+                    let m = bases.len();
+                    for (x, vmx) in vm.iter_mut().enumerate() {
+                        let mut acc = d;
+                        for k in 0..m {
+                            *at_mut(pre, k) = acc;
+                            acc *= at(sa, at(bases, k) + x * at(sv, k));
+                        }
+                        *vmx += acc;
+                        let mut suffix = 1.0;
+                        for k in (0..m).rev() {
+                            let i = at(bases, k) + x * at(sv, k);
+                            *at_mut(targets, i) += at(pre, k) * suffix;
+                            suffix *= at(sa, i);
+                        }
+                    }
+                });
+            }
             for inp in self.step_inputs(s) {
                 let r = inp.offset..inp.offset + inp.len;
                 if inp.is_message {
-                    let scale = pow2(-scale_exp[inp.step as usize]);
-                    dual[r].iter_mut().for_each(|d| *d *= scale);
+                    // From a hub step the sum is already its δ̃ (see above); otherwise δ · 2^e.
+                    if self.steps[inp.step as usize].num_inputs <= HUB_INPUTS {
+                        let scale = pow2(-scale_exp[inp.step as usize]);
+                        dual[r].iter_mut().for_each(|d| *d *= scale);
+                    }
                 } else {
                     for (d, &f) in dual[r.clone()].iter_mut().zip(&sum_arena[r]) {
                         *d *= f;
@@ -422,4 +524,55 @@ impl EliminationPlan {
             dual[c] = 1.0;
         }
     }
+}
+
+/// The forward step of a hub (more than [`HUB_INPUTS`] inputs) in linear space, with exponent
+/// tracking: fills `msg` with the step's message divided by 2^e, its largest entry in [0.5, 1),
+/// and returns e; `None` when an entry would still fall below [`UNDERFLOW_GUARD`] (or is NaN),
+/// which sends the pass to log space.
+#[allow(clippy::too_many_arguments)]
+fn hub_forward(
+    view: &super::kernel::StepView<'_>,
+    read: &[f64],
+    msg: &mut [f64],
+    counters: &mut [usize],
+    bases: &mut [usize],
+    row: &mut [f64],
+    row_exp: &mut [i64],
+    msg_exp: &mut [i64],
+) -> Option<i32> {
+    let card = view.card;
+    let (row, row_exp) = (&mut row[..card], &mut row_exp[..card]);
+    let msg_exp = &mut msg_exp[..msg.len()];
+    let mut ok = true;
+    sweep(view, counters, bases, |o, bases, sv| {
+        for (x, (p, e)) in row.iter_mut().zip(row_exp.iter_mut()).enumerate() {
+            (*p, *e) = (1.0, 0);
+            for (&b, &s) in bases.iter().zip(sv) {
+                ok &= mul_tracked(p, e, at(read, b + x * s));
+            }
+        }
+        let (acc, emax) = combine_tracked(row, row_exp);
+        *at_mut(msg, o) = acc;
+        *at_mut(msg_exp, o) = emax;
+    });
+    let top = msg
+        .iter()
+        .zip(msg_exp.iter())
+        .filter(|&(&m, _)| m > 0.0 && m.is_finite())
+        .map(|(&m, &e)| exponent(m) as i64 + e)
+        .max();
+    let top = match top {
+        Some(t) if ok && t.abs() < i32::MAX as i64 / 2 => t,
+        _ => return None,
+    };
+    let mut lo = f64::INFINITY;
+    for (m, &e) in msg.iter_mut().zip(msg_exp.iter()) {
+        *m = scale2(*m, e - top);
+        lo = lo.min(*m);
+        if m.is_nan() {
+            return None;
+        }
+    }
+    (lo >= UNDERFLOW_GUARD).then_some(top as i32)
 }
