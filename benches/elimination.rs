@@ -7,6 +7,12 @@
 //! - `refill`: every factor refilled in declared order (`Workspace::set_factor_values`) plus a
 //!   max pass; `refill/sorted/..` keeps the scopes as built, `refill/reversed/..` declares every
 //!   pairwise scope the other way round, so each refill goes through the declared-to-stored map;
+//! - `max_batch/ring/1000/2/B`, `sum_batch/ring/1000/2/B` (B = 1, 16, 256): the max pass (values
+//!   and assignments) and the forward sum pass (ln Z only, no marginals) for B instances at once
+//!   on one plan; per-instance time is the median divided by B;
+//! - `maxplus`: a max-plus solve (default options: damping 0.5, up to 200 iterations) on a ring of
+//!   10 000 ternary agents and a 30×30 binary grid (induced width 30: past the exact plan's cap);
+//!   the setup prints its value against the exact optimum where that is computable;
 //! - `brute`: enumeration of all joint actions, for n ≤ 16 (exponential vs linear).
 //!
 //! Throughput is reported in combined-table entries per pass (`Elements`).
@@ -16,7 +22,8 @@ mod common;
 use std::hint::black_box;
 
 use common::{Topology, brute_max, pairwise_graph};
-use coordinated_rl::elimination::{EliminationPlan, PlanOptions};
+use coordinated_rl::elimination::{EliminationPlan, MaxPlus, MaxPlusOptions, PlanOptions};
+use coordinated_rl::memory::MemoryCap;
 use coordinated_rl::{CoordinationGraph, Factor, FactorId, VarId};
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use rand::SeedableRng;
@@ -189,5 +196,68 @@ fn brute(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, passes, refill, compile, brute);
+fn batch(c: &mut Criterion) {
+    let graph = pairwise_graph(Topology::Ring, 1000, 2, 1);
+    let plan = EliminationPlan::new(&graph, &PlanOptions::default()).unwrap();
+    for pass in ["max_batch", "sum_batch"] {
+        let mut group = c.benchmark_group(pass);
+        for b in [1, 16, 256] {
+            let mut ws = plan.batch_workspace(b, MemoryCap::DEFAULT).unwrap();
+            // Distinct instances: shift each one's tables a little.
+            let base = plan.workspace().sorted_factor_tables().to_vec();
+            for i in 0..b {
+                let t: Vec<f64> = base.iter().map(|x| x + i as f64 * 1e-3).collect();
+                ws.set_sorted_tables(i, &t).unwrap();
+            }
+            group.throughput(Throughput::Elements(plan.total_entries() as u64 * b as u64));
+            group.bench_function(format!("ring/1000/2/{b}"), |bch| {
+                if pass == "max_batch" {
+                    bch.iter(|| black_box(plan.max_batch(black_box(&mut ws)).unwrap()[0]))
+                } else {
+                    bch.iter(|| {
+                        black_box(plan.ln_partition_batch(black_box(&mut ws), 1.0).unwrap()[0])
+                    })
+                }
+            });
+        }
+        group.finish();
+    }
+}
+
+fn maxplus(c: &mut Criterion) {
+    let mut group = c.benchmark_group("maxplus");
+    group.sample_size(10);
+    for (t, n, a) in [(Topology::Ring, 10_000, 3), (Topology::Grid, 900, 2)] {
+        let graph = pairwise_graph(t, n, a, 1);
+        let options = MaxPlusOptions::default();
+        let mut solver = MaxPlus::new(&graph, &options).unwrap();
+        let r = solver.solve();
+        let exact = EliminationPlan::new(&graph, &PlanOptions::default())
+            .ok()
+            .map(|plan| plan.max(&mut plan.workspace()).unwrap());
+        let gap = exact.map_or(
+            "exact optimum not computable (plan above the cap)".into(),
+            |e| {
+                format!(
+                    "exact {e:.6}, gap {:.4}%",
+                    100.0 * (e - r.value) / e.abs() + 0.0
+                )
+            },
+        );
+        eprintln!(
+            "maxplus/{}: value {:.6}, converged {}, {} iterations, residual {:.3e}; {gap}",
+            label(t, n, a),
+            r.value,
+            r.converged,
+            r.iterations,
+            r.residual
+        );
+        group.bench_function(label(t, n, a), |b| {
+            b.iter(|| black_box(solver.solve().value))
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, passes, refill, compile, batch, maxplus, brute);
 criterion_main!(benches);

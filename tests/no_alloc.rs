@@ -2,7 +2,6 @@
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use coordinated_rl::elimination::{EliminationPlan, PlanOptions};
 use coordinated_rl::{CoordinationGraph, Factor, FactorId, VarId};
@@ -11,26 +10,28 @@ use rand::rngs::Xoshiro256PlusPlus;
 
 struct Counting;
 
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-
 thread_local! {
     static ARMED: Cell<bool> = const { Cell::new(false) };
+    // Per thread, so that tests running in parallel do not see each other's allocations.
+    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+}
+
+fn record() {
+    if ARMED.with(|a| a.get()) {
+        ALLOCATIONS.with(|n| n.set(n.get() + 1));
+    }
 }
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if ARMED.with(|a| a.get()) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
+        record();
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if ARMED.with(|a| a.get()) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
+        record();
         unsafe { System.realloc(ptr, layout, new_size) }
     }
 }
@@ -40,11 +41,11 @@ static GLOBAL: Counting = Counting;
 
 /// Allocations made by `f` on this thread.
 fn count(f: impl FnOnce()) -> usize {
-    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    let before = ALLOCATIONS.with(|n| n.get());
     ARMED.with(|a| a.set(true));
     f();
     ARMED.with(|a| a.set(false));
-    ALLOCATIONS.load(Ordering::Relaxed) - before
+    ALLOCATIONS.with(|n| n.get()) - before
 }
 
 fn graph(with_zeros: bool) -> CoordinationGraph {
@@ -133,4 +134,68 @@ fn queries_do_not_allocate() {
         plan.ln_partition(&mut ws, 1.0).unwrap();
         assert_eq!(ws.sum_in_log_space(), with_zeros);
     }
+}
+
+fn ws_tables(plan: &EliminationPlan) -> Vec<f64> {
+    plan.workspace().sorted_factor_tables().to_vec()
+}
+
+#[test]
+fn batched_queries_do_not_allocate() {
+    use coordinated_rl::memory::MemoryCap;
+    for with_zeros in [false, true] {
+        let g = graph(with_zeros);
+        let plan = EliminationPlan::new(&g, &PlanOptions::default()).unwrap();
+        let mut bws = plan.batch_workspace(11, MemoryCap::DEFAULT).unwrap();
+        let declared: Vec<f64> = g.factors()[51].declared_values();
+        let mut tables = ws_tables(&plan);
+        let n = count(|| {
+            for step in 0..10 {
+                tables[step] += 0.25;
+                bws.set_sorted_tables(step % 8, &tables).unwrap();
+                bws.set_factor_values(step % 8, FactorId::new(51), &declared)
+                    .unwrap();
+                plan.max_batch(&mut bws).unwrap();
+                // With zeros, every instance goes through the single-instance log-space pass.
+                plan.ln_partition_batch(&mut bws, 1.5).unwrap();
+            }
+        });
+        assert_eq!(
+            n, 0,
+            "{n} heap allocations during batched queries (with_zeros = {with_zeros})"
+        );
+        assert!(
+            plan.ln_partition_batch(&mut bws, 1.0)
+                .unwrap()
+                .iter()
+                .all(|z| z.is_finite())
+        );
+    }
+}
+
+/// The hub of a large star (exponent-tracked products in every sum pass) allocates nothing.
+#[test]
+fn hub_steps_do_not_allocate() {
+    let n = 3000;
+    let factors: Vec<Factor> = (1..n)
+        .map(|i| {
+            Factor::from_fn(vec![VarId::new(0), VarId::new(i)], vec![2, 2], |a| {
+                ((a[0] * 3 + a[1] + i) % 4) as f64 * 0.7
+            })
+            .unwrap()
+        })
+        .collect();
+    let g = CoordinationGraph::new(vec![2; n], factors).unwrap();
+    let plan = EliminationPlan::new(&g, &PlanOptions::default()).unwrap();
+    let mut ws = plan.workspace();
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(5);
+    let allocations = count(|| {
+        for step in 0..5 {
+            ws.factor_values_mut(FactorId::new(step)).unwrap()[0] += 0.5;
+            plan.marginals(&mut ws, 1.0).unwrap();
+            plan.sample(&mut ws, 1.0, &mut rng).unwrap();
+        }
+    });
+    assert_eq!(allocations, 0);
+    assert!(!ws.sum_in_log_space(), "the hub stayed in linear space");
 }

@@ -17,6 +17,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use serde::{Deserialize, Serialize};
 
 use super::layout::{FactorLayout, InputLayout};
+use super::maxplus::MaxPlusOptions;
 use super::order::{EliminationOrder, OrderHeuristic};
 use crate::error::{Error, Result};
 use crate::factor::VarId;
@@ -32,7 +33,8 @@ pub const DEFAULT_MAX_ENTRIES: u64 = 1 << 28;
 
 /// How to compile an [`EliminationPlan`].
 ///
-/// Defaults: min-fill ordering, no user order, a cap of [`DEFAULT_MAX_ENTRIES`] table entries.
+/// Defaults: min-fill ordering, no user order, a cap of [`DEFAULT_MAX_ENTRIES`] table entries,
+/// no max-plus fallback.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct PlanOptions {
@@ -43,6 +45,10 @@ pub struct PlanOptions {
     /// Largest total number of combined-table entries the plan may create; compilation fails
     /// with [`Error::TableTooLarge`] before allocating anything bigger.
     pub max_entries: u64,
+    /// Off (`None`) by default. When set, [`maximize`](super::maximize) answers a graph whose
+    /// exact plan exceeds `max_entries` with [`MaxPlus`](super::MaxPlus) under these options
+    /// instead of failing, and says so in its result. [`EliminationPlan::new`] ignores it.
+    pub max_plus_fallback: Option<MaxPlusOptions>,
 }
 
 impl Default for PlanOptions {
@@ -51,6 +57,7 @@ impl Default for PlanOptions {
             heuristic: OrderHeuristic::MinFill,
             order: None,
             max_entries: DEFAULT_MAX_ENTRIES,
+            max_plus_fallback: None,
         }
     }
 }
@@ -428,6 +435,17 @@ impl EliminationPlan {
             bases: vec![0; 2 * self.max_inputs + 1], // offsets, then strides of v
             row: vec![0.0; self.max_card],
             prefix: vec![0.0; self.max_inputs],
+            pre_exp: vec![0; self.max_inputs],
+            row_exp: vec![0; self.max_card],
+            msg_exp: vec![
+                0;
+                self.steps
+                    .iter()
+                    .filter(|s| s.num_inputs > super::sum_product::HUB_INPUTS)
+                    .map(|s| s.msg_len)
+                    .max()
+                    .unwrap_or(0)
+            ],
             clique: Vec::new(),
             sum_state: SumState::Stale,
             marginals_ready: false,
@@ -560,6 +578,11 @@ pub struct Workspace {
     pub(super) row: Vec<f64>,
     /// Prefix products over one step's inputs (backward pass).
     pub(super) prefix: Vec<f64>,
+    /// Powers of two moved out of `prefix`, of `row` and of a hub step's message entries
+    /// (exponent tracking in steps with many inputs, see `sum_product`).
+    pub(super) pre_exp: Vec<i64>,
+    pub(super) row_exp: Vec<i64>,
+    pub(super) msg_exp: Vec<i64>,
     /// Scratch for one combined table, allocated on the first log-space downward pass.
     pub(super) clique: Vec<f64>,
     pub(super) sum_state: SumState,
@@ -668,6 +691,12 @@ impl Workspace {
         self.invalidate();
         let len = self.layout.total_len();
         &mut self.arena[..len]
+    }
+
+    /// Where factor `id`'s stored table lies in the input prefix of the arena.
+    pub(super) fn factor_range(&self, id: FactorId) -> Result<std::ops::Range<usize>> {
+        let k = self.layout.check_id(id)?;
+        Ok(self.layout.range(k))
     }
 
     /// Stored-layout values of factor `k`, whatever its declared order, for crate code that
