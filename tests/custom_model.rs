@@ -9,6 +9,9 @@
 //!
 //! `cargo test --release --test custom_model -- --nocapture` prints the measured values.
 
+mod common;
+
+use common::ModelReference;
 use coordinated_rl::basis::{BasisKind, IndicatorCoding, local_basis, local_basis_coded};
 use coordinated_rl::elimination::PlanOptions;
 use coordinated_rl::eval::{collect_protocol_samples, stream_rng};
@@ -17,12 +20,10 @@ use coordinated_rl::learn::lspi::{LspiConfig, lspi};
 use coordinated_rl::learn::policy_gradient::{PolicyGradientConfig, policy_gradient};
 use coordinated_rl::learn::qlearning::{QLearningConfig, coordinated_q_learning};
 use coordinated_rl::mdp::{
-    ExactConfig, ExactSolver, FactoredLocalView, FactoredMdp, FactoredMdpBuilder,
-    InitialDistribution, Policy, UniformRandomPolicy,
+    FactoredLocalView, FactoredMdp, FactoredMdpBuilder, InitialDistribution, UniformRandomPolicy,
 };
 use coordinated_rl::planning::{FactoredLp, LpConfig, local_state_basis, lp_q_function};
 use coordinated_rl::qfunction::{GreedyPolicy, LinearQFunction};
-use coordinated_rl::rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
 
 const GAMMA: f64 = 0.9;
 
@@ -58,55 +59,24 @@ fn pumps(n: usize) -> FactoredMdp {
     b.build().unwrap()
 }
 
-/// E[V^π(x₀)] per agent of a deterministic policy, exactly.
-fn exact_value<P: Policy<Vec<usize>>>(solver: &ExactSolver, pi: &P, n: usize) -> f64 {
-    let mut rng = Xoshiro256PlusPlus::seed_from_u64(0);
-    let eval = solver
-        .evaluate_policy(|x, a| pi.act(&x.to_vec(), a, &mut rng).unwrap())
-        .unwrap();
-    solver.initial_value(&eval.values).unwrap() / n as f64
-}
-
-struct Reference {
-    solver: ExactSolver,
-    optimal: f64,
-    random: f64,
-}
-
-fn reference(mdp: &FactoredMdp) -> Reference {
-    let n = mdp.num_agents();
-    let solver = ExactSolver::new(mdp, ExactConfig::default()).unwrap();
-    let sol = solver.solve().unwrap();
-    let optimal = solver.initial_value(&sol.values).unwrap() / n as f64;
-    let k = solver.space().num_joint_actions();
-    let random = solver
-        .evaluate_stochastic_policy(|_, p| p.fill(1.0 / k as f64))
-        .map(|e| solver.initial_value(&e.values).unwrap() / n as f64)
-        .unwrap();
-    // The optimal table policy runs as a `Policy` and has the optimal value.
-    let table = solver.table_policy(&sol.policy).unwrap();
-    assert!((exact_value(&solver, &table, n) - optimal).abs() < 1e-6);
-    println!("optimal {optimal:.4}, uniform random {random:.4}");
+/// The model's exact reference, with two sanity checks: the optimal table policy runs as a
+/// `Policy` and has the optimal value, and good control matters.
+fn reference(mdp: &FactoredMdp) -> ModelReference {
+    let r = ModelReference::new(mdp);
+    let sol = r.solver.solve().unwrap();
+    let table = r.solver.table_policy(&sol.policy).unwrap();
+    assert!((r.value(&table) - r.optimal).abs() < 1e-6);
+    println!("optimal {:.4}, uniform random {:.4}", r.optimal, r.random);
     assert!(
-        optimal > random + 0.5,
+        r.optimal > r.random + 0.5,
         "the model must make good control matter"
     );
-    Reference {
-        solver,
-        optimal,
-        random,
-    }
-}
-
-/// The fraction of the gap between the random and the optimal policy a value closes.
-fn gap_closed(r: &Reference, v: f64) -> f64 {
-    (v - r.random) / (r.optimal - r.random)
+    r
 }
 
 #[test]
 fn model_based_and_batch_learners_reach_near_optimal_values() {
     let mdp = pumps(3);
-    let n = mdp.num_agents();
     let r = reference(&mdp);
 
     // LSPI from the protocol's samples of the model's own simulator, on the generic basis.
@@ -122,8 +92,8 @@ fn model_based_and_batch_learners_reach_near_optimal_values() {
                 ..LspiConfig::default()
             };
             lspi(&mut q, &corpus, &cfg).unwrap();
-            let v = exact_value(&r.solver, &GreedyPolicy::new(&q), n);
-            closed.push(gap_closed(&r, v));
+            let v = r.value(&GreedyPolicy::new(&q));
+            closed.push(r.share(v));
         }
         println!("LSPI {kind:?}: gap closed {closed:.3?}");
         // The single basis cannot represent the upstream coupling; the pair basis can.
@@ -137,9 +107,9 @@ fn model_based_and_batch_learners_reach_near_optimal_values() {
     let lp = FactoredLp::new(&mdp, &basis, &LpConfig::default()).unwrap();
     let sol = lp.solve().unwrap();
     let q = lp_q_function(&mdp, &basis, &sol.weights, &PlanOptions::default()).unwrap();
-    let v = exact_value(&r.solver, &GreedyPolicy::new(q), n);
-    println!("LP pair: {v:.4} (gap closed {:.3})", gap_closed(&r, v));
-    assert!(gap_closed(&r, v) > 0.9);
+    let v = r.value(&GreedyPolicy::new(q));
+    println!("LP pair: {v:.4} (gap closed {:.3})", r.share(v));
+    assert!(r.share(v) > 0.9);
 }
 
 #[test]
@@ -155,12 +125,12 @@ fn online_learners_improve_on_random() {
         ..PolicyGradientConfig::default()
     };
     policy_gradient(&mdp, &mut q, &cfg, &mut stream_rng(3, 1)).unwrap();
-    let vp = exact_value(&r.solver, &GreedyPolicy::new(&q), n);
+    let vp = r.value(&GreedyPolicy::new(&q));
     println!(
         "policy gradient (greedy): {vp:.4} (gap closed {:.3})",
-        gap_closed(&r, vp)
+        r.share(vp)
     );
-    assert!(gap_closed(&r, vp) > 0.5, "policy gradient {vp}");
+    assert!(r.share(vp) > 0.5, "policy gradient {vp}");
 
     let view = FactoredLocalView::new(&mdp).unwrap();
     for scheme in [DistributedScheme::Reward, DistributedScheme::ValueFunction] {
@@ -169,13 +139,9 @@ fn online_learners_improve_on_random() {
             ..DistributedConfig::default()
         };
         let rep = train_distributed(&mdp, &view, scheme, &cfg, &mut stream_rng(3, 2)).unwrap();
-        let v = exact_value(&r.solver, &rep.policy, n);
-        println!(
-            "{}: {v:.4} (gap closed {:.3})",
-            scheme.name(),
-            gap_closed(&r, v)
-        );
-        assert!(gap_closed(&r, v) > 0.5, "{} {v}", scheme.name());
+        let v = r.value(&rep.policy);
+        println!("{}: {v:.4} (gap closed {:.3})", scheme.name(), r.share(v));
+        assert!(r.share(v) > 0.5, "{} {v}", scheme.name());
     }
 
     // The uniform policy's exact value is the reference's `random`.
@@ -195,7 +161,6 @@ fn online_learners_improve_on_random() {
 #[test]
 fn coordinated_q_learning_improves_on_random() {
     let mdp = pumps(3);
-    let n = mdp.num_agents();
     let r = reference(&mdp);
     let basis = local_basis_coded(&mdp, BasisKind::Single, IndicatorCoding::OneHot).unwrap();
     let mut q = LinearQFunction::new(basis, &PlanOptions::default()).unwrap();
@@ -204,12 +169,12 @@ fn coordinated_q_learning_improves_on_random() {
         ..QLearningConfig::default()
     };
     coordinated_q_learning(&mdp, &mut q, &cfg, &mut stream_rng(3, 0)).unwrap();
-    let vq = exact_value(&r.solver, &GreedyPolicy::new(&q), n);
+    let vq = r.value(&GreedyPolicy::new(&q));
     println!(
         "coordinated Q-learning: {vq:.4} (gap closed {:.3})",
-        gap_closed(&r, vq)
+        r.share(vq)
     );
-    assert!(gap_closed(&r, vq) > 0.9, "Q-learning {vq}");
+    assert!(r.share(vq) > 0.9, "Q-learning {vq}");
 }
 
 #[test]

@@ -6,63 +6,24 @@
 //! evaluated exactly; q = (V − V_random) / (V* − V_random), the share of the way from the
 //! uniform random policy to the optimum.
 
+mod common;
+
+use common::ModelReference;
 use coordinated_rl::basis::{BasisKind, IndicatorCoding, local_basis_coded};
 use coordinated_rl::elimination::PlanOptions;
 use coordinated_rl::env::sysadmin::{SysAdminBasis, sysadmin_basis_coded};
 use coordinated_rl::eval::stream_rng;
 use coordinated_rl::learn::qlearning::{QLearningConfig, coordinated_q_learning};
-use coordinated_rl::mdp::{
-    ExactConfig, ExactSolver, FactoredMdp, FactoredMdpBuilder, InitialDistribution, Policy,
-    Simulator,
-};
+use coordinated_rl::mdp::{FactoredMdp, FactoredMdpBuilder, InitialDistribution, Simulator};
 use coordinated_rl::qfunction::{GreedyPolicy, LinearQFunction};
-use coordinated_rl::rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
 use coordinated_rl::{Error, SysAdmin, SysAdminParams, Topology};
 
 const SEEDS: u64 = 10;
 
-/// The exact optimum and random values per agent of a model, and its solver.
-struct Reference {
-    solver: ExactSolver,
-    optimal: f64,
-    random: f64,
-    n: usize,
-}
-
-fn reference(mdp: &FactoredMdp) -> Reference {
-    let n = mdp.num_agents();
-    let solver = ExactSolver::new(mdp, ExactConfig::default()).unwrap();
-    let sol = solver.solve().unwrap();
-    let optimal = solver.initial_value(&sol.values).unwrap() / n as f64;
-    let k = solver.space().num_joint_actions();
-    let random = solver
-        .evaluate_stochastic_policy(|_, p| p.fill(1.0 / k as f64))
-        .unwrap();
-    let random = solver.initial_value(&random.values).unwrap() / n as f64;
-    Reference {
-        solver,
-        optimal,
-        random,
-        n,
-    }
-}
-
-/// q of `q`'s greedy policy, evaluated exactly.
-fn share(r: &Reference, q: &LinearQFunction) -> f64 {
-    let pi = GreedyPolicy::new(q);
-    let mut rng = Xoshiro256PlusPlus::seed_from_u64(0);
-    let eval = r
-        .solver
-        .evaluate_policy(|x, a| pi.act(&x.to_vec(), a, &mut rng).unwrap())
-        .unwrap();
-    let v = r.solver.initial_value(&eval.values).unwrap() / r.n as f64;
-    (v - r.random) / (r.optimal - r.random)
-}
-
 /// Mean q over the seeds of Q-learning with the defaults from a fresh `q0` in `env`.
 fn mean_share<E: Simulator<State = Vec<usize>>>(
     env: &E,
-    r: &Reference,
+    r: &ModelReference,
     q0: &LinearQFunction,
 ) -> f64 {
     let shares: Vec<f64> = (0..SEEDS)
@@ -75,7 +36,7 @@ fn mean_share<E: Simulator<State = Vec<usize>>>(
                 &mut stream_rng(seed, 7),
             )
             .unwrap();
-            share(r, &q)
+            r.share(r.value(&GreedyPolicy::new(&q)))
         })
         .collect();
     shares.iter().sum::<f64>() / shares.len() as f64
@@ -92,7 +53,7 @@ fn sysadmin_three_machines_floor() {
     ] {
         let sys = SysAdmin::new(topology.clone(), SysAdminParams::default()).unwrap();
         let mdp = sys.to_factored_mdp().unwrap();
-        let r = reference(&mdp);
+        let r = ModelReference::new(&mdp);
         for kind in [SysAdminBasis::Pair, SysAdminBasis::Single] {
             let basis = sysadmin_basis_coded(&sys, &mdp, kind, IndicatorCoding::OneHot).unwrap();
             let q0 = LinearQFunction::new(basis, &PlanOptions::default()).unwrap();
@@ -162,7 +123,7 @@ fn current_level_fire_line(n: usize) -> FactoredMdp {
 fn current_level_fire_line_floor() {
     for n in [3, 4] {
         let mdp = current_level_fire_line(n);
-        let r = reference(&mdp);
+        let r = ModelReference::new(&mdp);
         let basis = local_basis_coded(&mdp, BasisKind::Single, IndicatorCoding::OneHot).unwrap();
         let q0 = LinearQFunction::new(basis, &PlanOptions::default()).unwrap();
         let m = mean_share(&mdp, &r, &q0);

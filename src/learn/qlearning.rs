@@ -522,14 +522,18 @@ impl Run {
                 }
                 let (_, alpha, status) = self.act(env, &state, config, &mut ret, rng)?;
                 q.features_into(&mut ws, &state, &self.action, &mut phi)?;
-                self.check_explosion(phi.dot(q.weights()), config, episode)?;
                 let norm2 = phi.values.iter().map(|v| v * v).sum::<f64>().max(1.0);
                 for (j, d) in delta_j.iter_mut().enumerate() {
                     *d = self.centre(j, self.rewards[j], config);
                 }
+                // Each agent's Q_j(x, a) leaves its error; their sum is Q(x, a).
+                let mut value = 0.0;
                 for (&i, &v) in phi.indices.iter().zip(&phi.values) {
-                    delta_j[owner[i]] -= q.weights()[i] * v;
+                    let term = q.weights()[i] * v;
+                    delta_j[owner[i]] -= term;
+                    value += term;
                 }
+                self.check_explosion(value, config, episode)?;
                 if !status.terminated {
                     q.greedy(&mut ws, &self.next_state)?;
                     a_star.copy_from_slice(ws.action());

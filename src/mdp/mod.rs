@@ -38,5 +38,6 @@ pub use model::{
 pub use policy::{Policy, UniformRandomPolicy, check_same_action_counts};
 pub use sample::{
     Sample, SampleCorpus, collect_samples, collect_samples_capped, sample_corpus_estimate,
+    stream_samples,
 };
 pub use simulator::{Simulator, Step, StepStatus, check_discount_matches};

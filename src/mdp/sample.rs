@@ -256,6 +256,34 @@ where
         samples: Vec::with_capacity(episodes.saturating_mul(episode_length).min(1 << 24)),
         discount: Some(env.discount()),
     };
+    stream_samples(env, policy, episodes, episode_length, rng, |sample| {
+        corpus.samples.push(sample);
+        Ok(())
+    })?;
+    Ok(corpus)
+}
+
+/// The samples of [`collect_samples`] (the same ones, from the same random stream), handed to
+/// `sink` one by one instead of being stored: for a consumer that keeps them in its own form
+/// (e.g. LSPI's compact corpus). The last step of every episode is marked truncated unless it
+/// terminated.
+///
+/// # Errors
+/// Errors of the policy (including [`Policy::check_action_counts`] before the first step), of
+/// the environment, and of `sink`, which end the stream.
+pub fn stream_samples<E, P, R>(
+    env: &E,
+    policy: &P,
+    episodes: usize,
+    episode_length: usize,
+    rng: &mut R,
+    mut sink: impl FnMut(Sample<E::State>) -> Result<()>,
+) -> Result<()>
+where
+    E: Simulator,
+    P: Policy<E::State>,
+    R: Rng + ?Sized,
+{
     policy.check_action_counts(env.action_counts())?;
     let mut rng = rng;
     let mut joint_action = vec![0; env.num_agents()];
@@ -265,19 +293,19 @@ where
             policy.act(&state, &mut joint_action, &mut rng)?;
             let step = env.step(&state, &joint_action, &mut rng)?;
             let end = step.terminated || step.truncated;
-            corpus.samples.push(Sample {
+            sink(Sample {
                 state,
                 joint_action: joint_action.clone(),
                 rewards: step.rewards,
                 next_state: step.next_state.clone(),
                 terminated: step.terminated,
                 truncated: step.truncated || (t + 1 == episode_length && !step.terminated),
-            });
+            })?;
             if end {
                 break;
             }
             state = step.next_state;
         }
     }
-    Ok(corpus)
+    Ok(())
 }

@@ -276,3 +276,49 @@ pub fn chi_square(counts: &[u64], probs: &[f64]) -> (f64, usize) {
     }
     (stat, bins.saturating_sub(1))
 }
+
+/// The exact optimum and uniform-random values per agent (expected discounted value from the
+/// initial distribution) of a small factored MDP, with the solver that scores other policies.
+pub struct ModelReference {
+    pub solver: coordinated_rl::mdp::ExactSolver,
+    pub optimal: f64,
+    pub random: f64,
+    pub n: usize,
+}
+
+impl ModelReference {
+    pub fn new(mdp: &FactoredMdp) -> Self {
+        use coordinated_rl::mdp::{ExactConfig, ExactSolver};
+        let n = mdp.num_agents();
+        let solver = ExactSolver::new(mdp, ExactConfig::default()).unwrap();
+        let sol = solver.solve().unwrap();
+        let optimal = solver.initial_value(&sol.values).unwrap() / n as f64;
+        let k = solver.space().num_joint_actions();
+        let random = solver
+            .evaluate_stochastic_policy(|_, p| p.fill(1.0 / k as f64))
+            .unwrap();
+        let random = solver.initial_value(&random.values).unwrap() / n as f64;
+        ModelReference {
+            solver,
+            optimal,
+            random,
+            n,
+        }
+    }
+
+    /// E[V^π(x₀)] per agent of a deterministic policy, exactly.
+    pub fn value<P: coordinated_rl::mdp::Policy<Vec<usize>>>(&self, pi: &P) -> f64 {
+        use coordinated_rl::rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(0);
+        let eval = self
+            .solver
+            .evaluate_policy(|x, a| pi.act(&x.to_vec(), a, &mut rng).unwrap())
+            .unwrap();
+        self.solver.initial_value(&eval.values).unwrap() / self.n as f64
+    }
+
+    /// q = (v − V_random) / (V* − V_random): the share of the way from random to optimal.
+    pub fn share(&self, v: f64) -> f64 {
+        (v - self.random) / (self.optimal - self.random)
+    }
+}

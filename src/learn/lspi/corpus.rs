@@ -148,30 +148,9 @@ impl LspiCorpus {
     {
         let total = episodes.saturating_mul(episode_length);
         let mut b = Builder::new(q, total, config)?;
-        policy.check_action_counts(env.action_counts())?;
-        let mut rng = rng;
-        let mut joint_action = vec![0; env.num_agents()];
-        for _ in 0..episodes {
-            let mut state = env.reset(&mut rng);
-            for t in 0..episode_length {
-                policy.act(&state, &mut joint_action, &mut rng)?;
-                let step = env.step(&state, &joint_action, &mut rng)?;
-                let end = step.terminated || step.truncated;
-                let sample = Sample {
-                    state,
-                    joint_action: joint_action.clone(),
-                    rewards: step.rewards,
-                    next_state: step.next_state,
-                    terminated: step.terminated,
-                    truncated: step.truncated || (t + 1 == episode_length && !step.terminated),
-                };
-                b.push(q, &sample)?;
-                if end {
-                    break;
-                }
-                state = sample.next_state;
-            }
-        }
+        crate::mdp::stream_samples(env, policy, episodes, episode_length, rng, |sample| {
+            b.push(q, &sample)
+        })?;
         Ok(b.finish(Some(env.discount()), config.shards))
     }
 
