@@ -210,11 +210,10 @@ fn run<I: Idx>(
             solver_iterations: stats.iterations,
             solve_converged: stats.converged,
         });
-        let converged = match config.stop_rule {
-            LspiStopRule::StableOrRelative => change <= config.weight_tolerance * norm.max(1.0),
-            LspiStopRule::Classic => change <= config.weight_tolerance,
-        };
-        if converged {
+        if config
+            .stop_rule
+            .converged(change, norm, config.weight_tolerance)
+        {
             report.stop = LspiStop::WeightsConverged;
             break;
         }

@@ -80,6 +80,17 @@ pub enum LspiStopRule {
     Classic,
 }
 
+impl LspiStopRule {
+    /// Whether a weight change `change` (‖w_k − w_{k−1}‖₂), with ‖w_k‖₂ = `norm`, stops the
+    /// run under this rule with tolerance `tol`.
+    pub fn converged(self, change: f64, norm: f64, tol: f64) -> bool {
+        match self {
+            LspiStopRule::StableOrRelative => change <= tol * norm.max(1.0),
+            LspiStopRule::Classic => change <= tol,
+        }
+    }
+}
+
 /// LSPI settings.
 ///
 /// Defaults: γ = 0.95, at most 20 iterations, tolerance 1e-6 under
@@ -935,11 +946,10 @@ fn lspi_dense(
             solver_iterations: 0,
             solve_converged: true,
         });
-        let converged = match config.stop_rule {
-            LspiStopRule::StableOrRelative => change <= config.weight_tolerance * norm.max(1.0),
-            LspiStopRule::Classic => change <= config.weight_tolerance,
-        };
-        if converged {
+        if config
+            .stop_rule
+            .converged(change, norm, config.weight_tolerance)
+        {
             report.stop = LspiStop::WeightsConverged;
             break;
         }
