@@ -1,0 +1,13 @@
+"""Cooperative multiagent RL on coordination graphs (Python bindings of the Rust crate
+``coordinated-rl``).
+
+- :class:`CoordinationGraph` / :class:`EliminationPlan`: exact max, ln Z, marginals and samples
+  by variable elimination, single and batched, from numpy tables.
+- :mod:`coordinated_rl.envs`: SysAdmin and FireFightingGraph as PettingZoo ``ParallelEnv``\\ s.
+- :mod:`coordinated_rl.learn`: LSPI, coordinated Q-learning, policy gradient and the LP planner,
+  returning a :class:`QFunction`.
+"""
+
+from coordinated_rl._core import CoordinationGraph, EliminationPlan, QFunction, Simulator, __version__
+
+__all__ = ["CoordinationGraph", "EliminationPlan", "QFunction", "Simulator", "__version__"]

@@ -1,0 +1,10 @@
+"""The built-in environments as PettingZoo ``ParallelEnv``\\ s, in PettingZoo's module style:
+
+>>> from coordinated_rl.envs import sysadmin_v0, firefighting_v0
+>>> env = sysadmin_v0.parallel_env(topology="star", n=10)
+>>> env = firefighting_v0.parallel_env(n=5)
+"""
+
+from coordinated_rl.envs import firefighting_v0, sysadmin_v0
+
+__all__ = ["firefighting_v0", "sysadmin_v0"]

@@ -1,0 +1,128 @@
+"""The PettingZoo ``ParallelEnv`` shared by the built-in environments, on top of the Rust
+simulator :class:`coordinated_rl._core.Simulator`."""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from coordinated_rl._core import Simulator
+
+OBSERVATIONS = ("local", "global")
+
+
+class CoordinatedParallelEnv(ParallelEnv):
+    """A fully observable cooperative environment backed by a Rust simulator.
+
+    Every agent acts at every step; each gets its own local reward. Episodes never end by
+    themselves (the simulators have no terminal states): they are truncated after
+    ``max_cycles`` steps (100, the evaluation protocol's episode length).
+
+    Observations: ``observation="local"`` (default) gives agent i its local state variables
+    (SysAdmin: its status and load; FireFightingGraph: the levels of its two houses),
+    ``"global"`` gives every agent the whole state. :meth:`state` is always the whole state
+    (for centralised training), as a ``MultiDiscrete`` vector.
+    """
+
+    metadata = {"render_modes": [], "is_parallelizable": True}
+
+    def __init__(
+        self,
+        sim: Simulator,
+        agent_prefix: str,
+        name: str,
+        max_cycles: int = 100,
+        observation: str = "local",
+        render_mode: str | None = None,
+    ) -> None:
+        if observation not in OBSERVATIONS:
+            raise ValueError(f"observation must be one of {OBSERVATIONS}, got {observation!r}")
+        if render_mode is not None:
+            raise ValueError(f"render_mode must be None (no rendering), got {render_mode!r}")
+        if not isinstance(max_cycles, int) or max_cycles < 1:
+            raise ValueError(f"max_cycles must be a positive integer, got {max_cycles!r}")
+        self.metadata = {**type(self).metadata, "name": name}
+        self.sim = sim
+        self.render_mode = render_mode
+        self.max_cycles = max_cycles
+        self.observation_kind = observation
+        n = sim.num_agents
+        self.possible_agents = [f"{agent_prefix}_{i}" for i in range(n)]
+        self.agent_name_mapping = {a: i for i, a in enumerate(self.possible_agents)}
+        self.agents: list[str] = []
+        self._cards = np.asarray(sim.state_cards, dtype=np.int64)
+        self._local = [np.asarray(v, dtype=np.int64) for v in sim.local_state_vars]
+        counts = sim.action_counts
+        self._action_spaces = {a: spaces.Discrete(counts[i]) for i, a in enumerate(self.possible_agents)}
+        if observation == "local":
+            self._observation_spaces = {
+                a: spaces.MultiDiscrete(self._cards[self._local[i]]) for i, a in enumerate(self.possible_agents)
+            }
+        else:
+            self._observation_spaces = {a: spaces.MultiDiscrete(self._cards) for a in self.possible_agents}
+        self.state_space = spaces.MultiDiscrete(self._cards)
+        self._state = np.asarray(sim.state, dtype=np.int64)
+        self._steps = 0
+
+    # PettingZoo's API: spaces per agent (the same objects on every call).
+    def observation_space(self, agent: str) -> spaces.Space:
+        return self._observation_spaces[agent]
+
+    def action_space(self, agent: str) -> spaces.Space:
+        return self._action_spaces[agent]
+
+    @property
+    def params(self) -> dict[str, Any]:
+        """The simulator's parameters (the Rust field names)."""
+        return json.loads(self.sim.params_json)
+
+    def _observations(self) -> dict[str, np.ndarray]:
+        if self.observation_kind == "global":
+            return {a: self._state.copy() for a in self.agents}
+        return {a: self._state[self._local[self.agent_name_mapping[a]]] for a in self.agents}
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        """Starts an episode; ``seed`` reseeds the simulator's stream (reproducible)."""
+        if seed is not None and (not isinstance(seed, (int, np.integer)) or seed < 0):
+            raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+        self._state = np.asarray(self.sim.reset(None if seed is None else int(seed)), dtype=np.int64)
+        self.agents = list(self.possible_agents)
+        self._steps = 0
+        return self._observations(), {a: {} for a in self.agents}
+
+    def step(self, actions: dict[str, Any]):
+        """One joint step: ``actions`` maps every live agent to its action; returns
+        ``(observations, rewards, terminations, truncations, infos)``."""
+        if not self.agents:
+            raise RuntimeError("step() called on a finished episode: call reset() first")
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise ValueError(f"actions missing for agents {missing[:5]}{'...' if len(missing) > 5 else ''}")
+        joint = [int(actions[a]) for a in self.possible_agents]
+        state, rewards = self.sim.step(joint)
+        self._state = np.asarray(state, dtype=np.int64)
+        self._steps += 1
+        truncated = self._steps >= self.max_cycles
+        agents = self.agents
+        obs = self._observations()
+        rew = {a: float(rewards[self.agent_name_mapping[a]]) for a in agents}
+        terms = {a: False for a in agents}
+        truncs = {a: truncated for a in agents}
+        infos: dict[str, dict] = {a: {} for a in agents}
+        if truncated:
+            self.agents = []
+        return obs, rew, terms, truncs, infos
+
+    def state(self) -> np.ndarray:
+        """The whole state (for centralised training)."""
+        return self._state.copy()
+
+    def render(self) -> None:
+        return None
+
+    def close(self) -> None:
+        return None

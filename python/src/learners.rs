@@ -1,0 +1,340 @@
+//! Q-functions and the learners on the built-in environments.
+
+use coordinated_rl::basis::{BasisKind, IndicatorCoding, local_basis_coded};
+use coordinated_rl::elimination::PlanOptions;
+use coordinated_rl::env::firefighting::{firefighting_basis, firefighting_state_basis};
+use coordinated_rl::env::sysadmin::{sysadmin_basis_coded, sysadmin_state_basis};
+use coordinated_rl::eval::{
+    EvalConfig, PROTOCOL_EPISODE_LENGTH, PROTOCOL_EPISODES_PER_AGENT,
+    collect_protocol_samples_capped, evaluate_with_seed, stream_rng,
+};
+use coordinated_rl::learn::lspi::{KRYLOV_MIN_FEATURES, LspiConfig, LspiCorpus, lspi, lspi_corpus};
+use coordinated_rl::learn::policy_gradient::{PolicyGradientConfig, policy_gradient};
+use coordinated_rl::learn::qlearning::{QLearningConfig, coordinated_q_learning};
+use coordinated_rl::mdp::{Simulator as _, UniformRandomPolicy};
+use coordinated_rl::planning::{FactoredLp, LpConfig, lp_q_function};
+use coordinated_rl::qfunction::{GreedyPolicy, LinearQFunction, QWorkspace};
+use numpy::{IntoPyArray, PyArray1};
+use pyo3::prelude::*;
+
+use crate::arrays::usize_vec;
+use crate::envs::{Env, Simulator, config_from_json};
+use crate::errors::{IntoPyResult, value_error};
+
+/// A linear factored Q-function Q(x, a) = Σ_j w_j φ_j(x, a): greedy joint actions and softmax
+/// samples by variable elimination, JSON files in the Rust crate's format.
+#[pyclass(module = "coordinated_rl._core")]
+pub struct QFunction {
+    q: LinearQFunction,
+    ws: QWorkspace,
+}
+
+impl QFunction {
+    fn new(q: LinearQFunction) -> Self {
+        let ws = q.workspace();
+        QFunction { q, ws }
+    }
+}
+
+#[pymethods]
+impl QFunction {
+    /// Number of features (weights).
+    #[getter]
+    fn num_features(&self) -> usize {
+        self.q.num_features()
+    }
+
+    /// The weights.
+    #[getter]
+    fn weights<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.q.weights().to_vec().into_pyarray(py)
+    }
+
+    /// Replaces the weights (one per feature, finite).
+    fn set_weights(&mut self, weights: Vec<f64>) -> PyResult<()> {
+        self.q.set_weights(&weights).py()
+    }
+
+    /// Induced width of the coordination graph of the Q-function's action scopes.
+    #[getter]
+    fn induced_width(&self) -> usize {
+        self.q.induced_width()
+    }
+
+    /// The greedy joint action argmax_a Q(state, a) (int64 array) and its value.
+    fn greedy<'py>(
+        &mut self,
+        py: Python<'py>,
+        state: &Bound<'py, PyAny>,
+    ) -> PyResult<(Bound<'py, PyArray1<i64>>, f64)> {
+        let x = usize_vec(state, "state")?;
+        let (q, ws) = (&self.q, &mut self.ws);
+        let (a, v) = py.detach(|| -> PyResult<(Vec<i64>, f64)> {
+            let v = q.greedy(ws, &x).py()?;
+            Ok((ws.action().iter().map(|&a| a as i64).collect(), v))
+        })?;
+        Ok((a.into_pyarray(py), v))
+    }
+
+    /// A joint action drawn from the softmax (Boltzmann) policy π(a|x) ∝ exp(β Q(x, a)),
+    /// exactly, reproducible from `seed` (`stream_rng(seed, 0)`).
+    #[pyo3(signature = (state, beta, seed))]
+    fn softmax_sample<'py>(
+        &mut self,
+        py: Python<'py>,
+        state: &Bound<'py, PyAny>,
+        beta: f64,
+        seed: u64,
+    ) -> PyResult<Bound<'py, PyArray1<i64>>> {
+        let x = usize_vec(state, "state")?;
+        let (q, ws) = (&self.q, &mut self.ws);
+        let a = py.detach(|| -> PyResult<Vec<i64>> {
+            let mut rng = stream_rng(seed, 0);
+            let a = q.sample_action(ws, &x, beta, &mut rng).py()?;
+            Ok(a.iter().map(|&a| a as i64).collect())
+        })?;
+        Ok(a.into_pyarray(py))
+    }
+
+    /// Q(state, action).
+    fn value(&self, state: &Bound<'_, PyAny>, action: &Bound<'_, PyAny>) -> PyResult<f64> {
+        let x = usize_vec(state, "state")?;
+        let a = usize_vec(action, "action")?;
+        self.q.value(&x, &a).py()
+    }
+
+    /// ln Σ_a exp(β Q(state, a)).
+    fn ln_partition(&mut self, state: &Bound<'_, PyAny>, beta: f64) -> PyResult<f64> {
+        let x = usize_vec(state, "state")?;
+        self.q.ln_partition(&mut self.ws, &x, beta).py()
+    }
+
+    /// The file contents (the Rust crate's JSON format: structure, weights, format version).
+    fn to_json(&self) -> PyResult<String> {
+        self.q.to_json().py()
+    }
+
+    /// Reads a Q-function from JSON (as written by `to_json`, `save`, or the Rust crate).
+    #[staticmethod]
+    fn from_json(json: &str) -> PyResult<Self> {
+        Ok(Self::new(
+            LinearQFunction::from_json(json, &PlanOptions::default()).py()?,
+        ))
+    }
+
+    /// Writes the JSON file atomically (a temporary file next to `path`, then a rename).
+    fn save(&self, path: std::path::PathBuf) -> PyResult<()> {
+        let json = self.q.to_json().py()?;
+        let mut tmp = path.clone().into_os_string();
+        tmp.push(".tmp");
+        std::fs::write(&tmp, json)?;
+        std::fs::rename(&tmp, &path)?;
+        Ok(())
+    }
+
+    /// Reads a JSON file written by `save` or by the Rust crate.
+    #[staticmethod]
+    fn load(path: std::path::PathBuf) -> PyResult<Self> {
+        let json = std::fs::read_to_string(&path)?;
+        Self::from_json(&json)
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "QFunction(num_features={}, induced_width={})",
+            self.q.num_features(),
+            self.q.induced_width()
+        )
+    }
+}
+
+fn basis_kind(name: &str) -> PyResult<BasisKind> {
+    name.parse::<BasisKind>().py()
+}
+
+/// A fresh Q-function on `env` with basis `kind` ("single" / "pair"); `one_hot` for gradient
+/// learners (coordinated Q-learning).
+fn fresh_q(env: &Env, kind: BasisKind, one_hot: bool) -> coordinated_rl::Result<LinearQFunction> {
+    let coding = if one_hot {
+        IndicatorCoding::OneHot
+    } else {
+        IndicatorCoding::Independent
+    };
+    let basis = match env {
+        Env::SysAdmin(e) => sysadmin_basis_coded(e, &e.to_factored_mdp()?, kind, coding)?,
+        Env::FireFighting(e) => {
+            let mdp = e.to_factored_mdp()?;
+            if one_hot {
+                local_basis_coded(&mdp, BasisKind::Single, IndicatorCoding::OneHot)?
+            } else {
+                firefighting_basis(e, &mdp, kind)?
+            }
+        }
+    };
+    LinearQFunction::new(basis, &PlanOptions::default())
+}
+
+fn lspi_on<E>(
+    env: &E,
+    q: &mut LinearQFunction,
+    config: &LspiConfig,
+    seed: u64,
+) -> coordinated_rl::Result<String>
+where
+    E: coordinated_rl::Simulator<State = Vec<usize>> + Sync,
+{
+    // The spec's sample protocol (40·n random episodes of 15 steps); matrix-free with a
+    // streamed corpus where the dense system would be too large, as the Rust example does.
+    let report = if q.num_features() >= KRYLOV_MIN_FEATURES {
+        let n = env.num_agents();
+        let policy = UniformRandomPolicy::new(env.action_counts().to_vec())?;
+        let mut corpus = LspiCorpus::collect(
+            env,
+            &policy,
+            PROTOCOL_EPISODES_PER_AGENT.saturating_mul(n),
+            PROTOCOL_EPISODE_LENGTH,
+            q,
+            config,
+            &mut stream_rng(seed, 0),
+        )?;
+        lspi_corpus(q, &mut corpus, config)?
+    } else {
+        let data =
+            collect_protocol_samples_capped(env, config.memory_cap, &mut stream_rng(seed, 0))?;
+        lspi(q, &data, config)?
+    };
+    serde_json::to_string(&report).map_err(|e| coordinated_rl::Error::Format {
+        what: "LSPI report",
+        reason: e.to_string(),
+    })
+}
+
+fn report_json<T: serde::Serialize>(r: &T) -> PyResult<String> {
+    serde_json::to_string(r).map_err(|e| value_error(e.to_string()))
+}
+
+/// Trains a Q-function on a built-in environment: `learner` is "lspi", "qlearning",
+/// "policy_gradient" (seeded with LSPI's weights) or "lp" (the factored approximate LP on the
+/// model); `basis` "single" or "pair"; `config_json` overrides the learner's Rust config fields.
+/// Returns the Q-function and the learner's report as JSON. Every draw derives from `seed`.
+#[pyfunction]
+#[pyo3(signature = (sim, learner, basis="pair", seed=0, config_json=None))]
+pub fn train(
+    py: Python<'_>,
+    sim: &Simulator,
+    learner: &str,
+    basis: &str,
+    seed: u64,
+    config_json: Option<&str>,
+) -> PyResult<(QFunction, String)> {
+    let kind = basis_kind(basis)?;
+    let env = sim.env.clone();
+    let learner = learner.replace('-', "_");
+    match learner.as_str() {
+        "lspi" => {
+            let config: LspiConfig = config_from_json(config_json, "LspiConfig")?;
+            py.detach(|| -> PyResult<_> {
+                let mut q = fresh_q(&env, kind, false).py()?;
+                let report = match &env {
+                    Env::SysAdmin(e) => lspi_on(e, &mut q, &config, seed),
+                    Env::FireFighting(e) => lspi_on(e, &mut q, &config, seed),
+                }
+                .py()?;
+                Ok((QFunction::new(q), report))
+            })
+        }
+        "qlearning" => {
+            let config: QLearningConfig = config_from_json(config_json, "QLearningConfig")?;
+            py.detach(|| -> PyResult<_> {
+                let mut q = fresh_q(&env, kind, true).py()?;
+                let mut rng = stream_rng(seed, 0);
+                let report = match &env {
+                    Env::SysAdmin(e) => coordinated_q_learning(e, &mut q, &config, &mut rng),
+                    Env::FireFighting(e) => coordinated_q_learning(e, &mut q, &config, &mut rng),
+                }
+                .py()?;
+                Ok((QFunction::new(q), report_json(&report)?))
+            })
+        }
+        "policy_gradient" => {
+            let config: PolicyGradientConfig =
+                config_from_json(config_json, "PolicyGradientConfig")?;
+            py.detach(|| -> PyResult<_> {
+                let mut q = fresh_q(&env, kind, false).py()?;
+                let lspi_config = LspiConfig::default();
+                let mut rng = stream_rng(seed, 1);
+                let report = match &env {
+                    Env::SysAdmin(e) => {
+                        lspi_on(e, &mut q, &lspi_config, seed).py()?;
+                        policy_gradient(e, &mut q, &config, &mut rng)
+                    }
+                    Env::FireFighting(e) => {
+                        lspi_on(e, &mut q, &lspi_config, seed).py()?;
+                        policy_gradient(e, &mut q, &config, &mut rng)
+                    }
+                }
+                .py()?;
+                Ok((QFunction::new(q), report_json(&report)?))
+            })
+        }
+        "lp" => {
+            let config: LpConfig = config_from_json(config_json, "LpConfig")?;
+            py.detach(|| -> PyResult<_> {
+                let (mdp, sb) = match &env {
+                    Env::SysAdmin(e) => {
+                        let mdp = e.to_factored_mdp().py()?;
+                        let sb = sysadmin_state_basis(e, &mdp, kind).py()?;
+                        (mdp, sb)
+                    }
+                    Env::FireFighting(e) => {
+                        let mdp = e.to_factored_mdp().py()?;
+                        let sb = firefighting_state_basis(e, &mdp, kind).py()?;
+                        (mdp, sb)
+                    }
+                };
+                let sol = FactoredLp::new(&mdp, &sb, &config).py()?.solve().py()?;
+                let q = lp_q_function(&mdp, &sb, &sol.weights, &PlanOptions::default()).py()?;
+                let report = serde_json::json!({
+                    "objective": sol.objective,
+                    "num_variables": sol.num_variables,
+                    "num_constraints": sol.num_constraints,
+                });
+                Ok((QFunction::new(q), report.to_string()))
+            })
+        }
+        other => Err(value_error(format!(
+            "unknown learner {other:?} (lspi, qlearning, policy_gradient, lp)"
+        ))),
+    }
+}
+
+/// The Monte-Carlo evaluation protocol of the greedy policy of `q` on `sim`'s environment
+/// (default: 20 runs of 100 steps, value per agent), as JSON (`mean`, `std`, `std_error`,
+/// `run_values`); `config_json` overrides `EvalConfig` fields. Deterministic in `seed`.
+#[pyfunction]
+#[pyo3(signature = (sim, q, seed=0, config_json=None))]
+pub fn evaluate(
+    py: Python<'_>,
+    sim: &Simulator,
+    q: &QFunction,
+    seed: u64,
+    config_json: Option<&str>,
+) -> PyResult<String> {
+    let mut config: EvalConfig = config_from_json(config_json, "EvalConfig")?;
+    let env = sim.env.clone();
+    if config_json.is_none_or(|j| !j.contains("\"discount\"")) {
+        config.discount = match &env {
+            Env::SysAdmin(e) => e.discount(),
+            Env::FireFighting(e) => e.discount(),
+        };
+    }
+    let policy = GreedyPolicy::new(q.q.clone());
+    py.detach(|| -> PyResult<String> {
+        let r = match &env {
+            Env::SysAdmin(e) => evaluate_with_seed(e, &policy, &config, seed),
+            Env::FireFighting(e) => evaluate_with_seed(e, &policy, &config, seed),
+        }
+        .py()?;
+        report_json(&r)
+    })
+}

@@ -1,0 +1,31 @@
+//! `coordinated_rl._core`: the Rust extension module behind the `coordinated_rl` Python
+//! package (PyO3). The pure-Python layer (`coordinated_rl/…`) wraps it into PettingZoo
+//! environments and documented helpers; the type stubs are in `coordinated_rl/_core.pyi`.
+
+mod arrays;
+mod engine;
+mod envs;
+mod errors;
+mod learners;
+
+use pyo3::prelude::*;
+
+/// Exact inference on coordination graphs, the SysAdmin and FireFightingGraph simulators and
+/// the learners of the `coordinated-rl` Rust crate.
+#[pymodule]
+mod _core {
+    #[pymodule_export]
+    use super::engine::{CoordinationGraph, EliminationPlan};
+    #[pymodule_export]
+    use super::envs::Simulator;
+    #[pymodule_export]
+    use super::learners::{QFunction, evaluate, train};
+
+    use super::*;
+
+    #[pymodule_init]
+    fn init(m: &Bound<'_, PyModule>) -> PyResult<()> {
+        m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+        Ok(())
+    }
+}
