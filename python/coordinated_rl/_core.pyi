@@ -1,0 +1,154 @@
+"""Type stubs of the Rust extension module ``coordinated_rl._core``."""
+
+from os import PathLike
+from typing import Sequence, Union
+
+import numpy as np
+import numpy.typing as npt
+
+__version__: str
+
+# A factor table: an array shaped like the scope's cardinalities (or flat), declared scope order.
+Table = npt.ArrayLike
+# Every factor's table: one per factor, or one packed array (factor after factor).
+Tables = Union[Sequence[Table], npt.ArrayLike]
+IntArray = npt.NDArray[np.int64]
+FloatArray = npt.NDArray[np.float64]
+
+class CoordinationGraph:
+    """Variables with cardinalities and factors over scopes; the objective is their sum.
+
+    Tables are row-major over each scope in declared order; entries finite or -inf. Real
+    dtypes are converted to float64; bool, complex, str and object raise TypeError.
+    """
+
+    def __init__(self, cards: Sequence[int], scopes: Sequence[Sequence[int]], tables: Tables | None = None) -> None: ...
+    @property
+    def num_vars(self) -> int: ...
+    @property
+    def num_factors(self) -> int: ...
+    @property
+    def cards(self) -> list[int]: ...
+    @property
+    def scopes(self) -> list[list[int]]: ...
+    def eval(self, assignment: npt.ArrayLike) -> float:
+        """Σ_k f_k(x) for a full assignment."""
+    def compile(
+        self,
+        heuristic: str = "min-fill",
+        order: Sequence[int] | None = None,
+        max_entries: int | None = None,
+        memory_cap_bytes: int | None = None,
+    ) -> EliminationPlan:
+        """Compiles the elimination plan once (heuristic "min-fill", "min-degree" or
+        "weighted-min-fill", or an explicit order)."""
+
+class EliminationPlan:
+    """A compiled plan with its workspaces. Single queries use the tables set by
+    ``set_tables`` (or passed as ``tables=``); batched queries take tables with a leading batch
+    axis B and do not touch them. Every query releases the GIL while it computes. Errors raise
+    ValueError (MemoryError when a workspace would exceed the memory cap) with the Rust message."""
+
+    @property
+    def num_vars(self) -> int: ...
+    @property
+    def num_factors(self) -> int: ...
+    @property
+    def induced_width(self) -> int: ...
+    @property
+    def order(self) -> list[int]: ...
+    @property
+    def total_entries(self) -> int:
+        """Length of a packed table array (all factors' entries)."""
+    @property
+    def factor_offsets(self) -> list[int]: ...
+    @property
+    def scopes(self) -> list[list[int]]: ...
+    @property
+    def cards(self) -> list[int]: ...
+    def set_tables(self, tables: Tables) -> None:
+        """Refills the single-instance tables; on error the previous values are kept."""
+    def tables(self) -> FloatArray:
+        """The current single-instance tables, packed, declared order."""
+    def max(self, tables: Tables | None = None) -> tuple[float, IntArray]:
+        """(max_x Σ_k f_k(x), a maximising assignment)."""
+    def ln_partition(self, beta: float = 1.0, tables: Tables | None = None) -> float:
+        """ln Σ_x exp(β Σ_k f_k(x))."""
+    def marginals(
+        self, beta: float = 1.0, tables: Tables | None = None
+    ) -> tuple[float, list[FloatArray], list[FloatArray]]:
+        """(ln Z, per-variable marginals, per-factor marginals shaped like the declared scope)."""
+    def sample(
+        self, beta: float = 1.0, seed: int = 0, num_samples: int = 1, tables: Tables | None = None
+    ) -> IntArray:
+        """Exact draws from p(x) ∝ exp(β Σ_k f_k(x)), shape (num_samples, num_vars)."""
+    def max_batch(self, tables: Tables) -> tuple[FloatArray, IntArray]:
+        """(maxima (B,), assignments (B, num_vars)); tables shaped (B, *cards) / (B, entries)
+        per factor, or packed (B, total_entries)."""
+    def ln_partition_batch(self, tables: Tables, beta: float = 1.0) -> FloatArray:
+        """ln Z per instance, (B,)."""
+    def marginals_batch(self, tables: Tables, beta: float = 1.0) -> tuple[FloatArray, list[FloatArray]]:
+        """(ln Z (B,), per-variable marginals (B, cards[v]))."""
+    def sample_batch(self, tables: Tables, beta: float = 1.0, seed: int = 0) -> IntArray:
+        """One draw per instance, (B, num_vars); instance b from stream (seed, b)."""
+
+class Simulator:
+    """A Rust simulator (SysAdmin or FireFightingGraph) with its random stream and state."""
+
+    @staticmethod
+    def sysadmin(
+        topology: str = "star",
+        n: int | None = None,
+        rings: int | None = None,
+        parents: Sequence[Sequence[int]] | None = None,
+        params_json: str | None = None,
+    ) -> Simulator: ...
+    @staticmethod
+    def firefighting(n: int = 5, params_json: str | None = None) -> Simulator: ...
+    @property
+    def kind(self) -> str: ...
+    @property
+    def num_agents(self) -> int: ...
+    @property
+    def action_counts(self) -> list[int]: ...
+    @property
+    def state_cards(self) -> list[int]: ...
+    @property
+    def local_state_vars(self) -> list[list[int]]: ...
+    @property
+    def discount(self) -> float: ...
+    @property
+    def params_json(self) -> str: ...
+    @property
+    def state(self) -> list[int]: ...
+    def reset(self, seed: int | None = None) -> list[int]: ...
+    def step(self, actions: Sequence[int]) -> tuple[list[int], list[float]]: ...
+
+class QFunction:
+    """A linear factored Q-function; JSON files in the Rust crate's format."""
+
+    @property
+    def num_features(self) -> int: ...
+    @property
+    def weights(self) -> FloatArray: ...
+    def set_weights(self, weights: Sequence[float]) -> None: ...
+    @property
+    def induced_width(self) -> int: ...
+    def greedy(self, state: npt.ArrayLike) -> tuple[IntArray, float]:
+        """(argmax_a Q(state, a), its value)."""
+    def softmax_sample(self, state: npt.ArrayLike, beta: float, seed: int) -> IntArray:
+        """A joint action from π(a|x) ∝ exp(β Q(x, a)), reproducible from seed."""
+    def value(self, state: npt.ArrayLike, action: npt.ArrayLike) -> float: ...
+    def ln_partition(self, state: npt.ArrayLike, beta: float) -> float: ...
+    def to_json(self) -> str: ...
+    @staticmethod
+    def from_json(json: str) -> QFunction: ...
+    def save(self, path: str | PathLike[str]) -> None:
+        """Writes the JSON file atomically."""
+    @staticmethod
+    def load(path: str | PathLike[str]) -> QFunction: ...
+
+def train(
+    sim: Simulator, learner: str, basis: str = "pair", seed: int = 0, config_json: str | None = None
+) -> tuple[QFunction, str]: ...
+def evaluate(sim: Simulator, q: QFunction, seed: int = 0, config_json: str | None = None) -> str: ...
