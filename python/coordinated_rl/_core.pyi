@@ -46,8 +46,10 @@ class CoordinationGraph:
 class EliminationPlan:
     """A compiled plan with its workspaces. Single queries use the tables set by
     ``set_tables`` (or passed as ``tables=``); batched queries take tables with a leading batch
-    axis B and do not touch them. Every query releases the GIL while it computes. Errors raise
-    ValueError (MemoryError when a workspace would exceed the memory cap) with the Rust message."""
+    axis B and do not touch them. Every query releases the GIL while it computes: do not modify
+    an input array from another thread during a call, and use one plan per thread (a plan in use
+    raises RuntimeError when called concurrently). Errors raise ValueError (MemoryError when a
+    workspace would exceed the memory cap) with the Rust message."""
 
     @property
     def num_vars(self) -> int: ...
@@ -105,6 +107,17 @@ class Simulator:
     ) -> Simulator: ...
     @staticmethod
     def firefighting(n: int = 5, params_json: str | None = None) -> Simulator: ...
+    @staticmethod
+    def factored_mdp(
+        state_cards: Sequence[int],
+        action_counts: Sequence[int],
+        transitions: Sequence[tuple[int, Sequence[int], Sequence[int], npt.ArrayLike]],
+        rewards: Sequence[tuple[int, Sequence[int], Sequence[int], npt.ArrayLike]],
+        discount: float = 0.95,
+        initial_state: Sequence[int] | None = None,
+        uniform_initial: bool = False,
+    ) -> Simulator:
+        """A factored MDP given as tables (CPT rows over (state parents, agent parents))."""
     @property
     def kind(self) -> str: ...
     @property

@@ -668,7 +668,7 @@ impl EliminationPlan {
             self.refill_single(py, t)?;
         }
         let n = self.layout.cards.len();
-        coordinated_rl::memory::MemoryCap::DEFAULT
+        self.cap
             .check_elements::<i64>("samples", num_samples as u128 * n as u128)
             .py()?;
         let (plan, ws) = (&self.plan, &mut self.ws);

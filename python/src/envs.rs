@@ -4,12 +4,13 @@
 use coordinated_rl::env::firefighting::{FireFightingGraph, FireFightingParams};
 use coordinated_rl::env::sysadmin::{SysAdmin, SysAdminParams, Topology};
 use coordinated_rl::eval::stream_rng;
-use coordinated_rl::mdp::Simulator as _;
+use coordinated_rl::mdp::{AgentId, FactoredMdp, FactoredMdpBuilder, Simulator as _, StateVar};
 use coordinated_rl::rand::rngs::Xoshiro256PlusPlus;
 use pyo3::prelude::*;
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
+use crate::arrays::f64_array;
 use crate::errors::{IntoPyResult, value_error};
 
 /// A built-in environment.
@@ -17,6 +18,19 @@ use crate::errors::{IntoPyResult, value_error};
 pub(crate) enum Env {
     SysAdmin(SysAdmin),
     FireFighting(FireFightingGraph),
+    /// A factored MDP given as tables.
+    Factored(FactoredMdp),
+}
+
+impl Env {
+    /// The discount factor γ.
+    pub(crate) fn discount(&self) -> f64 {
+        match self {
+            Env::SysAdmin(e) => e.discount(),
+            Env::FireFighting(e) => e.discount(),
+            Env::Factored(e) => e.discount(),
+        }
+    }
 }
 
 /// Deserialises `json` (an object of field overrides) into `T`, starting from `T::default()`,
@@ -25,7 +39,26 @@ pub(crate) fn config_from_json<T>(json: Option<&str>, what: &str) -> PyResult<T>
 where
     T: Serialize + DeserializeOwned + Default,
 {
+    config_with_discount(json, what, None)
+}
+
+/// [`config_from_json`], with the config's `discount` field (if it has one) defaulting to
+/// `discount` (the environment's) instead of the Rust default when the caller does not set it:
+/// one source for the discount.
+pub(crate) fn config_with_discount<T>(
+    json: Option<&str>,
+    what: &str,
+    discount: Option<f64>,
+) -> PyResult<T>
+where
+    T: Serialize + DeserializeOwned + Default,
+{
     let mut base = serde_json::to_value(T::default()).map_err(|e| value_error(e.to_string()))?;
+    if let (Some(d), Some(map)) = (discount, base.as_object_mut())
+        && map.contains_key("discount")
+    {
+        map.insert("discount".into(), serde_json::json!(d));
+    }
     if let Some(json) = json {
         let over: serde_json::Value =
             serde_json::from_str(json).map_err(|e| value_error(format!("{what}: {e}")))?;
@@ -97,6 +130,7 @@ impl Simulator {
         let n = match &env {
             Env::SysAdmin(e) => e.num_agents(),
             Env::FireFighting(e) => e.num_agents(),
+            Env::Factored(e) => e.num_agents(),
         };
         let mut sim = Simulator {
             env,
@@ -141,12 +175,72 @@ impl Simulator {
         )))
     }
 
-    /// "sysadmin" or "firefighting".
+    /// A factored MDP given as tables: `state_cards[j]` values of state variable j,
+    /// `action_counts[i]` actions of agent i, one transition per state variable
+    /// `(var, state_parents, agent_parents, probs)` with `probs` row-major over (state parents,
+    /// agent parents) and each row the `state_cards[var]` probabilities of the next value, local
+    /// rewards `(agent, state_scope, agent_scope, values)` row-major over (state scope, agent
+    /// scope), the discount, and a fixed initial state (default: all zeros) or, with
+    /// `uniform_initial`, independent uniform initial values.
+    #[staticmethod]
+    #[pyo3(signature = (state_cards, action_counts, transitions, rewards, discount=0.95, initial_state=None, uniform_initial=false))]
+    #[allow(clippy::too_many_arguments, clippy::type_complexity)]
+    fn factored_mdp(
+        py: Python<'_>,
+        state_cards: Vec<usize>,
+        action_counts: Vec<usize>,
+        transitions: Vec<(usize, Vec<usize>, Vec<usize>, Bound<'_, PyAny>)>,
+        rewards: Vec<(usize, Vec<usize>, Vec<usize>, Bound<'_, PyAny>)>,
+        discount: f64,
+        initial_state: Option<Vec<usize>>,
+        uniform_initial: bool,
+    ) -> PyResult<Self> {
+        let mut b = FactoredMdpBuilder::new(discount);
+        for (j, &c) in state_cards.iter().enumerate() {
+            b.add_state_var(format!("x{j}"), c);
+        }
+        for (i, &c) in action_counts.iter().enumerate() {
+            b.add_agent(format!("agent{i}"), c);
+        }
+        let flat = |ob: &Bound<'_, PyAny>, what: &str| -> PyResult<Vec<f64>> {
+            Ok(f64_array(py, ob, what)?
+                .as_slice()
+                .map_err(|e| value_error(e.to_string()))?
+                .to_vec())
+        };
+        for (var, sp, ap, probs) in &transitions {
+            let probs = flat(probs, &format!("transition of state variable {var}"))?;
+            b.set_transition(
+                StateVar::new(*var),
+                sp.iter().map(|&v| StateVar::new(v)).collect(),
+                ap.iter().map(|&a| AgentId::new(a)).collect(),
+                probs,
+            );
+        }
+        for (k, (agent, ss, asc, values)) in rewards.iter().enumerate() {
+            let values = flat(values, &format!("local reward {k}"))?;
+            b.add_reward(
+                AgentId::new(*agent),
+                ss.iter().map(|&v| StateVar::new(v)).collect(),
+                asc.iter().map(|&a| AgentId::new(a)).collect(),
+                values,
+            );
+        }
+        if uniform_initial {
+            b.set_initial_distribution(coordinated_rl::InitialDistribution::uniform(&state_cards));
+        } else if let Some(x) = initial_state {
+            b.set_initial_state(x);
+        }
+        Ok(Self::from_env(Env::Factored(b.build().py()?)))
+    }
+
+    /// "sysadmin", "firefighting" or "factored".
     #[getter]
     fn kind(&self) -> &'static str {
         match self.env {
             Env::SysAdmin(_) => "sysadmin",
             Env::FireFighting(_) => "firefighting",
+            Env::Factored(_) => "factored",
         }
     }
 
@@ -162,6 +256,7 @@ impl Simulator {
         match &self.env {
             Env::SysAdmin(e) => e.action_counts().to_vec(),
             Env::FireFighting(e) => e.action_counts().to_vec(),
+            Env::Factored(e) => e.action_counts().to_vec(),
         }
     }
 
@@ -172,27 +267,34 @@ impl Simulator {
         match &self.env {
             Env::SysAdmin(e) => vec![3; 2 * e.num_machines()],
             Env::FireFighting(e) => vec![e.params().fire_levels; e.num_houses()],
+            Env::Factored(e) => e.state_cards().to_vec(),
         }
     }
 
     /// Indices into the state of agent i's local variables (SysAdmin: its status and load;
-    /// FireFightingGraph: its two houses).
+    /// FireFightingGraph: its two houses; a factored MDP: the variables whose transitions read
+    /// the agent's action).
     #[getter]
     fn local_state_vars(&self) -> Vec<Vec<usize>> {
         let n = self.rewards.len();
         match &self.env {
             Env::SysAdmin(_) => (0..n).map(|i| vec![2 * i, 2 * i + 1]).collect(),
             Env::FireFighting(_) => (0..n).map(|i| vec![i, i + 1]).collect(),
+            Env::Factored(e) => (0..n)
+                .map(|i| {
+                    e.local_state_vars(AgentId::new(i))
+                        .iter()
+                        .map(|v| v.index())
+                        .collect()
+                })
+                .collect(),
         }
     }
 
     /// The discount factor γ.
     #[getter]
     fn discount(&self) -> f64 {
-        match &self.env {
-            Env::SysAdmin(e) => e.discount(),
-            Env::FireFighting(e) => e.discount(),
-        }
+        self.env.discount()
     }
 
     /// The parameters as a JSON object (the Rust field names).
@@ -201,6 +303,9 @@ impl Simulator {
         match &self.env {
             Env::SysAdmin(e) => serde_json::to_string(e.params()),
             Env::FireFighting(e) => serde_json::to_string(e.params()),
+            Env::Factored(e) => {
+                serde_json::to_string(&serde_json::json!({"discount": e.discount()}))
+            }
         }
         .map_err(|e| value_error(e.to_string()))
     }
@@ -221,6 +326,7 @@ impl Simulator {
         self.state = match &self.env {
             Env::SysAdmin(e) => e.reset(&mut self.rng),
             Env::FireFighting(e) => e.reset(&mut self.rng),
+            Env::Factored(e) => e.reset(&mut self.rng),
         };
         self.state.clone()
     }
@@ -238,6 +344,7 @@ impl Simulator {
         match env {
             Env::SysAdmin(e) => e.step_into(state, &actions, next, rewards, rng),
             Env::FireFighting(e) => e.step_into(state, &actions, next, rewards, rng),
+            Env::Factored(e) => e.step_into(state, &actions, next, rewards, rng),
         }
         .py()?;
         std::mem::swap(state, next);

@@ -11,14 +11,14 @@ use coordinated_rl::eval::{
 use coordinated_rl::learn::lspi::{KRYLOV_MIN_FEATURES, LspiConfig, LspiCorpus, lspi, lspi_corpus};
 use coordinated_rl::learn::policy_gradient::{PolicyGradientConfig, policy_gradient};
 use coordinated_rl::learn::qlearning::{QLearningConfig, coordinated_q_learning};
-use coordinated_rl::mdp::{Simulator as _, UniformRandomPolicy};
-use coordinated_rl::planning::{FactoredLp, LpConfig, lp_q_function};
+use coordinated_rl::mdp::UniformRandomPolicy;
+use coordinated_rl::planning::{FactoredLp, LpConfig, local_state_basis, lp_q_function};
 use coordinated_rl::qfunction::{GreedyPolicy, LinearQFunction, QWorkspace};
 use numpy::{IntoPyArray, PyArray1};
 use pyo3::prelude::*;
 
 use crate::arrays::usize_vec;
-use crate::envs::{Env, Simulator, config_from_json};
+use crate::envs::{Env, Simulator, config_with_discount};
 use crate::errors::{IntoPyResult, value_error};
 
 /// A linear factored Q-function Q(x, a) = Σ_j w_j φ_j(x, a): greedy joint actions and softmax
@@ -148,6 +148,18 @@ impl QFunction {
     }
 }
 
+/// Runs `$body` with `$e` bound to the concrete simulator of `$env` (every variant is a
+/// `Simulator<State = Vec<usize>> + Sync`).
+macro_rules! with_env {
+    ($env:expr, $e:ident => $body:expr) => {
+        match $env {
+            Env::SysAdmin($e) => $body,
+            Env::FireFighting($e) => $body,
+            Env::Factored($e) => $body,
+        }
+    };
+}
+
 fn basis_kind(name: &str) -> PyResult<BasisKind> {
     name.parse::<BasisKind>().py()
 }
@@ -170,6 +182,8 @@ fn fresh_q(env: &Env, kind: BasisKind, one_hot: bool) -> coordinated_rl::Result<
                 firefighting_basis(e, &mdp, kind)?
             }
         }
+        // The generic local bases of any factored MDP.
+        Env::Factored(mdp) => local_basis_coded(mdp, kind, coding)?,
     };
     LinearQFunction::new(basis, &PlanOptions::default())
 }
@@ -232,53 +246,48 @@ pub fn train(
     let learner = learner.replace('-', "_");
     match learner.as_str() {
         "lspi" => {
-            let config: LspiConfig = config_from_json(config_json, "LspiConfig")?;
+            let config: LspiConfig =
+                config_with_discount(config_json, "LspiConfig", Some(env.discount()))?;
             py.detach(|| -> PyResult<_> {
                 let mut q = fresh_q(&env, kind, false).py()?;
-                let report = match &env {
-                    Env::SysAdmin(e) => lspi_on(e, &mut q, &config, seed),
-                    Env::FireFighting(e) => lspi_on(e, &mut q, &config, seed),
-                }
-                .py()?;
+                let report = with_env!(&env, e => lspi_on(e, &mut q, &config, seed)).py()?;
                 Ok((QFunction::new(q), report))
             })
         }
         "qlearning" => {
-            let config: QLearningConfig = config_from_json(config_json, "QLearningConfig")?;
+            let config: QLearningConfig =
+                config_with_discount(config_json, "QLearningConfig", Some(env.discount()))?;
             py.detach(|| -> PyResult<_> {
                 let mut q = fresh_q(&env, kind, true).py()?;
                 let mut rng = stream_rng(seed, 0);
-                let report = match &env {
-                    Env::SysAdmin(e) => coordinated_q_learning(e, &mut q, &config, &mut rng),
-                    Env::FireFighting(e) => coordinated_q_learning(e, &mut q, &config, &mut rng),
-                }
-                .py()?;
+                let report =
+                    with_env!(&env, e => coordinated_q_learning(e, &mut q, &config, &mut rng))
+                        .py()?;
                 Ok((QFunction::new(q), report_json(&report)?))
             })
         }
         "policy_gradient" => {
             let config: PolicyGradientConfig =
-                config_from_json(config_json, "PolicyGradientConfig")?;
+                config_with_discount(config_json, "PolicyGradientConfig", Some(env.discount()))?;
             py.detach(|| -> PyResult<_> {
                 let mut q = fresh_q(&env, kind, false).py()?;
-                let lspi_config = LspiConfig::default();
+                let lspi_config = LspiConfig {
+                    discount: env.discount(),
+                    memory_cap: config.memory_cap,
+                    ..LspiConfig::default()
+                };
                 let mut rng = stream_rng(seed, 1);
-                let report = match &env {
-                    Env::SysAdmin(e) => {
-                        lspi_on(e, &mut q, &lspi_config, seed).py()?;
-                        policy_gradient(e, &mut q, &config, &mut rng)
-                    }
-                    Env::FireFighting(e) => {
-                        lspi_on(e, &mut q, &lspi_config, seed).py()?;
-                        policy_gradient(e, &mut q, &config, &mut rng)
-                    }
-                }
+                let report = with_env!(&env, e => {
+                    lspi_on(e, &mut q, &lspi_config, seed).py()?;
+                    policy_gradient(e, &mut q, &config, &mut rng)
+                })
                 .py()?;
                 Ok((QFunction::new(q), report_json(&report)?))
             })
         }
         "lp" => {
-            let config: LpConfig = config_from_json(config_json, "LpConfig")?;
+            let config: LpConfig =
+                config_with_discount(config_json, "LpConfig", Some(env.discount()))?;
             py.detach(|| -> PyResult<_> {
                 let (mdp, sb) = match &env {
                     Env::SysAdmin(e) => {
@@ -290,6 +299,10 @@ pub fn train(
                         let mdp = e.to_factored_mdp().py()?;
                         let sb = firefighting_state_basis(e, &mdp, kind).py()?;
                         (mdp, sb)
+                    }
+                    Env::Factored(mdp) => {
+                        let sb = local_state_basis(mdp, kind).py()?;
+                        (mdp.clone(), sb)
                     }
                 };
                 let sol = FactoredLp::new(&mdp, &sb, &config).py()?.solve().py()?;
@@ -320,21 +333,11 @@ pub fn evaluate(
     seed: u64,
     config_json: Option<&str>,
 ) -> PyResult<String> {
-    let mut config: EvalConfig = config_from_json(config_json, "EvalConfig")?;
     let env = sim.env.clone();
-    if config_json.is_none_or(|j| !j.contains("\"discount\"")) {
-        config.discount = match &env {
-            Env::SysAdmin(e) => e.discount(),
-            Env::FireFighting(e) => e.discount(),
-        };
-    }
+    let config: EvalConfig = config_with_discount(config_json, "EvalConfig", Some(env.discount()))?;
     let policy = GreedyPolicy::new(q.q.clone());
     py.detach(|| -> PyResult<String> {
-        let r = match &env {
-            Env::SysAdmin(e) => evaluate_with_seed(e, &policy, &config, seed),
-            Env::FireFighting(e) => evaluate_with_seed(e, &policy, &config, seed),
-        }
-        .py()?;
+        let r = with_env!(&env, e => evaluate_with_seed(e, &policy, &config, seed)).py()?;
         report_json(&r)
     })
 }

@@ -181,3 +181,13 @@ def test_qfunction_files_round_trip_between_python_and_rust(tmp_path):
     # And Python re-saves a Rust file byte-identically.
     q.save(tmp_path / "again.json")
     assert (tmp_path / "again.json").read_text() == rust_file.read_text()
+
+
+def test_learners_take_the_environment_discount():
+    # One source for the discount: the configs default to the environment's.
+    env = sysadmin_v0.parallel_env(topology="ring", n=3, discount=0.8)
+    for learner in (learn.lspi, learn.q_learning, learn.policy_gradient, learn.lp):
+        q = learner(env).q
+        assert learn.evaluate(env, q).mean > 0
+    with pytest.raises(ValueError, match="discount"):
+        learn.lspi(env, discount=0.95)

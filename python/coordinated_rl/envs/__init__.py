@@ -3,8 +3,11 @@
 >>> from coordinated_rl.envs import sysadmin_v0, firefighting_v0
 >>> env = sysadmin_v0.parallel_env(topology="star", n=10)
 >>> env = firefighting_v0.parallel_env(n=5)
+
+``factored_v0.parallel_env(state_cards, action_counts, transitions, rewards)`` wraps a factored
+MDP given as tables.
 """
 
-from coordinated_rl.envs import firefighting_v0, sysadmin_v0
+from coordinated_rl.envs import factored_v0, firefighting_v0, sysadmin_v0
 
-__all__ = ["firefighting_v0", "sysadmin_v0"]
+__all__ = ["factored_v0", "firefighting_v0", "sysadmin_v0"]
