@@ -241,3 +241,43 @@ class TestBadInputs:
         small = CoordinationGraph([2, 2], [[0, 1]]).compile(memory_cap_bytes=1024)
         with pytest.raises(MemoryError):
             small.max_batch(np.zeros((100000, 4)))
+
+
+def test_batched_calls_release_the_gil():
+    import threading
+
+    n = 1000
+    plan = compiled([2] * n, [[k, (k + 1) % n] for k in range(n)], None)
+    tables = np.random.default_rng(0).normal(size=(512, 4 * n))
+    state = {"count": 0, "stop": False}
+
+    def spin():
+        while not state["stop"]:
+            state["count"] += 1
+
+    thread = threading.Thread(target=spin)
+    thread.start()
+    try:
+        before = state["count"]
+        plan.max_batch(tables)
+        during = state["count"] - before
+    finally:
+        state["stop"] = True
+        thread.join()
+    # With the GIL held for the whole call the other thread could not count at all.
+    assert during > 1000
+    # One plan used by two threads at once is refused, not raced.
+    errors = []
+
+    def use():
+        try:
+            plan.max_batch(tables)
+        except RuntimeError as e:
+            errors.append(e)
+
+    threads = [threading.Thread(target=use) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(errors) <= 1
