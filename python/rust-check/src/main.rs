@@ -16,6 +16,8 @@
 use std::process::ExitCode;
 use std::time::Instant;
 
+use clap::{Parser, Subcommand};
+
 use coordinated_rl::elimination::{EliminationPlan, PlanOptions};
 use coordinated_rl::env::sysadmin::{
     SysAdmin, SysAdminBasis, SysAdminParams, Topology, sysadmin_basis,
@@ -146,29 +148,58 @@ fn qfile_greedy(path: &str) -> Res<()> {
     Ok(())
 }
 
-fn run(args: &[String]) -> Res<()> {
-    let num = |i: usize| -> Res<usize> { Ok(args.get(i).ok_or("missing argument")?.parse()?) };
-    match args.first().map(String::as_str) {
-        Some("ring-max-batch") => ring_max_batch(num(1)?, num(2)?, num(3)?),
-        Some("qfile-write") => {
-            let path = args.get(1).ok_or("missing PATH")?;
+/// Rust-side companions of the Python bindings' tests and measurements.
+#[derive(Debug, Parser)]
+#[command(version, about)]
+struct Args {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Times the batched max on an N-agent ring with B instances (one JSON line).
+    RingMaxBatch {
+        /// Number of agents (>= 3).
+        n: usize,
+        /// Number of instances B (>= 1).
+        batch: usize,
+        /// Timed calls (>= 1); the median and minimum are reported.
+        reps: usize,
+    },
+    /// Writes the SysAdmin star-4 Q-function file (JSON, atomically).
+    QfileWrite {
+        /// Where to write it.
+        path: String,
+    },
+    /// Loads a Q-function file and prints its weights and greedy actions (JSON).
+    QfileGreedy {
+        /// The file to read.
+        path: String,
+    },
+}
+
+fn run(args: Args) -> Res<()> {
+    match args.command {
+        Command::RingMaxBatch { n, batch, reps } => {
+            if n < 3 || batch == 0 || reps == 0 {
+                return Err("N must be >= 3, B and REPS >= 1".into());
+            }
+            ring_max_batch(n, batch, reps)
+        }
+        Command::QfileWrite { path } => {
             let json = star4_q()?.to_json()?;
             let tmp = format!("{path}.tmp");
             std::fs::write(&tmp, json)?;
-            std::fs::rename(&tmp, path)?;
+            std::fs::rename(&tmp, &path)?;
             Ok(())
         }
-        Some("qfile-greedy") => qfile_greedy(args.get(1).ok_or("missing PATH")?),
-        _ => Err(
-            "usage: crl-pycheck ring-max-batch N B REPS | qfile-write PATH | qfile-greedy PATH"
-                .into(),
-        ),
+        Command::QfileGreedy { path } => qfile_greedy(&path),
     }
 }
 
 fn main() -> ExitCode {
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    match run(&args) {
+    match run(Args::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e}");
