@@ -433,6 +433,12 @@ impl EliminationPlan {
         })
     }
 
+    /// Whether the plan has no message entries (no variable, or nothing to combine): the
+    /// engine's batched passes need some, so such plans run their batches as single passes.
+    fn without_messages(&self) -> bool {
+        self.layout.total == 0 || self.plan.message_entries() == 0
+    }
+
     /// The batch workspace for `b` instances (rebuilt when B changes).
     fn batch_ws(
         plan: &RsPlan,
@@ -447,13 +453,13 @@ impl EliminationPlan {
         Ok(())
     }
 
+    /// `flat` (instance-major, `n` per instance) as a `(rows, n)` int64 array.
     fn assignments_array<'py>(
         py: Python<'py>,
+        rows: usize,
         n: usize,
         flat: Vec<i64>,
     ) -> PyResult<Bound<'py, PyArray2<i64>>> {
-        let rows = flat.len().checked_div(n).unwrap_or(0);
-        let rows = if n == 0 { 0 } else { rows };
         Ok(Array2::from_shape_vec((rows, n), flat)
             .map_err(|e| value_error(e.to_string()))?
             .into_pyarray(py))
@@ -699,6 +705,29 @@ impl EliminationPlan {
         let b = parsed.batch_size()?;
         let view = parsed.view()?;
         let n = self.layout.cards.len();
+        if self.without_messages() {
+            // Nothing to eliminate jointly: single passes (the batch workspace needs messages).
+            let Self {
+                plan,
+                loop_ws,
+                layout,
+                ..
+            } = self;
+            let ws = loop_ws.get_or_insert_with(|| plan.workspace());
+            let (values, assign) = py.detach(|| -> PyResult<(Vec<f64>, Vec<i64>)> {
+                let (mut values, mut assign) = (Vec::with_capacity(b), Vec::with_capacity(b * n));
+                for i in 0..b {
+                    view.scatter(layout, i, ws.sorted_factor_tables_mut())?;
+                    values.push(plan.max(ws).py()?);
+                    assign.extend(ws.assignment().iter().map(|&a| a as i64));
+                }
+                Ok((values, assign))
+            })?;
+            return Ok((
+                values.into_pyarray(py),
+                Self::assignments_array(py, b, n, assign)?,
+            ));
+        }
         let Self {
             plan,
             batch,
@@ -725,7 +754,7 @@ impl EliminationPlan {
         })?;
         Ok((
             values.into_pyarray(py),
-            Self::assignments_array(py, n, assign)?,
+            Self::assignments_array(py, b, n, assign)?,
         ))
     }
 
@@ -741,6 +770,24 @@ impl EliminationPlan {
         let parsed = Parsed::parse(py, tables, &self.layout, true)?;
         let b = parsed.batch_size()?;
         let view = parsed.view()?;
+        if self.without_messages() {
+            let Self {
+                plan,
+                loop_ws,
+                layout,
+                ..
+            } = self;
+            let ws = loop_ws.get_or_insert_with(|| plan.workspace());
+            let values = py.detach(|| -> PyResult<Vec<f64>> {
+                let mut values = Vec::with_capacity(b);
+                for i in 0..b {
+                    view.scatter(layout, i, ws.sorted_factor_tables_mut())?;
+                    values.push(plan.ln_partition(ws, beta).py()?);
+                }
+                Ok(values)
+            })?;
+            return Ok(values.into_pyarray(py));
+        }
         let Self {
             plan,
             batch,
@@ -833,7 +880,7 @@ impl EliminationPlan {
             sample_looped(plan, ws, layout, &view, b, beta, seed, &mut out)?;
             Ok(out)
         })?;
-        Self::assignments_array(py, n, flat)
+        Self::assignments_array(py, b, n, flat)
     }
 
     fn __repr__(&self) -> String {

@@ -281,3 +281,24 @@ def test_batched_calls_release_the_gil():
     for t in threads:
         t.join()
     assert len(errors) <= 1
+
+
+@pytest.mark.parametrize(
+    "cards,scopes",
+    [([], []), ([2], []), ([], [[]]), ([3], [[0]]), ([2, 2, 2], [[0]]), ([2, 3], [[], [1]])],
+)
+def test_degenerate_graphs_batched_equals_looped(cards, scopes):
+    # No variables, no factors, constants only, isolated variables.
+    rng = np.random.default_rng(len(cards) + 10 * len(scopes))
+    plan = compiled(cards, scopes, None)
+    b = 3
+    batch = rng.normal(size=(b, plan.total_entries))
+    values, assign = plan.max_batch(batch)
+    ln_z = plan.ln_partition_batch(batch)
+    ln_z_m, _ = plan.marginals_batch(batch)
+    assert assign.shape == (b, len(cards)) and plan.sample_batch(batch).shape == (b, len(cards))
+    single = compiled(cards, scopes, None)
+    for i in range(b):
+        v, x = single.max(batch[i])
+        assert v == values[i] and list(x) == list(assign[i])
+        assert single.ln_partition(1.0) == ln_z[i] == ln_z_m[i]
