@@ -353,7 +353,7 @@ impl EliminationPlan {
             let mut m = [f64::NEG_INFINITY; LANES];
             for row in src.chunks_exact(LANES) {
                 for l in 0..LANES {
-                    m[l] = m[l].max(row[l]);
+                    m[l] = if row[l] > m[l] { row[l] } else { m[l] };
                 }
             }
             let dst = &mut sum_arena[off * LANES..(off + len) * LANES];
@@ -372,7 +372,8 @@ impl EliminationPlan {
             let (read, write) = sum_arena.split_at_mut(s.msg_offset * LANES);
             let msg = &mut write[..s.msg_len * LANES];
             let card = view.card;
-            let mut lo = [f64::INFINITY; LANES];
+            // The single pass's tests: below the guard or NaN marks the lane, `hi` by selects.
+            let mut bad = [false; LANES];
             let mut hi = [0.0f64; LANES];
             sweep(&view, counters, bases, |o, bases, sv| {
                 let mut acc = [0.0; LANES];
@@ -389,13 +390,13 @@ impl EliminationPlan {
                     }
                 }
                 for l in 0..LANES {
-                    lo[l] = lo[l].min(acc[l]);
-                    hi[l] = hi[l].max(acc[l]);
+                    bad[l] |= acc[l] < UNDERFLOW_GUARD || acc[l].is_nan();
+                    hi[l] = if acc[l] > hi[l] { acc[l] } else { hi[l] };
                 }
                 msg[o * LANES..(o + 1) * LANES].copy_from_slice(&acc);
             });
             for l in 0..LANES {
-                if lo[l] < UNDERFLOW_GUARD || hi[l].is_nan() {
+                if bad[l] {
                     failed[l] = true;
                     continue;
                 }

@@ -73,8 +73,6 @@ pub(super) struct Input {
     pub stride_v: usize,
     /// True for a message from an earlier step, false for a user factor.
     pub is_message: bool,
-    /// The step that produced this message (unused for factors).
-    pub step: u32,
 }
 
 /// One elimination step: combine the inputs over (outer scope, v), reduce over v.
@@ -96,6 +94,9 @@ pub(super) struct Step {
     pub inputs_start: usize,
     /// Number of inputs.
     pub num_inputs: usize,
+    /// How many of them are user factors: the inputs list factors first, then messages (a
+    /// bucket receives every factor before the first message exists).
+    pub factor_inputs: usize,
     /// Start of this step's `width × num_inputs` block in `strides` and `rewinds`.
     pub strides_start: usize,
     /// Start of this step's index map in `maps` (`msg_len × num_inputs` offsets), or
@@ -315,7 +316,6 @@ impl EliminationPlan {
                     len: table_len[t],
                     stride_v,
                     is_message: t >= graph.num_factors(),
-                    step: t.saturating_sub(graph.num_factors()) as u32,
                 });
             }
             combined += (msg_len * cards[v]) as u128;
@@ -332,6 +332,10 @@ impl EliminationPlan {
                 width: outer.len(),
                 inputs_start,
                 num_inputs: m,
+                factor_inputs: inputs[inputs_start..]
+                    .iter()
+                    .filter(|i| !i.is_message)
+                    .count(),
                 strides_start,
                 map_start: usize::MAX,
             });

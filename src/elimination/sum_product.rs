@@ -23,8 +23,8 @@
 //! by that message, the message to send down to the step that produced it.
 
 use super::exp::exp_nonpos;
-use super::kernel::{at, at_mut, sweep};
-use super::plan::{EliminationPlan, SumState, Workspace};
+use super::kernel::{StepView, at, at_mut, sweep};
+use super::plan::{EliminationPlan, Input, Step, SumState, Workspace};
 use crate::error::{Error, Result};
 
 /// A raw linear-space message entry below this switches the pass to log space: far enough above
@@ -198,8 +198,26 @@ impl EliminationPlan {
         }
     }
 
-    /// Linear-space forward pass; `None` when some message entry falls below the guard.
+    /// Linear-space forward pass; `None` when some message entry falls below the guard. Runs
+    /// in 256-bit lanes where the CPU has them (the same IEEE operations, no fused multiply-add,
+    /// so the same bits either way).
     fn upward_linear(&self, ws: &mut Workspace, beta: f64) -> Option<f64> {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            return unsafe { self.upward_linear_avx2(ws, beta) };
+        }
+        self.upward_linear_any(ws, beta)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn upward_linear_avx2(&self, ws: &mut Workspace, beta: f64) -> Option<f64> {
+        self.upward_linear_any(ws, beta)
+    }
+
+    #[inline(always)]
+    fn upward_linear_any(&self, ws: &mut Workspace, beta: f64) -> Option<f64> {
         let Workspace {
             arena,
             sum_arena,
@@ -213,43 +231,53 @@ impl EliminationPlan {
         } = ws;
         let mut ln_z = 0.0;
         for (&off, &len) in self.factor_offsets.iter().zip(&self.factor_lens) {
-            let src = &arena[off..off + len];
-            let m = src.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let (src, dst) = (&arena[off..off + len], &mut sum_arena[off..off + len]);
+            // Pairwise tables of binary and ternary variables with the length fixed.
+            let m = match len {
+                4 => shift_fixed::<4>(beta, src, dst),
+                9 => shift_fixed::<9>(beta, src, dst),
+                _ => shift(beta, src, dst),
+            };
             if m == f64::NEG_INFINITY {
                 return Some(f64::NEG_INFINITY); // a factor that forbids everything: Z = 0
             }
-            for (d, &x) in sum_arena[off..off + len].iter_mut().zip(src) {
-                // Branch-free (SIMD lanes); the maximum maps to exactly 1.
-                *d = exp_nonpos(beta * (x - m));
-            }
             ln_z += beta * m;
+        }
+        // One long branch-free loop over every input entry (SIMD lanes, whatever the table
+        // sizes); the maximum of each table maps to exactly 1.
+        for d in &mut sum_arena[..self.input_len] {
+            *d = exp_nonpos(*d);
         }
         let mut total_exp: i64 = 0;
         for (s, e) in self.steps.iter().zip(scale_exp.iter_mut()) {
-            let view = self.view(s);
             let (read, write) = sum_arena.split_at_mut(s.msg_offset);
             let msg = &mut write[..s.msg_len];
-            let card = view.card;
+            let card = s.card;
             if s.num_inputs > HUB_INPUTS {
+                let view = self.view(s);
                 *e = hub_forward(&view, read, msg, counters, bases, row, row_exp, msg_exp)?;
                 total_exp += *e as i64;
                 continue;
             }
-            let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
-            sweep(&view, counters, bases, |o, bases, sv| {
-                let mut acc = 0.0;
-                for x in 0..card {
-                    let mut p = 1.0;
-                    for (&b, &s) in bases.iter().zip(sv) {
-                        p *= at(read, b + x * s);
-                    }
-                    acc += p;
+            // Small mapped steps (almost every step of a sparse graph) run a kernel with the card
+            // and the input count fixed; every variant multiplies and adds in the same order, so
+            // the same bits. Plain comparisons (no NaN handling, which costs more than the
+            // products here): an entry below the guard, or NaN, marks the step `bad`.
+            let (bad, hi) = match self.small_map(s) {
+                Some(map) => forward_small(card, self.step_inputs(s), map, read, msg),
+                None => {
+                    let view = self.view(s);
+                    let (mut bad, mut hi) = (false, 0.0f64);
+                    sweep(&view, counters, bases, |o, bases, sv| {
+                        let acc = weight_any(card, read, bases, sv);
+                        bad |= acc < UNDERFLOW_GUARD || acc.is_nan();
+                        hi = if acc > hi { acc } else { hi };
+                        *at_mut(msg, o) = acc;
+                    });
+                    (bad, hi)
                 }
-                lo = lo.min(acc);
-                hi = hi.max(acc);
-                *at_mut(msg, o) = acc;
-            });
-            if lo < UNDERFLOW_GUARD || hi.is_nan() {
+            };
+            if bad {
                 return None;
             }
             // Rescale by an exact power of two so the largest entry lies in [0.5, 1): products
@@ -359,11 +387,29 @@ impl EliminationPlan {
 
     /// Linear-space backward pass, division-free. Beliefs are kept in probability units: the
     /// message sent down to step i is δ_i(s) = P(S_i = s) / raw_i(s), where raw_i = 2^e_i · m̃_i
-    /// is step i's unscaled upward message. For every clique entry the pass scatters, to each
-    /// input, the product of δ and all the *other* inputs (prefix × suffix products); summed,
-    /// that is δ_i · 2^e_i for a message input, and a factor's marginal divided by the factor
-    /// for a factor input, so one multiplication per entry finishes either.
+    /// is step i's unscaled upward message. For every clique entry the pass forms the belief
+    /// δ · Π inputs and adds it to each *factor* input's marginal and to the variable's; to each
+    /// *message* input it adds δ times all the other inputs (prefix × suffix products over the
+    /// messages), which summed is δ_i · 2^e_i. Step i multiplies its δ by 2^-e_i as it reads it,
+    /// so no step needs a finishing loop. Runs in 256-bit lanes where the CPU has them (the same
+    /// IEEE operations).
     fn downward_linear(&self, ws: &mut Workspace) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            return unsafe { self.downward_linear_avx2(ws) };
+        }
+        self.downward_linear_any(ws)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn downward_linear_avx2(&self, ws: &mut Workspace) {
+        self.downward_linear_any(ws)
+    }
+
+    #[inline(always)]
+    fn downward_linear_any(&self, ws: &mut Workspace) {
         let Workspace {
             sum_arena,
             scale_exp,
@@ -375,19 +421,18 @@ impl EliminationPlan {
             pre_exp,
             ..
         } = ws;
-        // A hub step's down message is kept as δ̃ = δ · 2^e (δ itself may be out of range).
+        // Every table is the target of exactly one step: one fill clears them all (cheaper
+        // than a small clear per step).
+        dual.fill(0.0);
+        var_marginals.fill(0.0);
+        // What a root's consumer would have sent: 1 / its (scaled) message. A hub step's down
+        // message is kept as δ̃ = δ · 2^e (δ itself may be out of range).
         for &r in &self.roots {
             let off = self.steps[r].msg_offset;
-            dual[off] = if self.steps[r].num_inputs > HUB_INPUTS {
-                1.0 / sum_arena[off]
-            } else {
-                pow2(-scale_exp[r]) / sum_arena[off]
-            };
+            dual[off] = 1.0 / sum_arena[off];
         }
         for (si, s) in self.steps.iter().enumerate().rev() {
-            self.clear_targets(s, dual, var_marginals);
-            let view = self.view(s);
-            let card = view.card;
+            let card = s.card;
             let (targets, own) = dual.split_at_mut(s.msg_offset);
             let down = &own[..s.msg_len];
             let vo = self.var_offsets[s.var];
@@ -395,8 +440,10 @@ impl EliminationPlan {
             let sa = &sum_arena[..];
             let pre = &mut prefix[..];
             if s.num_inputs > HUB_INPUTS {
+                let view = self.view(s);
                 let pe = &mut pre_exp[..];
                 let e0 = -(scale_exp[si] as i64);
+                let nf = s.factor_inputs;
                 sweep(&view, counters, bases, |o, bases, sv| {
                     let d = at(down, o);
                     if d == 0.0 {
@@ -410,50 +457,31 @@ impl EliminationPlan {
                             *at_mut(pe, k) = ae;
                             mul_tracked(&mut acc, &mut ae, at(sa, at(bases, k) + x * at(sv, k)));
                         }
-                        *vmx += scale2(acc, ae);
+                        let belief = scale2(acc, ae);
+                        *vmx += belief;
                         let (mut suffix, mut se) = (1.0, 0i64);
                         for k in (0..m).rev() {
                             let i = at(bases, k) + x * at(sv, k);
-                            *at_mut(targets, i) += scale2(at(pre, k) * suffix, at(pe, k) + se);
+                            *at_mut(targets, i) += if k < nf {
+                                belief
+                            } else {
+                                scale2(at(pre, k) * suffix, at(pe, k) + se)
+                            };
                             mul_tracked(&mut suffix, &mut se, at(sa, i));
                         }
                     }
                 });
             } else {
-                sweep(&view, counters, bases, |o, bases, sv| {
-                    let d = at(down, o);
-                    if d == 0.0 {
-                        return;
-                    }
-                    let m = bases.len();
-                    for (x, vmx) in vm.iter_mut().enumerate() {
-                        let mut acc = d;
-                        for k in 0..m {
-                            *at_mut(pre, k) = acc;
-                            acc *= at(sa, at(bases, k) + x * at(sv, k));
-                        }
-                        *vmx += acc;
-                        let mut suffix = 1.0;
-                        for k in (0..m).rev() {
-                            let i = at(bases, k) + x * at(sv, k);
-                            *at_mut(targets, i) += at(pre, k) * suffix;
-                            suffix *= at(sa, i);
-                        }
-                    }
-                });
-            }
-            for inp in self.step_inputs(s) {
-                let r = inp.offset..inp.offset + inp.len;
-                if inp.is_message {
-                    // From a hub step the sum is already its δ̃ (see above); otherwise δ · 2^e.
-                    if self.steps[inp.step as usize].num_inputs <= HUB_INPUTS {
-                        let scale = pow2(-scale_exp[inp.step as usize]);
-                        dual[r].iter_mut().for_each(|d| *d *= scale);
-                    }
+                let scale = pow2(-scale_exp[si]);
+                let nf = s.factor_inputs;
+                if let Some(map) = self.small_map(s) {
+                    let inputs = self.step_inputs(s);
+                    backward_small(card, inputs, map, down, scale, sa, targets, vm, nf);
                 } else {
-                    for (d, &f) in dual[r.clone()].iter_mut().zip(&sum_arena[r]) {
-                        *d *= f;
-                    }
+                    let view = self.view(s);
+                    sweep(&view, counters, bases, |o, bases, sv| {
+                        scatter_any(at(down, o) * scale, sa, targets, vm, pre, nf, bases, sv)
+                    });
                 }
             }
         }
@@ -526,13 +554,244 @@ impl EliminationPlan {
     }
 }
 
+/// Writes β (x − max) for every entry x of `src` into `dst` and returns the maximum (−∞ when
+/// every entry is −∞; then `dst` is meaningless). Entries are finite or −∞: plain comparisons,
+/// a NaN propagates into the result either way.
+#[inline(always)]
+fn shift(beta: f64, src: &[f64], dst: &mut [f64]) -> f64 {
+    let m = src
+        .iter()
+        .fold(f64::NEG_INFINITY, |m, &x| if x > m { x } else { m });
+    for (d, &x) in dst.iter_mut().zip(src) {
+        *d = beta * (x - m);
+    }
+    m
+}
+
+/// [`shift`] for tables of N entries (the same operations in the same order).
+#[inline(always)]
+fn shift_fixed<const N: usize>(beta: f64, src: &[f64], dst: &mut [f64]) -> f64 {
+    if src.len() == N && dst.len() == N {
+        // Slices of a constant length: the loops unroll.
+        shift(beta, &src[..N], &mut dst[..N])
+    } else {
+        shift(beta, src, dst)
+    }
+}
+
+/// Σ_x Π_k table[bases[k] + x·sv[k]]: one forward message entry (products in input order,
+/// then the sum over x in order; the small kernels and the batched pass keep this order).
+#[inline(always)]
+fn weight_any(card: usize, read: &[f64], bases: &[usize], sv: &[usize]) -> f64 {
+    let mut acc = 0.0;
+    for x in 0..card {
+        let mut p = 1.0;
+        for (&b, &s) in bases.iter().zip(sv) {
+            p *= at(read, b + x * s);
+        }
+        acc += p;
+    }
+    acc
+}
+
+/// One outer entry of a linear backward step: for every x, the belief δ · Π inputs goes to the
+/// variable's marginal and to each of the first `nf` inputs (the factors); each later input (a
+/// message) gets δ · Π of the other inputs, by a prefix product over the inputs before it and
+/// a suffix product over the inputs after it. `pre` is scratch for the prefix products.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn scatter_any(
+    d: f64,
+    sa: &[f64],
+    targets: &mut [f64],
+    vm: &mut [f64],
+    pre: &mut [f64],
+    nf: usize,
+    bases: &[usize],
+    sv: &[usize],
+) {
+    if d == 0.0 {
+        return;
+    }
+    let m = bases.len();
+    for (x, vmx) in vm.iter_mut().enumerate() {
+        let mut acc = d;
+        for k in 0..m {
+            *at_mut(pre, k) = acc;
+            acc *= at(sa, at(bases, k) + x * at(sv, k));
+        }
+        *vmx += acc;
+        let mut suffix = 1.0;
+        for k in (0..m).rev() {
+            let i = at(bases, k) + x * at(sv, k);
+            *at_mut(targets, i) += if k < nf { acc } else { at(pre, k) * suffix };
+            suffix *= at(sa, i);
+        }
+    }
+}
+
+/// The strides of the eliminated variable in a step's inputs, as an array.
+#[inline(always)]
+fn strides_v<const M: usize>(inputs: &[Input]) -> [usize; M] {
+    std::array::from_fn(|k| inputs[k].stride_v)
+}
+
+impl EliminationPlan {
+    /// The index map of a step that the small kernels handle (a card of 2 or 3, 1–4 inputs, a
+    /// map), `None` for any other step.
+    #[inline(always)]
+    fn small_map(&self, s: &Step) -> Option<&[u32]> {
+        let small = matches!(s.card, 2 | 3) && (1..=4).contains(&s.num_inputs);
+        (small && s.map_start != usize::MAX)
+            .then(|| &self.maps[s.map_start..s.map_start + s.msg_len * s.num_inputs])
+    }
+}
+
+/// Runs the forward kernel of a step accepted by [`EliminationPlan::small_map`]. Returns (some
+/// entry below the guard or NaN, the largest entry).
+#[inline(always)]
+fn forward_small(
+    card: usize,
+    inputs: &[Input],
+    map: &[u32],
+    read: &[f64],
+    msg: &mut [f64],
+) -> (bool, f64) {
+    macro_rules! go {
+        ($c:literal, $m:literal) => {
+            forward_mapped::<$c, $m>(read, msg, map, strides_v::<$m>(inputs))
+        };
+    }
+    match (card, inputs.len()) {
+        (2, 1) => go!(2, 1),
+        (2, 2) => go!(2, 2),
+        (2, 3) => go!(2, 3),
+        (2, 4) => go!(2, 4),
+        (3, 1) => go!(3, 1),
+        (3, 2) => go!(3, 2),
+        (3, 3) => go!(3, 3),
+        _ => go!(3, 4),
+    }
+}
+
+/// [`weight_any`] for every outer entry of a mapped step with C values and M inputs, the
+/// offsets read from the step's index map.
+#[inline(never)]
+fn forward_mapped<const C: usize, const M: usize>(
+    read: &[f64],
+    msg: &mut [f64],
+    map: &[u32],
+    sv: [usize; M],
+) -> (bool, f64) {
+    let (mut bad, mut hi) = (false, 0.0f64);
+    for (m, offs) in msg.iter_mut().zip(map.chunks_exact(M)) {
+        let mut p = [1.0; C];
+        for k in 0..M {
+            let b = offs[k] as usize;
+            for (x, p) in p.iter_mut().enumerate() {
+                *p *= at(read, b + x * sv[k]);
+            }
+        }
+        let mut acc = 0.0;
+        for p in p {
+            acc += p;
+        }
+        bad |= acc < UNDERFLOW_GUARD || acc.is_nan();
+        hi = if acc > hi { acc } else { hi };
+        *m = acc;
+    }
+    (bad, hi)
+}
+
+/// Runs the backward kernel of a step accepted by [`EliminationPlan::small_map`].
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn backward_small(
+    card: usize,
+    inputs: &[Input],
+    map: &[u32],
+    down: &[f64],
+    scale: f64,
+    sa: &[f64],
+    targets: &mut [f64],
+    vm: &mut [f64],
+    nf: usize,
+) {
+    macro_rules! go {
+        ($c:literal, $m:literal) => {
+            backward_mapped::<$c, $m>(
+                down,
+                scale,
+                sa,
+                targets,
+                vm,
+                map,
+                strides_v::<$m>(inputs),
+                nf,
+            )
+        };
+    }
+    match (card, inputs.len()) {
+        (2, 1) => go!(2, 1),
+        (2, 2) => go!(2, 2),
+        (2, 3) => go!(2, 3),
+        (2, 4) => go!(2, 4),
+        (3, 1) => go!(3, 1),
+        (3, 2) => go!(3, 2),
+        (3, 3) => go!(3, 3),
+        _ => go!(3, 4),
+    }
+}
+
+/// [`scatter_any`] for every outer entry of a mapped step with C values and M inputs, the
+/// offsets read from the step's index map and the variable's marginal kept in registers.
+#[allow(clippy::too_many_arguments)]
+#[inline(never)]
+fn backward_mapped<const C: usize, const M: usize>(
+    down: &[f64],
+    scale: f64,
+    sa: &[f64],
+    targets: &mut [f64],
+    vm: &mut [f64],
+    map: &[u32],
+    sv: [usize; M],
+    nf: usize,
+) {
+    let mut v = [0.0; C];
+    for (&d, offs) in down.iter().zip(map.chunks_exact(M)) {
+        let d = d * scale;
+        if d == 0.0 {
+            continue;
+        }
+        let b: [usize; M] = std::array::from_fn(|k| offs[k] as usize);
+        for (x, vx) in v.iter_mut().enumerate() {
+            let a: [f64; M] = std::array::from_fn(|k| at(sa, b[k] + x * sv[k]));
+            let mut pre = [0.0; M];
+            let mut acc = d;
+            for k in 0..M {
+                pre[k] = acc;
+                acc *= a[k];
+            }
+            *vx += acc;
+            let mut suffix = 1.0;
+            for k in (0..M).rev() {
+                *at_mut(targets, b[k] + x * sv[k]) += if k < nf { acc } else { pre[k] * suffix };
+                suffix *= a[k];
+            }
+        }
+    }
+    for (m, x) in vm.iter_mut().zip(v) {
+        *m += x;
+    }
+}
+
 /// The forward step of a hub (more than [`HUB_INPUTS`] inputs) in linear space, with exponent
 /// tracking: fills `msg` with the step's message divided by 2^e, its largest entry in [0.5, 1),
 /// and returns e; `None` when an entry would still fall below [`UNDERFLOW_GUARD`] (or is NaN),
 /// which sends the pass to log space.
 #[allow(clippy::too_many_arguments)]
 fn hub_forward(
-    view: &super::kernel::StepView<'_>,
+    view: &StepView<'_>,
     read: &[f64],
     msg: &mut [f64],
     counters: &mut [usize],
