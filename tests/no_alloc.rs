@@ -147,6 +147,8 @@ fn batched_queries_do_not_allocate() {
         let g = graph(with_zeros);
         let plan = EliminationPlan::new(&g, &PlanOptions::default()).unwrap();
         let mut bws = plan.batch_workspace(11, MemoryCap::DEFAULT).unwrap();
+        // Warm-up: the log-space fallback allocates its scratch table once per workspace.
+        plan.marginals_batch(&mut bws, 1.0).unwrap();
         let declared: Vec<f64> = g.factors()[51].declared_values();
         let mut tables = ws_tables(&plan);
         let n = count(|| {
@@ -158,6 +160,8 @@ fn batched_queries_do_not_allocate() {
                 plan.max_batch(&mut bws).unwrap();
                 // With zeros, every instance goes through the single-instance log-space pass.
                 plan.ln_partition_batch(&mut bws, 1.5).unwrap();
+                plan.marginals_batch(&mut bws, 1.0).unwrap();
+                plan.sample_batch(&mut bws, 0.5, step as u64).unwrap();
             }
         });
         assert_eq!(
@@ -170,6 +174,10 @@ fn batched_queries_do_not_allocate() {
                 .iter()
                 .all(|z| z.is_finite())
         );
+        // The batched marginals really were computed.
+        let m = bws.var_marginal(10, VarId::new(4));
+        assert!((m.iter().sum::<f64>() - 1.0).abs() < 1e-9);
+        assert_eq!(with_zeros, m[2] == 0.0);
     }
 }
 

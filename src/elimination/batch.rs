@@ -16,11 +16,16 @@
 //! sum pass would underflow is redone alone by the exact log-space pass, in a single-instance
 //! workspace kept inside the batch workspace. After the workspace is built no pass allocates.
 
+use rand::SeedableRng;
+use rand::rngs::Xoshiro256PlusPlus;
+
 use super::exp::exp_nonpos;
-use super::kernel::sweep;
+use super::kernel::{bases_at, sweep};
 use super::plan::{EliminationPlan, Workspace};
-use super::sum_product::UNDERFLOW_GUARD;
+use super::sample::{pick, uniform01};
+use super::sum_product::{HUB_INPUTS, UNDERFLOW_GUARD};
 use crate::error::{Error, Result};
+use crate::factor::VarId;
 use crate::graph::FactorId;
 use crate::memory::{MemoryCap, MemoryEstimate};
 
@@ -34,7 +39,11 @@ pub const LANES: usize = 4;
 /// factor values. Refill instance b with [`set_factor_values`](BatchWorkspace::set_factor_values)
 /// (declared layout, as [`Workspace::set_factor_values`]) or all its factors at once with
 /// [`set_sorted_tables`](BatchWorkspace::set_sorted_tables) (stored layout, as
-/// [`Workspace::sorted_factor_tables_mut`]).
+/// [`Workspace::sorted_factor_tables_mut`]). Read the results of instance b with
+/// [`assignment`](BatchWorkspace::assignment) (max), [`var_marginal`](BatchWorkspace::var_marginal),
+/// [`factor_marginal`](BatchWorkspace::factor_marginal) and
+/// [`copy_factor_marginal`](BatchWorkspace::copy_factor_marginal) (marginals) and
+/// [`sample`](BatchWorkspace::sample) (samples).
 #[derive(Clone, Debug)]
 pub struct BatchWorkspace {
     plan_id: u64,
@@ -42,22 +51,88 @@ pub struct BatchWorkspace {
     num_vars: usize,
     /// Entries of one instance's arena (inputs, then messages).
     arena_len: usize,
+    /// Entries of one instance's input tables (the prefix of the arena).
+    input_len: usize,
+    /// Σ of the cardinalities: one instance's variable marginals.
+    var_len: usize,
+    /// The plan has a hub step (exponent tracking): sum-type passes then run instance by instance
+    /// through the single-instance pass, which is the exact same arithmetic.
+    by_instance: bool,
     /// Max-pass arena: chunk c, entry i, lane l at `(c · arena_len + i) · LANES + l`.
     arena: Vec<f64>,
     /// Best responses, the same layout over the message entries.
     argmax: Vec<u32>,
     /// Sum-pass arena (linear space), the layout of `arena`.
     sum_arena: Vec<f64>,
+    /// Backward sum pass (factor marginals, then down messages), the layout of `arena`.
+    dual: Vec<f64>,
+    /// Per chunk, step and lane: the power of two the step's message was divided by.
+    scale_exp: Vec<i32>,
     /// Maximising assignments, instance-major (`num_vars` per instance).
     assignments: Vec<usize>,
     /// Per instance: the last max or ln Z.
     values: Vec<f64>,
-    /// One chunk's assignments during the backward pass, interleaved (`var · LANES + lane`).
-    chunk_assign: Vec<usize>,
+    /// Factor marginals in the stored layout, instance-major (`input_len` per instance).
+    factor_marginals: Vec<f64>,
+    /// Variable marginals, instance-major (`var_len` per instance).
+    var_marginals: Vec<f64>,
+    /// Samples, instance-major (`num_vars` per instance).
+    samples: Vec<usize>,
+    var_offsets: Vec<usize>,
+    scratch: Scratch,
+}
+
+/// What one chunk needs besides its own slices; the parallel passes clone one per task.
+#[derive(Clone, Debug)]
+struct Scratch {
     counters: Vec<usize>,
     bases: Vec<usize>,
+    /// One chunk's assignments during the backward max pass, interleaved (`var · LANES + lane`).
+    chunk_assign: Vec<usize>,
+    /// One chunk's variable marginals, interleaved.
+    var_lanes: Vec<f64>,
+    /// Prefix products of the backward sum pass, one row per input.
+    pre: Vec<[f64; LANES]>,
+    /// Weights of one variable's values while sampling.
+    row: Vec<f64>,
     /// A single-instance workspace for validation and the exact log-space fallback.
     single: Workspace,
+}
+
+/// The slices of one chunk of [`LANES`] instances (the last chunk may hold fewer).
+struct Chunk<'a> {
+    /// Index of the chunk's first instance.
+    first: usize,
+    /// Instances in the chunk.
+    len: usize,
+    arena: &'a mut [f64],
+    argmax: &'a mut [u32],
+    sum_arena: &'a mut [f64],
+    dual: &'a mut [f64],
+    scale_exp: &'a mut [i32],
+    values: &'a mut [f64],
+    assignments: &'a mut [usize],
+    factor_marginals: &'a mut [f64],
+    var_marginals: &'a mut [f64],
+    samples: &'a mut [usize],
+}
+
+/// A batched query.
+#[derive(Clone, Copy, Debug)]
+enum Pass {
+    Max,
+    LnZ { beta: f64 },
+    Marginals { beta: f64 },
+    Sample { beta: f64, seed: u64 },
+}
+
+/// The generator of instance `b` in [`EliminationPlan::sample_batch`] with seed `seed`:
+/// `Xoshiro256PlusPlus::seed_from_u64(derive_seed(seed, b))` with
+/// [`derive_seed`](crate::eval::derive_seed) (SplitMix64 over `seed + (b + 1) · γ`), the same as
+/// [`stream_rng(seed, b)`](crate::eval::stream_rng). Drawing from the single-instance
+/// [`EliminationPlan::sample`] with this generator gives instance b's sample.
+pub fn instance_rng(seed: u64, b: usize) -> Xoshiro256PlusPlus {
+    Xoshiro256PlusPlus::seed_from_u64(crate::eval::derive_seed(seed, b as u64))
 }
 
 impl EliminationPlan {
@@ -66,8 +141,8 @@ impl EliminationPlan {
     ///
     /// # Errors
     /// [`Error::InvalidConfig`] for `batch` = 0, and [`Error::ResourceLimit`] when its buffers
-    /// (about 2 × B × (inputs + messages) numbers, B rounded up to a multiple of [`LANES`]) would
-    /// exceed `cap` (checked before allocating).
+    /// (about 3 × B × (inputs + messages) numbers and B × (inputs + Σ cardinalities) marginals,
+    /// B rounded up to a multiple of [`LANES`]) would exceed `cap` (checked before allocating).
     pub fn batch_workspace(&self, batch: usize, cap: MemoryCap) -> Result<BatchWorkspace> {
         if batch == 0 {
             return Err(Error::InvalidConfig {
@@ -77,15 +152,18 @@ impl EliminationPlan {
             });
         }
         let msgs = (self.arena_len - self.input_len) as u128;
+        let var_len = *self.var_offsets.last().unwrap_or(&0);
         let padded = (batch as u128).div_ceil(LANES as u128) * LANES as u128;
-        let mut need = MemoryEstimate::new("batched elimination workspace (bytes)");
-        need.add_u128::<f64>(2 * padded * self.arena_len as u128)
-            .add_u128::<u32>(padded * msgs)
-            .add_u128::<usize>((batch + LANES) as u128 * self.cards.len() as u128)
-            .add_u128::<f64>(batch as u128)
-            .add_u128::<f64>(3 * self.arena_len as u128);
-        cap.check(&need)?;
         let chunks = batch.div_ceil(LANES);
+        let mut need = MemoryEstimate::new("batched elimination workspace (bytes)");
+        need.add_u128::<f64>(3 * padded * self.arena_len as u128)
+            .add_u128::<u32>(padded * msgs)
+            .add_u128::<i32>(padded * self.steps.len() as u128)
+            .add_u128::<usize>((2 * batch + LANES) as u128 * self.cards.len() as u128)
+            .add_u128::<f64>(batch as u128 * (1 + self.input_len + var_len) as u128)
+            .add_u128::<f64>(LANES as u128 * (var_len + self.max_inputs) as u128)
+            .add_u128::<f64>(4 * self.arena_len as u128);
+        cap.check(&need)?;
         let mut arena = vec![0.0; chunks * self.arena_len * LANES];
         for chunk in arena.chunks_exact_mut(self.arena_len * LANES) {
             for (i, &x) in self.initial.iter().enumerate() {
@@ -97,15 +175,29 @@ impl EliminationPlan {
             batch,
             num_vars: self.cards.len(),
             arena_len: self.arena_len,
+            input_len: self.input_len,
+            var_len,
+            by_instance: self.steps.iter().any(|s| s.num_inputs > HUB_INPUTS),
             sum_arena: vec![0.0; arena.len()],
+            dual: vec![0.0; arena.len()],
             arena,
             argmax: vec![0; chunks * self.message_entries() * LANES],
+            scale_exp: vec![0; chunks * self.steps.len() * LANES],
             assignments: vec![0; self.cards.len() * batch],
             values: vec![0.0; batch],
-            chunk_assign: vec![0; self.cards.len() * LANES],
-            counters: vec![0; self.max_width + 1],
-            bases: vec![0; 2 * self.max_inputs + 1],
-            single: self.workspace(),
+            factor_marginals: vec![0.0; self.input_len * batch],
+            var_marginals: vec![0.0; var_len * batch],
+            samples: vec![0; self.cards.len() * batch],
+            var_offsets: self.var_offsets.clone(),
+            scratch: Scratch {
+                counters: vec![0; self.max_width + 1],
+                bases: vec![0; 2 * self.max_inputs + 1],
+                chunk_assign: vec![0; self.cards.len() * LANES],
+                var_lanes: vec![0.0; var_len * LANES],
+                pre: vec![[0.0; LANES]; self.max_inputs],
+                row: vec![0.0; self.max_card],
+                single: self.workspace(),
+            },
         })
     }
 
@@ -128,64 +220,467 @@ impl EliminationPlan {
     /// O(B × Σ combined-table entries × inputs per step), in rows of [`LANES`] instances; no
     /// allocation.
     pub fn max_batch<'w>(&self, ws: &'w mut BatchWorkspace) -> Result<&'w [f64]> {
+        self.run_batch(ws, Pass::Max, false)?;
+        Ok(&ws.values)
+    }
+
+    /// [`max_batch`](EliminationPlan::max_batch) with the chunks of [`LANES`] instances spread
+    /// over the threads of the current rayon pool (run it inside `ThreadPool::install` to choose
+    /// the pool). The results are the same bits for any number of threads: every chunk is
+    /// computed alone, as in the sequential call. Allocates a little per call (rayon's tasks and
+    /// one scratch copy per task).
+    ///
+    /// # Errors
+    /// As [`max_batch`](EliminationPlan::max_batch).
+    pub fn max_batch_par<'w>(&self, ws: &'w mut BatchWorkspace) -> Result<&'w [f64]> {
+        self.run_batch(ws, Pass::Max, true)?;
+        Ok(&ws.values)
+    }
+
+    /// [`ln_partition`](EliminationPlan::ln_partition) for every instance of the batch: returns
+    /// the B values of ln Z. Bit-identical to B single queries: an instance whose linear-space
+    /// pass would underflow is redone alone, exactly, in log space.
+    ///
+    /// # Errors
+    /// [`Error::InvalidBeta`] unless `beta` is positive and finite; [`Error::WorkspaceMismatch`].
+    ///
+    /// # Complexity
+    /// O(B × Σ combined-table entries × inputs per step), in rows of [`LANES`] instances, plus a
+    /// single log-space pass per instance that needs one; no allocation.
+    pub fn ln_partition_batch<'w>(
+        &self,
+        ws: &'w mut BatchWorkspace,
+        beta: f64,
+    ) -> Result<&'w [f64]> {
+        self.run_batch(ws, Pass::LnZ { beta }, false)?;
+        Ok(&ws.values)
+    }
+
+    /// [`ln_partition_batch`](EliminationPlan::ln_partition_batch) over the threads of the
+    /// current rayon pool; the same bits for any number of threads (see
+    /// [`max_batch_par`](EliminationPlan::max_batch_par)).
+    ///
+    /// # Errors
+    /// As [`ln_partition_batch`](EliminationPlan::ln_partition_batch).
+    pub fn ln_partition_batch_par<'w>(
+        &self,
+        ws: &'w mut BatchWorkspace,
+        beta: f64,
+    ) -> Result<&'w [f64]> {
+        self.run_batch(ws, Pass::LnZ { beta }, true)?;
+        Ok(&ws.values)
+    }
+
+    /// [`marginals`](EliminationPlan::marginals) for every instance of the batch: returns the B
+    /// values of ln Z and leaves, per instance b, the marginals over every factor's scope
+    /// ([`BatchWorkspace::copy_factor_marginal`] in the declared layout, or the zero-copy
+    /// [`BatchWorkspace::factor_marginal`] for a factor declared sorted) and every variable
+    /// ([`BatchWorkspace::var_marginal`]). NaN marginals for an infeasible instance (ln Z = −∞).
+    ///
+    /// Bit-identical to B single queries: the forward and backward passes run in rows of
+    /// [`LANES`] instances with the single pass's operations in its order, and an instance whose
+    /// linear-space pass would underflow is redone alone, exactly, in log space (as is every
+    /// instance of a plan with a step of more than 16 inputs, whose exponent-tracked products
+    /// have no batched form).
+    ///
+    /// # Errors
+    /// [`Error::InvalidBeta`] unless `beta` is positive and finite; [`Error::WorkspaceMismatch`].
+    ///
+    /// # Complexity
+    /// About three batched forward passes: O(B × Σ combined-table entries × inputs per step); no
+    /// allocation except, once per workspace, the log-space fallback's scratch table.
+    ///
+    /// # Examples
+    /// ```
+    /// use coordinated_rl::{CoordinationGraph, Factor, FactorId, VarId};
+    /// use coordinated_rl::elimination::{EliminationPlan, PlanOptions};
+    /// use coordinated_rl::memory::MemoryCap;
+    /// let f = Factor::new(vec![VarId::new(0)], vec![2], vec![0.0, 0.0])?;
+    /// let graph = CoordinationGraph::new(vec![2], vec![f])?;
+    /// let plan = EliminationPlan::new(&graph, &PlanOptions::default())?;
+    /// let mut ws = plan.batch_workspace(2, MemoryCap::DEFAULT)?;
+    /// // Instance 1 makes value 1 twice as likely.
+    /// ws.set_factor_values(1, FactorId::new(0), &[0.0, 2f64.ln()])?;
+    /// let ln_z = plan.marginals_batch(&mut ws, 1.0)?.to_vec();
+    /// assert!((ln_z[0] - 2f64.ln()).abs() < 1e-12 && (ln_z[1] - 3f64.ln()).abs() < 1e-12);
+    /// assert!((ws.var_marginal(1, VarId::new(0))[1] - 2.0 / 3.0).abs() < 1e-12);
+    /// assert_eq!(ws.factor_marginal(0, FactorId::new(0))?, &[0.5, 0.5]);
+    /// # Ok::<(), coordinated_rl::Error>(())
+    /// ```
+    pub fn marginals_batch<'w>(&self, ws: &'w mut BatchWorkspace, beta: f64) -> Result<&'w [f64]> {
+        self.run_batch(ws, Pass::Marginals { beta }, false)?;
+        Ok(&ws.values)
+    }
+
+    /// [`marginals_batch`](EliminationPlan::marginals_batch) over the threads of the current
+    /// rayon pool; the same bits for any number of threads (see
+    /// [`max_batch_par`](EliminationPlan::max_batch_par)).
+    ///
+    /// # Errors
+    /// As [`marginals_batch`](EliminationPlan::marginals_batch).
+    pub fn marginals_batch_par<'w>(
+        &self,
+        ws: &'w mut BatchWorkspace,
+        beta: f64,
+    ) -> Result<&'w [f64]> {
+        self.run_batch(ws, Pass::Marginals { beta }, true)?;
+        Ok(&ws.values)
+    }
+
+    /// One exact sample from p(x) ∝ exp(β Σ_k f_k(x)) for every instance of the batch: returns
+    /// the B samples, instance-major (`num_vars` per instance; also [`BatchWorkspace::sample`]).
+    ///
+    /// Instance b draws from its own generator, [`instance_rng(seed, b)`](instance_rng), so its
+    /// sample is what [`sample`](EliminationPlan::sample) returns for that instance with that
+    /// generator (bit for bit: the same forward messages and the same draws), whatever B, the
+    /// instance's chunk or the thread count.
+    ///
+    /// # Errors
+    /// [`Error::InvalidBeta`], [`Error::WorkspaceMismatch`], and [`Error::Infeasible`] when some
+    /// instance has −∞ log-potential everywhere (the other samples are then not all drawn).
+    ///
+    /// # Complexity
+    /// A batched forward sum pass plus O(Σ_steps card × inputs) per instance; no allocation.
+    pub fn sample_batch<'w>(
+        &self,
+        ws: &'w mut BatchWorkspace,
+        beta: f64,
+        seed: u64,
+    ) -> Result<&'w [usize]> {
+        self.run_batch(ws, Pass::Sample { beta, seed }, false)?;
+        Ok(&ws.samples)
+    }
+
+    /// [`sample_batch`](EliminationPlan::sample_batch) over the threads of the current rayon
+    /// pool; the same samples for any number of threads (see
+    /// [`max_batch_par`](EliminationPlan::max_batch_par)).
+    ///
+    /// # Errors
+    /// As [`sample_batch`](EliminationPlan::sample_batch).
+    pub fn sample_batch_par<'w>(
+        &self,
+        ws: &'w mut BatchWorkspace,
+        beta: f64,
+        seed: u64,
+    ) -> Result<&'w [usize]> {
+        self.run_batch(ws, Pass::Sample { beta, seed }, true)?;
+        Ok(&ws.samples)
+    }
+
+    /// Validates, then runs `pass` over every chunk, in order on this thread or over rayon.
+    fn run_batch(&self, ws: &mut BatchWorkspace, pass: Pass, parallel: bool) -> Result<()> {
         self.check_batch(ws)?;
-        let a_len = self.arena_len;
-        let m_len = self.arena_len - self.input_len;
-        let BatchWorkspace {
-            arena,
-            argmax,
-            assignments,
-            values,
-            counters,
-            bases,
-            num_vars,
-            batch,
-            chunk_assign,
-            ..
-        } = ws;
-        for (c, (arena, argmax)) in arena
-            .chunks_exact_mut(a_len * LANES)
-            .zip(argmax.chunks_exact_mut(m_len * LANES))
-            .enumerate()
-        {
-            self.max_chunk(arena, argmax, counters, bases);
-            // Backward, all lanes of the chunk together: the plan's arrays are read once per
-            // step, and the lanes' outer indices and best responses form rows of LANES.
-            for s in self.steps.iter().rev() {
-                let vars = &self.outer_vars[s.outer_start..s.outer_start + s.width];
-                let ostr = &self.outer_strides[s.outer_start..s.outer_start + s.width];
-                let mut o = [0usize; LANES];
-                for (&u, &os) in vars.iter().zip(ostr) {
-                    let row = &chunk_assign[u * LANES..(u + 1) * LANES];
-                    for l in 0..LANES {
-                        o[l] += row[l] * os;
-                    }
-                }
-                let base = (s.msg_offset - self.input_len) * LANES;
-                for l in 0..LANES {
-                    chunk_assign[s.var * LANES + l] = argmax[base + o[l] * LANES + l] as usize;
-                }
-            }
-            for lane in 0..LANES.min(*batch - c * LANES) {
-                let b = c * LANES + lane;
-                let mut value: f64 = self
-                    .constants
-                    .iter()
-                    .map(|&i| arena[i * LANES + lane])
-                    .sum();
-                value += self
-                    .roots
-                    .iter()
-                    .map(|&r| arena[self.steps[r].msg_offset * LANES + lane])
-                    .sum::<f64>();
-                values[b] = value;
-                let a = &mut assignments[b * *num_vars..(b + 1) * *num_vars];
-                for (v, x) in a.iter_mut().enumerate() {
-                    *x = chunk_assign[v * LANES + lane];
+        match pass {
+            Pass::Max => {}
+            Pass::LnZ { beta } | Pass::Marginals { beta } | Pass::Sample { beta, .. } => {
+                if !(beta > 0.0 && beta.is_finite()) {
+                    return Err(Error::InvalidBeta { beta });
                 }
             }
         }
-        Ok(values)
+        let by_instance = ws.by_instance;
+        let (batch, n) = (ws.batch, ws.num_vars);
+        let (a_len, m_len, s_len) = (
+            self.arena_len * LANES,
+            (self.arena_len - self.input_len) * LANES,
+            self.steps.len() * LANES,
+        );
+        let (f_len, v_len) = (ws.input_len * LANES, ws.var_len * LANES);
+        let BatchWorkspace {
+            arena,
+            argmax,
+            sum_arena,
+            dual,
+            scale_exp,
+            values,
+            assignments,
+            factor_marginals,
+            var_marginals,
+            samples,
+            scratch,
+            ..
+        } = ws;
+        // Per-instance outputs may be empty (no variables, no inputs): chunk them with a
+        // non-zero size and pad the iterators so the zip never stops early.
+        fn rows<T>(v: &mut [T], len: usize) -> impl Iterator<Item = &mut [T]> {
+            let empty = v.is_empty();
+            v.chunks_mut(len.max(1))
+                .chain(std::iter::repeat_with(|| &mut [][..]))
+                .map(move |c| if empty { &mut [][..] } else { c })
+        }
+        let chunks = arena
+            .chunks_exact_mut(a_len)
+            .zip(rows(argmax, m_len))
+            .zip(sum_arena.chunks_exact_mut(a_len))
+            .zip(dual.chunks_exact_mut(a_len))
+            .zip(rows(scale_exp, s_len))
+            .zip(values.chunks_mut(LANES))
+            .zip(rows(assignments, LANES * n))
+            .zip(rows(factor_marginals, f_len))
+            .zip(rows(var_marginals, v_len))
+            .zip(rows(samples, LANES * n))
+            .enumerate()
+            .map(
+                |(
+                    c,
+                    (((((((((arena, argmax), sum_arena), dual), scale_exp), values), a), f), v), x),
+                )| {
+                    Chunk {
+                        first: c * LANES,
+                        len: LANES.min(batch - c * LANES),
+                        arena,
+                        argmax,
+                        sum_arena,
+                        dual,
+                        scale_exp,
+                        values,
+                        assignments: a,
+                        factor_marginals: f,
+                        var_marginals: v,
+                        samples: x,
+                    }
+                },
+            );
+        if parallel {
+            use rayon::prelude::*;
+            let chunks: Vec<Chunk<'_>> = chunks.collect();
+            let proto: &Scratch = scratch;
+            chunks.into_par_iter().try_for_each_init(
+                || proto.clone(),
+                |sc, mut ch| self.run_chunk(pass, by_instance, sc, &mut ch),
+            )
+        } else {
+            for mut ch in chunks {
+                self.run_chunk(pass, by_instance, scratch, &mut ch)?;
+            }
+            Ok(())
+        }
+    }
+
+    /// One pass over one chunk.
+    fn run_chunk(
+        &self,
+        pass: Pass,
+        by_instance: bool,
+        sc: &mut Scratch,
+        ch: &mut Chunk<'_>,
+    ) -> Result<()> {
+        let n = self.cards.len();
+        let beta = match pass {
+            Pass::Max => {
+                self.max_lanes(sc, ch);
+                return Ok(());
+            }
+            Pass::LnZ { beta } | Pass::Marginals { beta } | Pass::Sample { beta, .. } => beta,
+        };
+        let (ln_z, failed) = if by_instance {
+            ([0.0; LANES], [true; LANES])
+        } else {
+            self.sum_chunk(
+                beta,
+                ch.arena,
+                ch.sum_arena,
+                ch.scale_exp,
+                &mut sc.counters,
+                &mut sc.bases,
+            )
+        };
+        if let Pass::Marginals { .. } = pass
+            && failed[..ch.len].iter().any(|&f| !f)
+        {
+            self.marginal_lanes(sc, ch);
+        }
+        for lane in 0..ch.len {
+            let b = ch.first + lane;
+            let single = failed[lane] || ln_z[lane] == f64::NEG_INFINITY;
+            if single {
+                // The exact single-instance pass, as a single query would run it.
+                let tables = sc.single.sorted_factor_tables_mut();
+                for (i, t) in tables.iter_mut().enumerate() {
+                    *t = ch.arena[i * LANES + lane];
+                }
+            }
+            match pass {
+                Pass::Max => unreachable!("handled above"),
+                Pass::LnZ { .. } => {
+                    ch.values[lane] = if single {
+                        self.ln_partition(&mut sc.single, beta)?
+                    } else {
+                        ln_z[lane]
+                    };
+                }
+                Pass::Marginals { .. } => {
+                    let f = &mut ch.factor_marginals[lane * self.input_len..][..self.input_len];
+                    let vl = sc.var_lanes.len() / LANES;
+                    let v = &mut ch.var_marginals[lane * vl..][..vl];
+                    if single {
+                        ch.values[lane] = self.marginals(&mut sc.single, beta)?;
+                        f.copy_from_slice(&sc.single.dual[..self.input_len]);
+                        v.copy_from_slice(&sc.single.var_marginals);
+                    } else {
+                        ch.values[lane] = ln_z[lane];
+                        for (i, x) in f.iter_mut().enumerate() {
+                            *x = ch.dual[i * LANES + lane];
+                        }
+                        for (j, x) in v.iter_mut().enumerate() {
+                            *x = sc.var_lanes[j * LANES + lane];
+                        }
+                    }
+                }
+                Pass::Sample { seed, .. } => {
+                    let mut rng = instance_rng(seed, b);
+                    let out = &mut ch.samples[lane * n..(lane + 1) * n];
+                    if single {
+                        out.copy_from_slice(self.sample(&mut sc.single, beta, &mut rng)?);
+                    } else {
+                        self.draw_lane(ch.sum_arena, lane, out, sc, &mut rng);
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The max pass (forward and backward) over one chunk.
+    fn max_lanes(&self, sc: &mut Scratch, ch: &mut Chunk<'_>) {
+        let n = self.cards.len();
+        let Scratch {
+            counters,
+            bases,
+            chunk_assign,
+            ..
+        } = sc;
+        let (arena, argmax) = (&mut *ch.arena, &mut *ch.argmax);
+        self.max_chunk(arena, argmax, counters, bases);
+        // Backward, all lanes of the chunk together: the plan's arrays are read once per
+        // step, and the lanes' outer indices and best responses form rows of LANES.
+        for s in self.steps.iter().rev() {
+            let vars = &self.outer_vars[s.outer_start..s.outer_start + s.width];
+            let ostr = &self.outer_strides[s.outer_start..s.outer_start + s.width];
+            let mut o = [0usize; LANES];
+            for (&u, &os) in vars.iter().zip(ostr) {
+                let row = &chunk_assign[u * LANES..(u + 1) * LANES];
+                for l in 0..LANES {
+                    o[l] += row[l] * os;
+                }
+            }
+            let base = (s.msg_offset - self.input_len) * LANES;
+            for l in 0..LANES {
+                chunk_assign[s.var * LANES + l] = argmax[base + o[l] * LANES + l] as usize;
+            }
+        }
+        for lane in 0..ch.len {
+            let mut value: f64 = self
+                .constants
+                .iter()
+                .map(|&i| arena[i * LANES + lane])
+                .sum();
+            value += self
+                .roots
+                .iter()
+                .map(|&r| arena[self.steps[r].msg_offset * LANES + lane])
+                .sum::<f64>();
+            ch.values[lane] = value;
+            let a = &mut ch.assignments[lane * n..(lane + 1) * n];
+            for (v, x) in a.iter_mut().enumerate() {
+                *x = chunk_assign[v * LANES + lane];
+            }
+        }
+    }
+
+    /// The linear-space backward pass of `downward_linear` (sum_product.rs) over one chunk, in
+    /// rows of [`LANES`]: the same operations in the same order per lane (a row whose δ is 0
+    /// adds exact zeros where the single pass skips). Lanes that failed or are infeasible are
+    /// overwritten by their single-instance results afterwards.
+    fn marginal_lanes(&self, sc: &mut Scratch, ch: &mut Chunk<'_>) {
+        let Scratch {
+            counters,
+            bases,
+            var_lanes,
+            pre,
+            ..
+        } = sc;
+        let (sa, dual, scale_exp) = (&*ch.sum_arena, &mut *ch.dual, &*ch.scale_exp);
+        dual.fill(0.0);
+        var_lanes.fill(0.0);
+        for &r in &self.roots {
+            let off = self.steps[r].msg_offset * LANES;
+            for l in 0..LANES {
+                dual[off + l] = 1.0 / sa[off + l];
+            }
+        }
+        for (si, s) in self.steps.iter().enumerate().rev() {
+            let view = self.view(s);
+            let card = view.card;
+            let nf = s.factor_inputs;
+            let scale: [f64; LANES] = std::array::from_fn(|l| pow2(-scale_exp[si * LANES + l]));
+            let (targets, own) = dual.split_at_mut(s.msg_offset * LANES);
+            let down = &own[..s.msg_len * LANES];
+            let vo = self.var_offsets[s.var];
+            let vm = &mut var_lanes[vo * LANES..(vo + card) * LANES];
+            sweep(&view, counters, bases, |o, bases, sv| {
+                let dr = lanes(down, o);
+                let d: [f64; LANES] = std::array::from_fn(|l| dr[l] * scale[l]);
+                let m = bases.len();
+                for x in 0..card {
+                    let mut acc = d;
+                    for k in 0..m {
+                        pre[k] = acc;
+                        let row = lanes(sa, bases[k] + x * sv[k]);
+                        for l in 0..LANES {
+                            acc[l] *= row[l];
+                        }
+                    }
+                    let vrow = lanes_mut(vm, x);
+                    for l in 0..LANES {
+                        vrow[l] += acc[l];
+                    }
+                    let mut suffix = [1.0; LANES];
+                    for k in (0..m).rev() {
+                        let i = bases[k] + x * sv[k];
+                        let row = lanes(sa, i);
+                        let t = lanes_mut(targets, i);
+                        for l in 0..LANES {
+                            t[l] += if k < nf {
+                                acc[l]
+                            } else {
+                                pre[k][l] * suffix[l]
+                            };
+                            suffix[l] *= row[l];
+                        }
+                    }
+                }
+            });
+        }
+        for &c in &self.constants {
+            dual[c * LANES..(c + 1) * LANES].fill(1.0);
+        }
+    }
+
+    /// The backward draw of `sample` (sample.rs) for one linear-space lane of a chunk.
+    fn draw_lane<R: rand::Rng + ?Sized>(
+        &self,
+        sa: &[f64],
+        lane: usize,
+        out: &mut [usize],
+        sc: &mut Scratch,
+        rng: &mut R,
+    ) {
+        for s in self.steps.iter().rev() {
+            bases_at(self, s, out, &mut sc.bases);
+            let inputs = self.step_inputs(s);
+            let w = &mut sc.row[..s.card];
+            let mut total = 0.0;
+            for (x, wx) in w.iter_mut().enumerate() {
+                let mut p = 1.0;
+                for (inp, &b) in inputs.iter().zip(sc.bases.iter()) {
+                    p *= sa[(b + x * inp.stride_v) * LANES + lane];
+                }
+                *wx = p;
+                total += p;
+            }
+            out[s.var] = pick(w, total, uniform01(rng));
+        }
     }
 
     /// The forward max pass over one chunk of [`LANES`] interleaved instances, in 256-bit lanes
@@ -256,53 +751,6 @@ impl EliminationPlan {
         }
     }
 
-    /// [`ln_partition`](EliminationPlan::ln_partition) for every instance of the batch: returns
-    /// the B values of ln Z. Bit-identical to B single queries: an instance whose linear-space
-    /// pass would underflow is redone alone, exactly, in log space.
-    ///
-    /// # Errors
-    /// [`Error::InvalidBeta`] unless `beta` is positive and finite; [`Error::WorkspaceMismatch`].
-    ///
-    /// # Complexity
-    /// O(B × Σ combined-table entries × inputs per step), in rows of [`LANES`] instances, plus a
-    /// single log-space pass per instance that needs one; no allocation.
-    pub fn ln_partition_batch<'w>(
-        &self,
-        ws: &'w mut BatchWorkspace,
-        beta: f64,
-    ) -> Result<&'w [f64]> {
-        self.check_batch(ws)?;
-        if !(beta > 0.0 && beta.is_finite()) {
-            return Err(Error::InvalidBeta { beta });
-        }
-        let a_len = self.arena_len;
-        let batch = ws.batch;
-        for c in 0..batch.div_ceil(LANES) {
-            let r = c * a_len * LANES..(c + 1) * a_len * LANES;
-            let (ln_z, failed) = self.sum_chunk(
-                beta,
-                &ws.arena[r.clone()],
-                &mut ws.sum_arena[r.clone()],
-                &mut ws.counters,
-                &mut ws.bases,
-            );
-            for lane in 0..LANES.min(batch - c * LANES) {
-                let b = c * LANES + lane;
-                ws.values[b] = if !failed[lane] {
-                    ln_z[lane]
-                } else {
-                    // The exact single-instance pass (log space), as a single query would.
-                    let tables = ws.single.sorted_factor_tables_mut();
-                    for (i, t) in tables.iter_mut().enumerate() {
-                        *t = ws.arena[r.start + i * LANES + lane];
-                    }
-                    self.ln_partition(&mut ws.single, beta)?
-                };
-            }
-        }
-        Ok(&ws.values)
-    }
-
     /// The linear-space forward sum pass over one chunk: per lane ln Z (−∞ when a factor forbids
     /// everything) and whether the lane underflowed (then its ln Z is meaningless and the lane
     /// needs the log-space pass).
@@ -311,15 +759,18 @@ impl EliminationPlan {
         beta: f64,
         arena: &[f64],
         sum_arena: &mut [f64],
+        scale_exp: &mut [i32],
         counters: &mut [usize],
         bases: &mut [usize],
     ) -> ([f64; LANES], [bool; LANES]) {
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU supports AVX2 (checked just above).
-            return unsafe { self.sum_chunk_avx2(beta, arena, sum_arena, counters, bases) };
+            return unsafe {
+                self.sum_chunk_avx2(beta, arena, sum_arena, scale_exp, counters, bases)
+            };
         }
-        self.sum_chunk_any(beta, arena, sum_arena, counters, bases)
+        self.sum_chunk_any(beta, arena, sum_arena, scale_exp, counters, bases)
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -329,10 +780,11 @@ impl EliminationPlan {
         beta: f64,
         arena: &[f64],
         sum_arena: &mut [f64],
+        scale_exp: &mut [i32],
         counters: &mut [usize],
         bases: &mut [usize],
     ) -> ([f64; LANES], [bool; LANES]) {
-        self.sum_chunk_any(beta, arena, sum_arena, counters, bases)
+        self.sum_chunk_any(beta, arena, sum_arena, scale_exp, counters, bases)
     }
 
     #[inline(always)]
@@ -341,6 +793,7 @@ impl EliminationPlan {
         beta: f64,
         arena: &[f64],
         sum_arena: &mut [f64],
+        scale_exp: &mut [i32],
         counters: &mut [usize],
         bases: &mut [usize],
     ) -> ([f64; LANES], [bool; LANES]) {
@@ -367,7 +820,7 @@ impl EliminationPlan {
                 ln_z[l] += beta * m[l];
             }
         }
-        for s in &self.steps {
+        for (si, s) in self.steps.iter().enumerate() {
             let view = self.view(s);
             let (read, write) = sum_arena.split_at_mut(s.msg_offset * LANES);
             let msg = &mut write[..s.msg_len * LANES];
@@ -401,6 +854,7 @@ impl EliminationPlan {
                     continue;
                 }
                 let e = exponent(hi[l]);
+                scale_exp[si * LANES + l] = e;
                 let scale = pow2(-e);
                 for row in msg.chunks_exact_mut(LANES) {
                     row[l] *= scale;
@@ -436,6 +890,14 @@ fn lanes(table: &[f64], i: usize) -> &[f64; LANES] {
     unsafe { &*(table.as_ptr().add(i * LANES) as *const [f64; LANES]) }
 }
 
+/// Mutable [`lanes`].
+#[inline(always)]
+fn lanes_mut(table: &mut [f64], i: usize) -> &mut [f64; LANES] {
+    debug_assert!((i + 1) * LANES <= table.len());
+    // SAFETY: as `lanes`.
+    unsafe { &mut *(table.as_mut_ptr().add(i * LANES) as *mut [f64; LANES]) }
+}
+
 /// The e with x = m·2^e, m in [0.5, 1), for a positive normal `x` (as the single pass).
 fn exponent(x: f64) -> i32 {
     ((x.to_bits() >> 52) & 0x7ff) as i32 - 1022
@@ -457,6 +919,61 @@ impl BatchWorkspace {
     pub fn assignment(&self, b: usize) -> &[usize] {
         if b < self.batch {
             &self.assignments[b * self.num_vars..(b + 1) * self.num_vars]
+        } else {
+            &[]
+        }
+    }
+
+    /// The marginal distribution of variable `v` in instance `b` from the last
+    /// [`EliminationPlan::marginals_batch`] (empty if `b` or `v` is out of range; NaN if the
+    /// instance is infeasible), as [`Workspace::var_marginal`].
+    pub fn var_marginal(&self, b: usize, v: VarId) -> &[f64] {
+        match self.var_offsets.get(v.index() + 1) {
+            Some(&end) if b < self.batch => {
+                let base = b * self.var_len;
+                &self.var_marginals[base + self.var_offsets[v.index()]..base + end]
+            }
+            _ => &[],
+        }
+    }
+
+    /// The marginal over factor `id`'s scope in instance `b` from the last
+    /// [`EliminationPlan::marginals_batch`], row-major over its scope, which must have been
+    /// declared sorted, as [`Workspace::factor_marginal`].
+    ///
+    /// # Errors
+    /// [`Error::InvalidConfig`] when `b` is out of range, [`Error::UnknownFactor`], or
+    /// [`Error::UnsortedScope`] for a factor declared unsorted (read it with
+    /// [`copy_factor_marginal`](BatchWorkspace::copy_factor_marginal)).
+    pub fn factor_marginal(&self, b: usize, id: FactorId) -> Result<&[f64]> {
+        self.check_instance(b)?;
+        let r = self.scratch.single.direct_range(id)?;
+        let base = b * self.input_len;
+        Ok(&self.factor_marginals[base + r.start..base + r.end])
+    }
+
+    /// Copies the marginal over factor `id`'s scope in instance `b` from the last
+    /// [`EliminationPlan::marginals_batch`] into `out`, row-major over its *declared* scope, as
+    /// [`Workspace::copy_factor_marginal`].
+    ///
+    /// # Errors
+    /// [`Error::InvalidConfig`] when `b` is out of range, [`Error::UnknownFactor`], or
+    /// [`Error::TableLength`] when `out` is not the factor's size.
+    pub fn copy_factor_marginal(&self, b: usize, id: FactorId, out: &mut [f64]) -> Result<()> {
+        self.check_instance(b)?;
+        let base = b * self.input_len;
+        self.scratch.single.copy_declared(
+            &self.factor_marginals[base..base + self.input_len],
+            id,
+            out,
+        )
+    }
+
+    /// The sample of instance `b` from the last [`EliminationPlan::sample_batch`], by variable
+    /// index (empty if `b` is out of range).
+    pub fn sample(&self, b: usize) -> &[usize] {
+        if b < self.batch {
+            &self.samples[b * self.num_vars..(b + 1) * self.num_vars]
         } else {
             &[]
         }
@@ -488,7 +1005,7 @@ impl BatchWorkspace {
     /// the tables.
     pub fn set_sorted_tables(&mut self, b: usize, values: &[f64]) -> Result<()> {
         self.check_instance(b)?;
-        let len = self.single.sorted_factor_tables().len();
+        let len = self.scratch.single.sorted_factor_tables().len();
         if values.len() != len {
             return Err(Error::InvalidConfig {
                 field: "values".into(),
@@ -512,10 +1029,10 @@ impl BatchWorkspace {
     pub fn set_factor_values(&mut self, b: usize, id: FactorId, values: &[f64]) -> Result<()> {
         self.check_instance(b)?;
         // Validation and the declared-to-stored map of the single workspace, then a scatter.
-        self.single.set_factor_values(id, values)?;
+        self.scratch.single.set_factor_values(id, values)?;
         let first = self.slot(b, 0);
-        for i in self.single.factor_range(id)? {
-            self.arena[first + i * LANES] = self.single.sorted_factor_tables()[i];
+        for i in self.scratch.single.factor_range(id)? {
+            self.arena[first + i * LANES] = self.scratch.single.sorted_factor_tables()[i];
         }
         Ok(())
     }

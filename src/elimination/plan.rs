@@ -665,7 +665,7 @@ impl Workspace {
         self.copy_declared(&self.arena, id, out)
     }
 
-    fn copy_declared(&self, src: &[f64], id: FactorId, out: &mut [f64]) -> Result<()> {
+    pub(super) fn copy_declared(&self, src: &[f64], id: FactorId, out: &mut [f64]) -> Result<()> {
         let k = self.layout.check_id(id)?;
         self.layout.check_len(k, out.len())?;
         let src = &src[self.layout.range(k)];
@@ -695,6 +695,11 @@ impl Workspace {
         self.invalidate();
         let len = self.layout.total_len();
         &mut self.arena[..len]
+    }
+
+    /// Where factor `id`'s stored table lies, for a factor declared sorted.
+    pub(super) fn direct_range(&self, id: FactorId) -> Result<std::ops::Range<usize>> {
+        self.layout.direct_range(id)
     }
 
     /// Where factor `id`'s stored table lies in the input prefix of the arena.

@@ -18,7 +18,7 @@ pub(crate) fn uniform01<R: Rng + ?Sized>(rng: &mut R) -> f64 {
 }
 
 /// Index drawn with probability proportional to `weights` (non-negative, positive sum).
-fn pick(weights: &[f64], total: f64, u: f64) -> usize {
+pub(super) fn pick(weights: &[f64], total: f64, u: f64) -> usize {
     let target = u * total;
     let mut acc = 0.0;
     let mut last_positive = 0;
