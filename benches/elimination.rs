@@ -7,9 +7,11 @@
 //! - `refill`: every factor refilled in declared order (`Workspace::set_factor_values`) plus a
 //!   max pass; `refill/sorted/..` keeps the scopes as built, `refill/reversed/..` declares every
 //!   pairwise scope the other way round, so each refill goes through the declared-to-stored map;
-//! - `max_batch/ring/1000/2/B`, `sum_batch/ring/1000/2/B` (B = 1, 16, 256): the max pass (values
-//!   and assignments) and the forward sum pass (ln Z only, no marginals) for B instances at once
-//!   on one plan; per-instance time is the median divided by B;
+//! - `max_batch/ring/1000/2/B`, `sum_batch/ring/1000/2/B`, `lnz_batch/ring/1000/2/B`,
+//!   `sample_batch/ring/1000/2/B` (B = 1, 16, 256): for B instances at once on one plan, the max
+//!   pass (values and assignments), ln Z plus all marginals (what `sum` measures), the forward
+//!   sum pass alone (ln Z), and one sample per instance (forward pass and draws, what `sample`
+//!   measures); per-instance time is the median divided by B;
 //! - `maxplus`: a max-plus solve (default options: damping 0.5, up to 200 iterations) on a ring of
 //!   10 000 ternary agents and a 30×30 binary grid (induced width 30: past the exact plan's cap);
 //!   the setup prints its value against the exact optimum where that is computable;
@@ -199,7 +201,7 @@ fn brute(c: &mut Criterion) {
 fn batch(c: &mut Criterion) {
     let graph = pairwise_graph(Topology::Ring, 1000, 2, 1);
     let plan = EliminationPlan::new(&graph, &PlanOptions::default()).unwrap();
-    for pass in ["max_batch", "sum_batch"] {
+    for pass in ["max_batch", "sum_batch", "lnz_batch", "sample_batch"] {
         let mut group = c.benchmark_group(pass);
         for b in [1, 16, 256] {
             let mut ws = plan.batch_workspace(b, MemoryCap::DEFAULT).unwrap();
@@ -211,12 +213,20 @@ fn batch(c: &mut Criterion) {
             }
             group.throughput(Throughput::Elements(plan.total_entries() as u64 * b as u64));
             group.bench_function(format!("ring/1000/2/{b}"), |bch| {
-                if pass == "max_batch" {
-                    bch.iter(|| black_box(plan.max_batch(black_box(&mut ws)).unwrap()[0]))
-                } else {
-                    bch.iter(|| {
-                        black_box(plan.ln_partition_batch(black_box(&mut ws), 1.0).unwrap()[0])
-                    })
+                let ws = &mut ws;
+                match pass {
+                    "max_batch" => {
+                        bch.iter(|| black_box(plan.max_batch(black_box(ws)).unwrap()[0]))
+                    }
+                    "sum_batch" => {
+                        bch.iter(|| black_box(plan.marginals_batch(black_box(ws), 1.0).unwrap()[0]))
+                    }
+                    "lnz_batch" => bch.iter(|| {
+                        black_box(plan.ln_partition_batch(black_box(ws), 1.0).unwrap()[0])
+                    }),
+                    _ => {
+                        bch.iter(|| black_box(plan.sample_batch(black_box(ws), 1.0, 2).unwrap()[0]))
+                    }
                 }
             });
         }

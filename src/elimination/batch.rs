@@ -1,20 +1,27 @@
 //! Batched passes: B instances of the same graph structure (B states of a minibatch, whose
-//! factor values differ) on one compiled plan.
+//! factor values differ) on one compiled plan: max and argmax, ln Z, ln Z and the marginals, and
+//! samples.
 //!
 //! A [`BatchWorkspace`] stores the instances in chunks of [`LANES`]; within a chunk every table
 //! entry of its instances sits side by side (`chunk[entry · LANES + lane]`), so each kernel step
-//! loads, adds and compares whole rows of `LANES` numbers held in fixed-size arrays (SIMD lanes),
-//! and the plan's index arithmetic (offsets, odometer) is paid once per entry per chunk instead
-//! of once per entry per instance. A chunk runs a whole pass before the next starts, so its
-//! working set stays that of a few single queries. (The chunks are independent; they run one
-//! after the other on the calling thread, which keeps the pass allocation-free and leaves the
-//! threads to the caller.)
+//! loads, multiplies, adds and compares whole rows of `LANES` numbers held in fixed-size arrays
+//! (SIMD lanes), and the plan's index arithmetic (offsets, odometer) is paid once per entry per
+//! chunk instead of once per entry per instance. A chunk runs a whole pass before the next
+//! starts, so its working set stays that of a few single queries. The chunks are independent:
+//! the plain calls run them one after the other on the calling thread (allocation-free); the
+//! `_par` calls spread them over the current rayon pool, with the same results for any thread
+//! count.
 //!
 //! Every instance gets exactly the arithmetic of a single query, in the same order, so the
-//! results are bit-identical to B separate calls of [`EliminationPlan::max`] and
-//! [`EliminationPlan::ln_partition`] (tests/batch.rs checks it). An instance whose linear-space
-//! sum pass would underflow is redone alone by the exact log-space pass, in a single-instance
-//! workspace kept inside the batch workspace. After the workspace is built no pass allocates.
+//! results are bit-identical to B separate calls of [`EliminationPlan::max`],
+//! [`EliminationPlan::ln_partition`], [`EliminationPlan::marginals`] and
+//! [`EliminationPlan::sample`] (tests/batch.rs checks it). An instance whose linear-space sum
+//! pass would underflow (or is infeasible) is redone alone by the single-instance pass, in a
+//! single-instance workspace kept inside the batch workspace; so is every instance of a plan
+//! with a hub step (more than 16 inputs, whose exponent-tracked products have no batched form).
+//! Samples draw instance b from its own generator [`instance_rng`]`(seed, b)`, so they do not
+//! depend on B, on the chunk or on the threads. After the workspace is built no sequential pass
+//! allocates.
 
 use rand::SeedableRng;
 use rand::rngs::Xoshiro256PlusPlus;

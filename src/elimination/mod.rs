@@ -9,7 +9,7 @@
 //! | sum | ln Σ_x exp(β Σ_k f_k(x)) | [`EliminationPlan::ln_partition`] |
 //! | sum + backward | ln Z and marginals over every factor scope and variable | [`EliminationPlan::marginals`] |
 //! | sample | exact draws from p(x) ∝ exp(β Σ_k f_k(x)) | [`EliminationPlan::sample`] |
-//! | batched max / sum | the same for B instances at once, bit-identical | [`EliminationPlan::max_batch`], [`EliminationPlan::ln_partition_batch`] |
+//! | batched max / ln Z / marginals / samples | the same for B instances at once, bit-identical to B single queries; `_par` variants over rayon | [`EliminationPlan::max_batch`], [`EliminationPlan::ln_partition_batch`], [`EliminationPlan::marginals_batch`], [`EliminationPlan::sample_batch`] |
 //! | max-plus | an approximate argmax with its exact value, past the cap | [`MaxPlus::solve`], [`maximize`] |
 //!
 //! Every pass costs O(Σ entries of the intermediate tables): exponential in the induced width of

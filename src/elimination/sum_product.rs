@@ -8,7 +8,7 @@
 //! its maximum, the logs of the scales adding up to ln Z. Products of numbers ≤ 1 cannot
 //! overflow; they can underflow, so every raw message entry is checked against
 //! [`UNDERFLOW_GUARD`]. If one falls below it (extreme dynamic range, or exact zeros from −∞
-//! entries), the pass is redone exactly in *log* space. A step with more than [`HUB_INPUTS`]
+//! entries) or is NaN, the pass is redone exactly in *log* space. A step with more than [`HUB_INPUTS`]
 //! inputs (the hub of a star: thousands of messages whose plain product would underflow although
 //! each is well inside the range) multiplies with *exponent tracking*, moving exact powers of two
 //! out of its running products, in the forward, backward and sample passes; its down message is
@@ -20,7 +20,16 @@
 //! tree (each message goes to one later step). Walking it from the roots, each step's belief
 //! over its clique is its inputs times the message coming down from its consumer; projecting the
 //! belief onto each input's scope gives that factor's marginal, and for a message input, divided
-//! by that message, the message to send down to the step that produced it.
+//! by that message, the message to send down to the step that produced it (formed
+//! division-free, from prefix and suffix products of the other inputs).
+//!
+//! # Speed
+//! Both linear-space passes run steps with a card of 2 or 3, 1–4 inputs and an index map (almost
+//! every step of a sparse graph) through kernels with the card and the input count fixed at
+//! compile time; the input exponentiation is one long loop over all tables (AVX2 lanes where the
+//! CPU has them, the same IEEE operations, no fused multiply-add); the backward pass clears its
+//! targets once and needs no finishing loops (each step applies its down message's power-of-two
+//! scale as it reads it, and factor marginals are sums of beliefs).
 
 use super::exp::exp_nonpos;
 use super::kernel::{StepView, at, at_mut, sweep};
@@ -718,8 +727,8 @@ fn backward_small(
     nf: usize,
 ) {
     macro_rules! go {
-        ($c:literal, $m:literal) => {
-            backward_mapped::<$c, $m>(
+        ($c:literal, $m:literal, $nf:literal) => {
+            backward_mapped::<$c, $m, $nf>(
                 down,
                 scale,
                 sa,
@@ -727,19 +736,40 @@ fn backward_small(
                 vm,
                 map,
                 strides_v::<$m>(inputs),
-                nf,
             )
         };
     }
-    match (card, inputs.len()) {
-        (2, 1) => go!(2, 1),
-        (2, 2) => go!(2, 2),
-        (2, 3) => go!(2, 3),
-        (2, 4) => go!(2, 4),
-        (3, 1) => go!(3, 1),
-        (3, 2) => go!(3, 2),
-        (3, 3) => go!(3, 3),
-        _ => go!(3, 4),
+    // The factor count fixed too: each input's target is then known to take the belief or the
+    // product of the others, with no select in the innermost loop.
+    match (card, inputs.len(), nf) {
+        (2, 1, 0) => go!(2, 1, 0),
+        (2, 1, 1) => go!(2, 1, 1),
+        (2, 2, 0) => go!(2, 2, 0),
+        (2, 2, 1) => go!(2, 2, 1),
+        (2, 2, 2) => go!(2, 2, 2),
+        (2, 3, 0) => go!(2, 3, 0),
+        (2, 3, 1) => go!(2, 3, 1),
+        (2, 3, 2) => go!(2, 3, 2),
+        (2, 3, 3) => go!(2, 3, 3),
+        (2, 4, 0) => go!(2, 4, 0),
+        (2, 4, 1) => go!(2, 4, 1),
+        (2, 4, 2) => go!(2, 4, 2),
+        (2, 4, 3) => go!(2, 4, 3),
+        (2, 4, 4) => go!(2, 4, 4),
+        (3, 1, 0) => go!(3, 1, 0),
+        (3, 1, 1) => go!(3, 1, 1),
+        (3, 2, 0) => go!(3, 2, 0),
+        (3, 2, 1) => go!(3, 2, 1),
+        (3, 2, 2) => go!(3, 2, 2),
+        (3, 3, 0) => go!(3, 3, 0),
+        (3, 3, 1) => go!(3, 3, 1),
+        (3, 3, 2) => go!(3, 3, 2),
+        (3, 3, 3) => go!(3, 3, 3),
+        (3, 4, 0) => go!(3, 4, 0),
+        (3, 4, 1) => go!(3, 4, 1),
+        (3, 4, 2) => go!(3, 4, 2),
+        (3, 4, 3) => go!(3, 4, 3),
+        _ => go!(3, 4, 4),
     }
 }
 
@@ -747,7 +777,7 @@ fn backward_small(
 /// offsets read from the step's index map and the variable's marginal kept in registers.
 #[allow(clippy::too_many_arguments)]
 #[inline(never)]
-fn backward_mapped<const C: usize, const M: usize>(
+fn backward_mapped<const C: usize, const M: usize, const NF: usize>(
     down: &[f64],
     scale: f64,
     sa: &[f64],
@@ -755,7 +785,6 @@ fn backward_mapped<const C: usize, const M: usize>(
     vm: &mut [f64],
     map: &[u32],
     sv: [usize; M],
-    nf: usize,
 ) {
     let mut v = [0.0; C];
     for (&d, offs) in down.iter().zip(map.chunks_exact(M)) {
@@ -775,7 +804,7 @@ fn backward_mapped<const C: usize, const M: usize>(
             *vx += acc;
             let mut suffix = 1.0;
             for k in (0..M).rev() {
-                *at_mut(targets, b[k] + x * sv[k]) += if k < nf { acc } else { pre[k] * suffix };
+                *at_mut(targets, b[k] + x * sv[k]) += if k < NF { acc } else { pre[k] * suffix };
                 suffix *= a[k];
             }
         }
