@@ -600,6 +600,22 @@ impl EliminationPlan {
     /// adds exact zeros where the single pass skips). Lanes that failed or are infeasible are
     /// overwritten by their single-instance results afterwards.
     fn marginal_lanes(&self, sc: &mut Scratch, ch: &mut Chunk<'_>) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            return unsafe { self.marginal_lanes_avx2(sc, ch) };
+        }
+        self.marginal_lanes_any(sc, ch)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn marginal_lanes_avx2(&self, sc: &mut Scratch, ch: &mut Chunk<'_>) {
+        self.marginal_lanes_any(sc, ch)
+    }
+
+    #[inline(always)]
+    fn marginal_lanes_any(&self, sc: &mut Scratch, ch: &mut Chunk<'_>) {
         let Scratch {
             counters,
             bases,
@@ -625,6 +641,34 @@ impl EliminationPlan {
             let down = &own[..s.msg_len * LANES];
             let vo = self.var_offsets[s.var];
             let vm = &mut var_lanes[vo * LANES..(vo + card) * LANES];
+            if let Some(map) = self.small_map(s) {
+                let inputs = self.step_inputs(s);
+                macro_rules! go {
+                    ($c:literal, $m:literal) => {
+                        backward_lanes::<$c, $m>(
+                            down,
+                            scale,
+                            sa,
+                            targets,
+                            vm,
+                            map,
+                            strides_v(inputs),
+                            nf,
+                        )
+                    };
+                }
+                match (card, inputs.len()) {
+                    (2, 1) => go!(2, 1),
+                    (2, 2) => go!(2, 2),
+                    (2, 3) => go!(2, 3),
+                    (2, 4) => go!(2, 4),
+                    (3, 1) => go!(3, 1),
+                    (3, 2) => go!(3, 2),
+                    (3, 3) => go!(3, 3),
+                    _ => go!(3, 4),
+                }
+                continue;
+            }
             sweep(&view, counters, bases, |o, bases, sv| {
                 let dr = lanes(down, o);
                 let d: [f64; LANES] = std::array::from_fn(|l| dr[l] * scale[l]);
@@ -835,26 +879,52 @@ impl EliminationPlan {
             // The single pass's tests: below the guard or NaN marks the lane, `hi` by selects.
             let mut bad = [false; LANES];
             let mut hi = [0.0f64; LANES];
-            sweep(&view, counters, bases, |o, bases, sv| {
-                let mut acc = [0.0; LANES];
-                for x in 0..card {
-                    let mut p = [1.0; LANES];
-                    for (&b, &st) in bases.iter().zip(sv) {
-                        let row = lanes(read, b + x * st);
+            if let Some(map) = self.small_map(s) {
+                let inputs = self.step_inputs(s);
+                macro_rules! go {
+                    ($c:literal, $m:literal) => {
+                        forward_lanes::<$c, $m>(
+                            read,
+                            msg,
+                            map,
+                            strides_v(inputs),
+                            &mut bad,
+                            &mut hi,
+                        )
+                    };
+                }
+                match (card, inputs.len()) {
+                    (2, 1) => go!(2, 1),
+                    (2, 2) => go!(2, 2),
+                    (2, 3) => go!(2, 3),
+                    (2, 4) => go!(2, 4),
+                    (3, 1) => go!(3, 1),
+                    (3, 2) => go!(3, 2),
+                    (3, 3) => go!(3, 3),
+                    _ => go!(3, 4),
+                }
+            } else {
+                sweep(&view, counters, bases, |o, bases, sv| {
+                    let mut acc = [0.0; LANES];
+                    for x in 0..card {
+                        let mut p = [1.0; LANES];
+                        for (&b, &st) in bases.iter().zip(sv) {
+                            let row = lanes(read, b + x * st);
+                            for l in 0..LANES {
+                                p[l] *= row[l];
+                            }
+                        }
                         for l in 0..LANES {
-                            p[l] *= row[l];
+                            acc[l] += p[l];
                         }
                     }
                     for l in 0..LANES {
-                        acc[l] += p[l];
+                        bad[l] |= acc[l] < UNDERFLOW_GUARD || acc[l].is_nan();
+                        hi[l] = if acc[l] > hi[l] { acc[l] } else { hi[l] };
                     }
-                }
-                for l in 0..LANES {
-                    bad[l] |= acc[l] < UNDERFLOW_GUARD || acc[l].is_nan();
-                    hi[l] = if acc[l] > hi[l] { acc[l] } else { hi[l] };
-                }
-                msg[o * LANES..(o + 1) * LANES].copy_from_slice(&acc);
-            });
+                    msg[o * LANES..(o + 1) * LANES].copy_from_slice(&acc);
+                });
+            }
             for l in 0..LANES {
                 if bad[l] {
                     failed[l] = true;
@@ -895,6 +965,94 @@ fn lanes(table: &[f64], i: usize) -> &[f64; LANES] {
     // SAFETY: as `kernel::at`: `i` is a plan-built entry index inside the chunk's arena, which
     // holds LANES numbers per entry.
     unsafe { &*(table.as_ptr().add(i * LANES) as *const [f64; LANES]) }
+}
+
+/// The strides of the eliminated variable in a step's inputs, as an array.
+#[inline(always)]
+fn strides_v<const M: usize>(inputs: &[super::plan::Input]) -> [usize; M] {
+    std::array::from_fn(|k| inputs[k].stride_v)
+}
+
+/// The forward step of a small mapped step (see `EliminationPlan::small_map`) in rows of
+/// [`LANES`], with the single pass's operations in its order; updates the lanes' `bad` flags and
+/// largest entries.
+#[inline(always)]
+fn forward_lanes<const C: usize, const M: usize>(
+    read: &[f64],
+    msg: &mut [f64],
+    map: &[u32],
+    sv: [usize; M],
+    bad: &mut [bool; LANES],
+    hi: &mut [f64; LANES],
+) {
+    for (o, offs) in map.chunks_exact(M).enumerate() {
+        let mut acc = [0.0; LANES];
+        for x in 0..C {
+            let mut p = [1.0; LANES];
+            for k in 0..M {
+                let row = lanes(read, offs[k] as usize + x * sv[k]);
+                for l in 0..LANES {
+                    p[l] *= row[l];
+                }
+            }
+            for l in 0..LANES {
+                acc[l] += p[l];
+            }
+        }
+        for l in 0..LANES {
+            bad[l] |= acc[l] < UNDERFLOW_GUARD || acc[l].is_nan();
+            hi[l] = if acc[l] > hi[l] { acc[l] } else { hi[l] };
+        }
+        *lanes_mut(msg, o) = acc;
+    }
+}
+
+/// The backward step of a small mapped step in rows of [`LANES`] (the single pass's
+/// `backward_mapped`, lane by lane; a δ of 0 adds exact zeros where the single pass skips).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn backward_lanes<const C: usize, const M: usize>(
+    down: &[f64],
+    scale: [f64; LANES],
+    sa: &[f64],
+    targets: &mut [f64],
+    vm: &mut [f64],
+    map: &[u32],
+    sv: [usize; M],
+    nf: usize,
+) {
+    for (o, offs) in map.chunks_exact(M).enumerate() {
+        let dr = lanes(down, o);
+        let d: [f64; LANES] = std::array::from_fn(|l| dr[l] * scale[l]);
+        let b: [usize; M] = std::array::from_fn(|k| offs[k] as usize);
+        for x in 0..C {
+            let a: [[f64; LANES]; M] = std::array::from_fn(|k| *lanes(sa, b[k] + x * sv[k]));
+            let mut pre = [[0.0; LANES]; M];
+            let mut acc = d;
+            for k in 0..M {
+                pre[k] = acc;
+                for l in 0..LANES {
+                    acc[l] *= a[k][l];
+                }
+            }
+            let vrow = lanes_mut(vm, x);
+            for l in 0..LANES {
+                vrow[l] += acc[l];
+            }
+            let mut suffix = [1.0; LANES];
+            for k in (0..M).rev() {
+                let t = lanes_mut(targets, b[k] + x * sv[k]);
+                for l in 0..LANES {
+                    t[l] += if k < nf {
+                        acc[l]
+                    } else {
+                        pre[k][l] * suffix[l]
+                    };
+                    suffix[l] *= a[k][l];
+                }
+            }
+        }
+    }
 }
 
 /// Mutable [`lanes`].

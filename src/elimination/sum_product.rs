@@ -649,7 +649,7 @@ impl EliminationPlan {
     /// The index map of a step that the small kernels handle (a card of 2 or 3, 1–4 inputs, a
     /// map), `None` for any other step.
     #[inline(always)]
-    fn small_map(&self, s: &Step) -> Option<&[u32]> {
+    pub(super) fn small_map(&self, s: &Step) -> Option<&[u32]> {
         let small = matches!(s.card, 2 | 3) && (1..=4).contains(&s.num_inputs);
         (small && s.map_start != usize::MAX)
             .then(|| &self.maps[s.map_start..s.map_start + s.msg_len * s.num_inputs])
