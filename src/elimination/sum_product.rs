@@ -26,8 +26,9 @@
 //! # Speed
 //! Both linear-space passes run steps with a card of 2 or 3, 1–4 inputs and an index map (almost
 //! every step of a sparse graph) through kernels with the card and the input count fixed at
-//! compile time; the input exponentiation is one long loop over all tables (AVX2 lanes where the
-//! CPU has them, the same IEEE operations, no fused multiply-add); the backward pass clears its
+//! compile time, in AVX2 lanes where the CPU has them; the input exponentiation is one long loop
+//! over all tables (AVX-512 lanes where the CPU has them); every variant does the same IEEE
+//! operations (no fused multiply-add), so the same bits on any CPU; the backward pass clears its
 //! targets once and needs no finishing loops (each step applies its down message's power-of-two
 //! scale as it reads it, and factor marginals are sums of beliefs).
 
@@ -254,9 +255,7 @@ impl EliminationPlan {
         }
         // One long branch-free loop over every input entry (SIMD lanes, whatever the table
         // sizes); the maximum of each table maps to exactly 1.
-        for d in &mut sum_arena[..self.input_len] {
-            *d = exp_nonpos(*d);
-        }
+        exp_all(&mut sum_arena[..self.input_len]);
         let mut total_exp: i64 = 0;
         for (s, e) in self.steps.iter().zip(scale_exp.iter_mut()) {
             let (read, write) = sum_arena.split_at_mut(s.msg_offset);
@@ -560,6 +559,28 @@ impl EliminationPlan {
         for &c in &self.constants {
             dual[c] = 1.0;
         }
+    }
+}
+
+/// `x ← exp_nonpos(x)` for every entry, in 512-bit lanes where the CPU has them (the same IEEE
+/// operations as the scalar code, so the same bits on any CPU).
+#[inline(always)]
+fn exp_all(xs: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU supports AVX-512F (checked just above).
+        return unsafe { exp_all_avx512(xs) };
+    }
+    for x in xs {
+        *x = exp_nonpos(*x);
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn exp_all_avx512(xs: &mut [f64]) {
+    for x in xs {
+        *x = exp_nonpos(*x);
     }
 }
 
