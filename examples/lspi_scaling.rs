@@ -73,6 +73,10 @@ struct Args {
     /// Relative residual tolerance of each Krylov solve (default: the library's).
     #[arg(long)]
     krylov_tolerance: Option<f64>,
+    /// Inexact early Krylov solves: an iteration that changed a fraction c of the greedy
+    /// actions is solved to max(tolerance, f · c) (default: the library's, 0 = exact).
+    #[arg(long)]
+    krylov_forcing: Option<f64>,
     /// Print one JSON object per row instead of a table.
     #[arg(long)]
     json: bool,
@@ -113,6 +117,7 @@ fn row(args: &Args, n: usize, cap: MemoryCap) -> Result<serde_json::Value, coord
     let config = LspiConfig {
         krylov_restart: args.krylov_restart.unwrap_or(config.krylov_restart),
         krylov_tolerance: args.krylov_tolerance.unwrap_or(config.krylov_tolerance),
+        krylov_forcing: args.krylov_forcing.unwrap_or(config.krylov_forcing),
         ..config
     };
     let krylov = match args.solver {

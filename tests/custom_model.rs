@@ -16,7 +16,7 @@ use coordinated_rl::basis::{BasisKind, IndicatorCoding, local_basis, local_basis
 use coordinated_rl::elimination::PlanOptions;
 use coordinated_rl::eval::{collect_protocol_samples, stream_rng};
 use coordinated_rl::learn::baselines::{DistributedConfig, DistributedScheme, train_distributed};
-use coordinated_rl::learn::lspi::{LspiConfig, lspi};
+use coordinated_rl::learn::lspi::{LspiConfig, LspiMethod, LspiSolver, lspi};
 use coordinated_rl::learn::policy_gradient::{PolicyGradientConfig, policy_gradient};
 use coordinated_rl::learn::qlearning::{QLearningConfig, coordinated_q_learning};
 use coordinated_rl::mdp::{
@@ -110,6 +110,95 @@ fn model_based_and_batch_learners_reach_near_optimal_values() {
     let v = r.value(&GreedyPolicy::new(q));
     println!("LP pair: {v:.4} (gap closed {:.3})", r.share(v));
     assert!(r.share(v) > 0.9);
+}
+
+/// The matrix-free Krylov solver (feature tape, slots of merged scopes, greedy pass on the
+/// projected tables) against the dense one on this model: with exact solves the same greedy
+/// changes and weights within 1e-6 relative, iteration by iteration; with the default inexact
+/// early solves, the same final greedy policy on every state of the corpus, and a last solve
+/// at the full tolerance.
+#[test]
+fn the_krylov_solver_matches_the_dense_one() {
+    let mdp = pumps(6);
+    let q0 = LinearQFunction::new(
+        local_basis(&mdp, BasisKind::Pair).unwrap(),
+        &PlanOptions::default(),
+    )
+    .unwrap();
+    let corpus = collect_protocol_samples(&mdp, &mut stream_rng(11, 0)).unwrap();
+    let base = LspiConfig {
+        discount: GAMMA,
+        ..LspiConfig::default()
+    };
+    let run = |cfg: &LspiConfig| {
+        let mut q = q0.clone();
+        let rep = lspi(&mut q, &corpus, cfg).unwrap();
+        (q, rep)
+    };
+    let (qd, rd) = run(&LspiConfig {
+        solver: LspiSolver::Dense,
+        ..base.clone()
+    });
+    let (qk, rk) = run(&LspiConfig {
+        solver: LspiSolver::Krylov,
+        krylov_tolerance: 1e-10,
+        krylov_forcing: 0.0,
+        ..base.clone()
+    });
+    assert_eq!(
+        (rd.solver, rk.solver),
+        (LspiMethod::Dense, LspiMethod::Krylov)
+    );
+    assert_eq!(rd.num_iterations(), rk.num_iterations());
+    assert_eq!(rd.stop, rk.stop);
+    for (a, b) in rk.iterations.iter().zip(&rd.iterations) {
+        assert_eq!(a.greedy_changes, b.greedy_changes);
+        let d: f64 = a
+            .weights
+            .iter()
+            .zip(&b.weights)
+            .map(|(x, y)| (x - y).powi(2))
+            .sum();
+        let n: f64 = b.weights.iter().map(|y| y * y).sum();
+        assert!(
+            (d / n).sqrt() <= 1e-6,
+            "weights differ by {:e}",
+            (d / n).sqrt()
+        );
+    }
+    let greedy = |q: &LinearQFunction| {
+        let mut ws = q.workspace();
+        corpus
+            .samples()
+            .iter()
+            .map(|s| {
+                q.greedy(&mut ws, &s.next_state).unwrap();
+                ws.action().to_vec()
+            })
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(greedy(&qd), greedy(&qk));
+    // Default: inexact early solves.
+    let (qf, rf) = run(&LspiConfig {
+        solver: LspiSolver::Krylov,
+        ..base.clone()
+    });
+    let last = rf.iterations.last().unwrap();
+    assert!(last.solve_tolerance == base.krylov_tolerance && last.residual <= last.solve_tolerance);
+    assert_eq!(greedy(&qd), greedy(&qf));
+    println!(
+        "pumps 6: dense {} iterations; Krylov exact {} products, default {} products in {} iterations",
+        rd.num_iterations(),
+        rk.iterations
+            .iter()
+            .map(|i| i.solver_iterations)
+            .sum::<usize>(),
+        rf.iterations
+            .iter()
+            .map(|i| i.solver_iterations)
+            .sum::<usize>(),
+        rf.num_iterations()
+    );
 }
 
 #[test]

@@ -82,6 +82,7 @@ fn krylov_matches_dense_on_small_rings_and_stars() {
             let mut qk = q0.clone();
             let config = LspiConfig {
                 krylov_tolerance: tol,
+                krylov_forcing: 0.0,
                 ..with(LspiSolver::Krylov)
             };
             let rk = lspi(&mut qk, &data, &config).unwrap();
@@ -104,6 +105,21 @@ fn krylov_matches_dense_on_small_rings_and_stars() {
                 "{topology:?}"
             );
         }
+        // The default, inexact early solves: another path, the same final greedy policy, and
+        // a last solve at the full tolerance.
+        let mut qf = q0.clone();
+        let rf = lspi(&mut qf, &data, &with(LspiSolver::Krylov)).unwrap();
+        let last = rf.iterations.last().unwrap();
+        let tol = LspiConfig::default().krylov_tolerance;
+        assert!(
+            last.solve_tolerance == tol && last.residual <= tol,
+            "{topology:?}"
+        );
+        assert_eq!(
+            greedy_on_corpus(&qd, &data),
+            greedy_on_corpus(&qf, &data),
+            "{topology:?}"
+        );
     }
 }
 
@@ -205,11 +221,11 @@ fn an_unconverged_solve_is_reported() {
 
 #[test]
 fn auto_picks_by_size_and_memory_and_caps_hold() {
-    let (_, q0, data) = setup(Topology::Ring { n: 6 });
-    // k = 79 < KRYLOV_MIN_FEATURES: dense.
+    let (_, q0, data) = setup(Topology::Ring { n: 30 });
+    // k = 391 < KRYLOV_MIN_FEATURES: dense.
     let r = lspi(&mut q0.clone(), &data, &LspiConfig::default()).unwrap();
     assert_eq!(r.solver, LspiMethod::Dense);
-    // A cap below the dense systems (9 × 79² doubles ≈ 450 kB plus the actions) but above
+    // A cap below the dense systems (9 × 391² doubles ≈ 11 MB plus the actions) but above
     // the tape: Krylov.
     let tape = LspiCorpus::estimate(&q0, data.len(), &LspiConfig::default())
         .unwrap()

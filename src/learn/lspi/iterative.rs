@@ -4,21 +4,32 @@ use rayon::prelude::*;
 
 use super::corpus::{AnyTape, LspiCorpus, PackedStates, check_corpus};
 use super::krylov::gmres;
-use super::tape::{Idx, Tape};
+use super::tape::{Idx, Layout, Scratch, Tape};
 use super::{LspiConfig, LspiIteration, LspiMethod, LspiReport, LspiStop, LspiStopRule};
+use crate::elimination::{EliminationPlan, PlanOptions};
 use crate::error::{Error, Result};
 use crate::qfunction::LinearQFunction;
+use crate::{CoordinationGraph, Factor, FactorId, VarId};
 
 /// Runs multiagent LSPI with the matrix-free Krylov solver on a stored [`LspiCorpus`],
 /// starting from `q`'s weights, and leaves the last weights in `q`.
 ///
 /// Each iteration runs the greedy pass (the max pass at every non-terminal x', rewriting the
 /// tape's φ(x', π(x')) entries), then solves (A + λI) w = b by GMRES
-/// ([`LspiConfig::krylov_restart`], [`LspiConfig::krylov_tolerance`],
-/// [`LspiConfig::krylov_max_iterations`]) warm-started from the current weights, with the
-/// Jacobi preconditioner diag(A) + λ. λ = r · (1/k) Σ|A_ii| as for the dense solver. A solve
-/// that stops above its tolerance is counted in [`LspiReport::unconverged_solves`] and flagged
-/// in its [`LspiIteration`]. [`LspiConfig::solver`] is ignored (this is the Krylov solver).
+/// ([`LspiConfig::krylov_restart`], [`LspiConfig::krylov_max_iterations`]) warm-started from
+/// the current weights, with the Jacobi preconditioner diag(A) + λ, to
+/// [`LspiConfig::krylov_tolerance`] or, while the policy still moves, to the looser tolerance
+/// of [`LspiConfig::krylov_forcing`] (recorded in [`LspiIteration::solve_tolerance`]; the run
+/// never stops on a loose solve). λ = r · (1/k) Σ|A_ii| as for the dense solver. A solve that
+/// stops above its tolerance is counted in [`LspiReport::unconverged_solves`] and flagged in
+/// its [`LspiIteration`]. [`LspiConfig::solver`] is ignored (this is the Krylov solver).
+///
+/// The greedy pass evaluates no block: the weights are projected once per iteration onto
+/// every owner group's table of entries (P_g = φ_g · w), and at a next state x' each group's
+/// factor is the slice of P_g at x''s local state (one copy), maximised by
+/// [`EliminationPlan::max_batch`] over batches of next states; a plan that would be much
+/// larger than the Q-function's own falls back to [`LinearQFunction::greedy`]. The diagonal's
+/// policy-dependent part is updated by the samples whose greedy action changed.
 ///
 /// Products and the diagonal are summed over the corpus's fixed shards in shard order: the
 /// result does not depend on the number of threads.
@@ -28,8 +39,9 @@ use crate::qfunction::LinearQFunction;
 /// [`Error::Singular`] when the solve's weights come out non-finite.
 ///
 /// # Complexity
-/// Per iteration: one max pass per sample, O(samples · nnz(φ)) for the diagonal, and per
-/// GMRES step O(samples · scopes + Σ table entries · features) plus O(restart · k).
+/// Per iteration: one batched max pass per sample plus O(slots) to write its entries,
+/// O(changed samples · nnz(φ)) for the diagonal (O(samples · nnz(φ)) the first time), and per
+/// GMRES step O(samples · slots + Σ table entries · features) plus O(restart · k).
 pub fn lspi_corpus(
     q: &mut LinearQFunction,
     corpus: &mut LspiCorpus,
@@ -60,35 +72,170 @@ pub fn lspi_corpus(
     }
 }
 
-/// The greedy pass: rewrites φ' entries, returns how many changed.
+/// The greedy pass's coordination graph: one factor per feature group over the group's
+/// agents. At a state x the group's factor table is a contiguous slice of the group
+/// projection P_g = φ_g · w of the weights (the entries of x's local state, every local joint
+/// action), so conditioning is one copy per group instead of evaluating every block.
+struct GreedyPlan {
+    plan: EliminationPlan,
+    /// (group, offset of its table in the plan's stored tables, table length).
+    factors: Vec<(usize, usize, usize)>,
+    /// Entries of all the plan's tables.
+    tables_len: usize,
+}
+
+/// Next states per batched max pass of the greedy pass.
+const GREEDY_BATCH: usize = 32;
+
+impl GreedyPlan {
+    /// `None` when the plan cannot be built or would be much larger than the Q-function's own
+    /// (the pass then conditions the Q-function itself).
+    fn new(q: &LinearQFunction, layout: &Layout) -> Option<Self> {
+        let cards = q.basis().action_counts().to_vec();
+        let mut factors = Vec::new();
+        let mut groups = Vec::new();
+        for g in 0..layout.num_groups() {
+            let agents: Vec<usize> = layout.group_agents(g).collect();
+            if agents.is_empty() {
+                continue; // state-only: a constant of the maximisation
+            }
+            let fc: Vec<usize> = agents.iter().map(|&a| cards[a]).collect();
+            let len: usize = fc.iter().product();
+            let scope = agents.iter().map(|&a| VarId::new(a)).collect();
+            factors.push(Factor::new(scope, fc, vec![0.0; len]).ok()?);
+            groups.push((g, len));
+        }
+        let graph = CoordinationGraph::new(cards, factors).ok()?;
+        let plan = EliminationPlan::new(&graph, &PlanOptions::default()).ok()?;
+        let own = q.plan().total_entries();
+        if plan.total_entries() > own.saturating_mul(4).saturating_add(1 << 16) {
+            return None;
+        }
+        let mut out = Vec::with_capacity(groups.len());
+        for (k, &(g, len)) in groups.iter().enumerate() {
+            out.push((g, plan.factor_layout(FactorId::new(k)).ok()?.offset(), len));
+        }
+        let tables_len = plan.workspace().sorted_factor_tables().len();
+        Some(GreedyPlan {
+            plan,
+            factors: out,
+            tables_len,
+        })
+    }
+}
+
+/// `dst.copy_from_slice(src)`, inlined for the small tables of pairs and triples of binary
+/// agents (a `memcpy` call per table cost more than the copy).
+#[inline]
+fn copy_small(dst: &mut [f64], src: &[f64]) {
+    match (dst.len(), src.len()) {
+        (2, 2) => dst.copy_from_slice(&src[..2]),
+        (4, 4) => dst.copy_from_slice(&src[..4]),
+        (8, 8) => dst.copy_from_slice(&src[..8]),
+        _ => dst.copy_from_slice(src),
+    }
+}
+
+/// The greedy pass: rewrites φ' entries for the greedy actions of `q`'s weights (whose group
+/// projection is `pw`), returns how many samples' entries changed.
 fn greedy_pass<I: Idx>(
     q: &LinearQFunction,
+    gp: Option<&GreedyPlan>,
+    pw: &[f64],
     tape: &mut Tape<I>,
     next_states: &PackedStates,
-) -> Result<usize> {
+    cap: crate::memory::MemoryCap,
+    track: bool,
+) -> Result<(usize, Vec<f64>)> {
     let terminal: Vec<bool> = (0..tape.len()).map(|i| tape.is_terminal(i)).collect();
-    let (layout, parts) = tape.next_by_shard();
-    let g = layout.num_groups();
-    let counts: Vec<Result<usize>> = parts
+    let (layout, block, parts) = tape.next_by_shard();
+    let num_vars = q.basis().state_cards().len();
+    let cross_len = if track { layout.cross_len() } else { 0 };
+    let counts: Vec<Result<(usize, Vec<f64>)>> = parts
         .into_par_iter()
-        .map(|(range, out)| {
-            let mut ws = q.workspace();
-            let mut state = vec![0usize; q.basis().state_cards().len()];
+        .map(|(range, out, cur)| {
+            let mut state = vec![0usize; num_vars];
             let mut changed = 0;
-            for (i, dst) in range.zip(out.chunks_exact_mut(g.max(1))) {
-                if terminal[i] {
-                    continue;
+            let mut cross = vec![0.0; cross_len];
+            match gp {
+                Some(gp) => {
+                    // Batches of GREEDY_BATCH next states through the batched max pass
+                    // (bit-identical to single max passes).
+                    let mut bw = gp.plan.batch_workspace(GREEDY_BATCH, cap)?;
+                    let mut tables = vec![0.0; gp.tables_len];
+                    let mut states = vec![0usize; GREEDY_BATCH * num_vars];
+                    let mut locals = [0usize; GREEDY_BATCH];
+                    let mut pending = 0;
+                    let flush = |pending: usize,
+                                 bw: &mut crate::elimination::BatchWorkspace,
+                                 states: &[usize],
+                                 locals: &[usize],
+                                 out: &mut [I],
+                                 cross: &mut Vec<f64>|
+                     -> Result<usize> {
+                        if pending == 0 {
+                            return Ok(0);
+                        }
+                        gp.plan.max_batch(bw)?;
+                        let mut changed = 0;
+                        for b in 0..pending {
+                            let st = &states[b * num_vars..(b + 1) * num_vars];
+                            let a = bw.assignment(b);
+                            let acc = track.then_some(&mut cross[..]);
+                            if Tape::write_next(layout, block, locals[b], st, a, out, cur, acc) {
+                                changed += 1;
+                            }
+                        }
+                        Ok(changed)
+                    };
+                    for (local, i) in range.enumerate() {
+                        if terminal[i] {
+                            continue;
+                        }
+                        let st = &mut states[pending * num_vars..(pending + 1) * num_vars];
+                        next_states.get(i, st);
+                        for &(g, off, len) in &gp.factors {
+                            let s0 = layout.group_table_start(g, st);
+                            copy_small(&mut tables[off..off + len], &pw[s0..s0 + len]);
+                        }
+                        bw.set_sorted_tables(pending, &tables)?;
+                        locals[pending] = local;
+                        pending += 1;
+                        if pending == GREEDY_BATCH {
+                            changed += flush(pending, &mut bw, &states, &locals, out, &mut cross)?;
+                            pending = 0;
+                        }
+                    }
+                    changed += flush(pending, &mut bw, &states, &locals, out, &mut cross)?;
                 }
-                next_states.get(i, &mut state);
-                q.greedy(&mut ws, &state)?;
-                if Tape::next_entries(layout, &state, ws.action(), dst) {
-                    changed += 1;
+                None => {
+                    let mut ws = q.workspace();
+                    for (local, i) in range.enumerate() {
+                        if terminal[i] {
+                            continue;
+                        }
+                        next_states.get(i, &mut state);
+                        q.greedy(&mut ws, &state)?;
+                        let a = ws.action();
+                        let acc = track.then_some(&mut cross[..]);
+                        if Tape::write_next(layout, block, local, &state, a, out, cur, acc) {
+                            changed += 1;
+                        }
+                    }
                 }
             }
-            Ok(changed)
+            Ok((changed, cross))
         })
         .collect();
-    counts.into_iter().sum()
+    // Shard order: the sum does not depend on the thread count.
+    let mut total = 0;
+    let mut cross = vec![0.0; cross_len];
+    for c in counts {
+        let (n, x) = c?;
+        total += n;
+        cross.iter_mut().zip(&x).for_each(|(a, b)| *a += b);
+    }
+    Ok((total, cross))
 }
 
 fn run<I: Idx>(
@@ -116,19 +263,56 @@ fn run<I: Idx>(
         unconverged_solves: 0,
     };
     let non_terminal = (0..tape.len()).filter(|&i| !tape.is_terminal(i)).count();
-    let mut p = vec![0.0; tape_entries(tape)];
-    let mut hs = vec![vec![0.0; p.len()]; tape.ranges().len()];
+    let mut scratch = Scratch::new(tape);
+    let mut last_loose = false;
+    let mut last_tol = 4.0 * config.krylov_forcing;
+    let mut diag_parts: Option<(Vec<f64>, Vec<f64>)> = None;
+    let gp = GreedyPlan::new(q, tape.layout());
+    let mut pw = vec![0.0; tape.layout().group_entries()];
     for it in 0..config.max_iterations {
-        let changed = greedy_pass(q, tape, next_states)?;
+        tape.layout().project_groups(q.weights(), &mut pw);
+        // After the first pass the diagonal's cross part is updated by the changed samples.
+        let track = diag_parts.is_some();
+        let (changed, delta) = greedy_pass(
+            q,
+            gp.as_ref(),
+            &pw,
+            tape,
+            next_states,
+            config.memory_cap,
+            track,
+        )?;
         // The first pass finds every non-terminal sample's action (as the dense solver
         // counts it); later ones count the samples whose φ(x', π(x')) moved.
         let changes = if it == 0 { non_terminal } else { changed };
-        if it > 0 && changes == 0 && config.stop_rule == LspiStopRule::StableOrRelative {
+        if it > 0
+            && changes == 0
+            && config.stop_rule == LspiStopRule::StableOrRelative
+            && !last_loose
+        {
             report.stop = LspiStop::PolicyStable;
             break;
         }
+        // Inexact early solves (`krylov_forcing`): loose while the policy moves.
+        let frac = changes as f64 / non_terminal.max(1) as f64;
+        // Each loose tolerance is at most a quarter of the previous one, so after a few
+        // iterations every solve is exact (a policy cycling on near-ties of loose solves
+        // cannot persist).
+        let tol = config
+            .krylov_tolerance
+            .max((config.krylov_forcing * frac).min(last_tol / 4.0));
+        last_tol = tol;
+        let loose = tol > config.krylov_tolerance;
         let at = || format!("iteration {}", it + 1);
-        let diag = tape.diagonal(gamma);
+        let (own, cross) = match diag_parts.take() {
+            Some((own, mut cross)) => {
+                cross.iter_mut().zip(&delta).for_each(|(a, b)| *a += b);
+                (own, cross)
+            }
+            None => tape.diagonal_parts(),
+        };
+        let diag = tape.layout().diagonal(&own, &cross, gamma);
+        diag_parts = Some((own, cross));
         if let Some(i) = diag.iter().position(|v| !v.is_finite()) {
             return Err(Error::Diverged {
                 learner: "LSPI",
@@ -169,7 +353,7 @@ fn run<I: Idx>(
         };
         let t: &Tape<I> = tape;
         let mut apply = |v: &[f64], y: &mut [f64]| {
-            t.apply(gamma, v, y, &mut p, &mut hs);
+            t.apply(gamma, v, y, &mut scratch);
             for (y, v) in y.iter_mut().zip(v) {
                 *y += lambda * v;
             }
@@ -180,7 +364,7 @@ fn run<I: Idx>(
             &precond,
             &b,
             &mut w,
-            config.krylov_tolerance,
+            tol,
             config.krylov_restart,
             config.krylov_max_iterations,
         );
@@ -209,18 +393,17 @@ fn run<I: Idx>(
             condition_estimate,
             solver_iterations: stats.iterations,
             solve_converged: stats.converged,
+            solve_tolerance: tol,
         });
-        if config
-            .stop_rule
-            .converged(change, norm, config.weight_tolerance)
+        last_loose = loose;
+        if !loose
+            && config
+                .stop_rule
+                .converged(change, norm, config.weight_tolerance)
         {
             report.stop = LspiStop::WeightsConverged;
             break;
         }
     }
     Ok(report)
-}
-
-fn tape_entries<I: Idx>(t: &Tape<I>) -> usize {
-    t.projection_len()
 }

@@ -33,11 +33,16 @@
 //!
 //! That dense path costs O(samples · k²) time and O(shards · k²) memory. From
 //! [`KRYLOV_MIN_FEATURES`] features [`lspi`] switches to the matrix-free solver
-//! ([`LspiSolver`]): the corpus becomes a feature tape ([`LspiCorpus`], one entry index per
-//! feature group and sample for φ and for φ'), each product A·v costs O(samples · groups), and
-//! GMRES warm-started from the previous weights solves each system without forming A. For
-//! corpora too large to hold as vectors, [`LspiCorpus::collect`] streams samples straight into
-//! the tape and [`lspi_corpus`] runs LSPI on it.
+//! ([`LspiSolver`]): the corpus becomes a feature tape ([`LspiCorpus`]: one entry index per
+//! *slot* — the blocks of one or two neighbouring owners merged over their scopes — and sample,
+//! for φ and for φ'), each product A·v costs O(samples · slots), and GMRES warm-started from
+//! the previous weights solves each system without forming A. The greedy pass conditions no
+//! block: it projects the weights onto each owner's table once per iteration and, per next
+//! state, copies one slice of it into each factor, then runs the batched max pass. Early
+//! systems, while the policy still moves, are solved loosely ([`LspiConfig::krylov_forcing`]),
+//! the last ones to [`LspiConfig::krylov_tolerance`]. For corpora too large to hold as vectors,
+//! [`LspiCorpus::collect`] streams samples straight into the tape and [`lspi_corpus`] runs
+//! LSPI on it.
 
 mod corpus;
 mod iterative;
@@ -139,6 +144,19 @@ pub struct LspiConfig {
     pub krylov_max_iterations: usize,
     /// Cap on the predicted bytes of the dense systems or of the feature tape.
     pub memory_cap: MemoryCap,
+    /// Inexact early solves of the Krylov solver, in [0, 1) (default 1e-5; 0 solves every
+    /// system to [`krylov_tolerance`](Self::krylov_tolerance)). With f > 0, an iteration whose greedy
+    /// pass changed a fraction c of the corpus's next actions is solved only to a relative
+    /// residual max(`krylov_tolerance`, f · c): while the policy still moves, its evaluation
+    /// need not be exact (inexact policy iteration); each loose tolerance is also at most a
+    /// quarter of the previous iteration's, so after a few iterations every solve is exact
+    /// (on SysAdmin rings after at most 6). The run never stops on a loose solve:
+    /// when the policy is stable, or the weights converged, after a loose solve, the same
+    /// system is solved again to `krylov_tolerance` and iteration goes on, so the final
+    /// weights are, as with f = 0, the exact LSTDQ solution for a policy greedy in them on the
+    /// corpus. The path of intermediate policies, and so possibly the final policy, can
+    /// differ from f = 0. Ignored by the dense solver.
+    pub krylov_forcing: f64,
 }
 
 /// How [`lspi`] solves each LSTDQ system.
@@ -184,6 +202,7 @@ impl Default for LspiConfig {
             krylov_restart: 200,
             krylov_max_iterations: 2000,
             memory_cap: MemoryCap::DEFAULT,
+            krylov_forcing: 1e-5,
         }
     }
 }
@@ -231,6 +250,13 @@ impl LspiConfig {
                 "must lie in (0, 1)",
             ));
         }
+        if !(self.krylov_forcing >= 0.0 && self.krylov_forcing < 1.0) {
+            return Err(bad_field(
+                "krylov_forcing",
+                self.krylov_forcing,
+                "must be in [0, 1)",
+            ));
+        }
         if self.krylov_restart == 0 {
             return Err(bad_field("krylov_restart", 0, "must be at least 1"));
         }
@@ -264,6 +290,11 @@ pub struct LspiIteration {
     /// says by how much).
     #[serde(default = "yes")]
     pub solve_converged: bool,
+    /// The relative residual the Krylov solve aimed at: [`LspiConfig::krylov_tolerance`], or
+    /// looser in an early iteration under [`LspiConfig::krylov_forcing`] (0 for a dense
+    /// solve).
+    #[serde(default)]
+    pub solve_tolerance: f64,
 }
 
 fn yes() -> bool {
@@ -945,6 +976,7 @@ fn lspi_dense(
             condition_estimate: sol.condition_estimate,
             solver_iterations: 0,
             solve_converged: true,
+            solve_tolerance: 0.0,
         });
         if config
             .stop_rule
