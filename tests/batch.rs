@@ -325,3 +325,37 @@ fn batch_workspace_is_checked() {
     plan.marginals_batch(&mut bws, 1.0).unwrap();
     assert_eq!(bws.var_marginal(2, VarId::new(1)), &[0.5, 0.5]);
 }
+
+/// Degenerate plans (no variables; one free variable; constant factors only) run every batched
+/// pass like the single ones instead of failing.
+#[test]
+fn degenerate_plans_run_batched() {
+    let constant = |c: f64| Factor::new(vec![], vec![], vec![c]).unwrap();
+    let graphs = [
+        CoordinationGraph::new(vec![], vec![]).unwrap(),
+        CoordinationGraph::new(vec![3], vec![]).unwrap(),
+        CoordinationGraph::new(vec![], vec![constant(0.5), constant(-2.0)]).unwrap(),
+        CoordinationGraph::new(vec![2], vec![constant(1.5)]).unwrap(),
+    ];
+    for g in &graphs {
+        let plan = EliminationPlan::new(g, &PlanOptions::default()).unwrap();
+        let mut ws = plan.workspace();
+        let max = plan.max(&mut ws).unwrap();
+        let lnz = plan.ln_partition(&mut ws, 1.0).unwrap();
+        for batch in [1, 5] {
+            let mut bws = plan.batch_workspace(batch, MemoryCap::DEFAULT).unwrap();
+            assert_eq!(plan.max_batch(&mut bws).unwrap(), vec![max; batch]);
+            for b in 0..batch {
+                assert_eq!(bws.assignment(b), ws.assignment());
+            }
+            for z in plan.ln_partition_batch(&mut bws, 1.0).unwrap() {
+                assert!((z - lnz).abs() < 1e-12, "{z} vs {lnz}");
+            }
+            for z in plan.marginals_batch(&mut bws, 1.0).unwrap() {
+                assert!((z - lnz).abs() < 1e-12, "{z} vs {lnz}");
+            }
+            let samples = plan.sample_batch(&mut bws, 1.0, 3).unwrap().to_vec();
+            assert_eq!(samples.len(), batch * g.num_vars());
+        }
+    }
+}

@@ -172,7 +172,8 @@ impl EliminationPlan {
             .add_u128::<f64>(4 * self.arena_len as u128);
         cap.check(&need)?;
         let mut arena = vec![0.0; chunks * self.arena_len * LANES];
-        for chunk in arena.chunks_exact_mut(self.arena_len * LANES) {
+        // (A plan without inputs or messages has an empty arena: nothing to initialise.)
+        for chunk in arena.chunks_exact_mut((self.arena_len * LANES).max(1)) {
             for (i, &x) in self.initial.iter().enumerate() {
                 chunk[i * LANES..(i + 1) * LANES].fill(x);
             }
@@ -415,11 +416,10 @@ impl EliminationPlan {
                 .chain(std::iter::repeat_with(|| &mut [][..]))
                 .map(move |c| if empty { &mut [][..] } else { c })
         }
-        let chunks = arena
-            .chunks_exact_mut(a_len)
+        let chunks = rows(arena, a_len)
             .zip(rows(argmax, m_len))
-            .zip(sum_arena.chunks_exact_mut(a_len))
-            .zip(dual.chunks_exact_mut(a_len))
+            .zip(rows(sum_arena, a_len))
+            .zip(rows(dual, a_len))
             .zip(rows(scale_exp, s_len))
             .zip(values.chunks_mut(LANES))
             .zip(rows(assignments, LANES * n))
