@@ -473,8 +473,8 @@ type MarginalsOut<'py> = (f64, Vec<Bound<'py, PyArray1<f64>>>, Vec<Bound<'py, Py
 /// `(ln Z (B,), variable marginals (B, card))`.
 type MarginalsBatchOut<'py> = (Bound<'py, PyArray1<f64>>, Vec<Bound<'py, PyArray2<f64>>>);
 
-/// Batched marginals as B single-instance passes (GIL released by the caller). The one place
-/// to switch to the engine's batched marginals pass when it lands: same inputs, same outputs.
+/// Batched marginals as B single-instance passes (GIL released by the caller), for plans
+/// without messages; the others take the engine's batched pass.
 #[allow(clippy::too_many_arguments)]
 fn marginals_looped(
     plan: &RsPlan,
@@ -497,8 +497,8 @@ fn marginals_looped(
     Ok(())
 }
 
-/// Batched samples as B single-instance draws, instance b from `stream_rng(seed, b)`; the one
-/// place to switch to the engine's batched sample pass when it lands.
+/// Batched samples as B single-instance draws, instance b from `stream_rng(seed, b)`, for
+/// plans without messages; the others take the engine's batched pass (the same draws).
 #[allow(clippy::too_many_arguments)]
 fn sample_looped(
     plan: &RsPlan,
@@ -826,17 +826,40 @@ impl EliminationPlan {
         self.cap
             .check_elements::<f64>("batched marginals", per_instance * b as u128)
             .py()?;
+        let single = self.without_messages();
         let Self {
             plan,
             loop_ws,
+            batch,
             layout,
+            scratch,
+            cap,
             ..
         } = self;
-        let ws = loop_ws.get_or_insert_with(|| plan.workspace());
         let (ln_z, vars) = py.detach(|| -> PyResult<_> {
             let mut ln_z = vec![0.0; b];
             let mut vars: Vec<Vec<f64>> = layout.cards.iter().map(|&c| vec![0.0; b * c]).collect();
-            marginals_looped(plan, ws, layout, &view, b, beta, &mut ln_z, &mut vars)?;
+            if single {
+                let ws = loop_ws.get_or_insert_with(|| plan.workspace());
+                marginals_looped(plan, ws, layout, &view, b, beta, &mut ln_z, &mut vars)?;
+                return Ok((ln_z, vars));
+            }
+            // The engine's batched pass (bit-identical to single passes).
+            Self::batch_ws(plan, batch, b, *cap)?;
+            let Some(bws) = batch.as_mut() else {
+                return Err(value_error("no batch workspace"));
+            };
+            for i in 0..b {
+                view.scatter(layout, i, scratch)?;
+                bws.set_sorted_tables(i, scratch).py()?;
+            }
+            ln_z.copy_from_slice(plan.marginals_batch(bws, beta).py()?);
+            for (v, out) in vars.iter_mut().enumerate() {
+                let c = layout.cards[v];
+                for i in 0..b {
+                    out[i * c..(i + 1) * c].copy_from_slice(bws.var_marginal(i, VarId::new(v)));
+                }
+            }
             Ok((ln_z, vars))
         })?;
         let vars = vars
@@ -868,16 +891,37 @@ impl EliminationPlan {
         self.cap
             .check_elements::<i64>("batched samples", n as u128 * b as u128)
             .py()?;
+        let single = self.without_messages();
         let Self {
             plan,
             loop_ws,
+            batch,
             layout,
+            scratch,
+            cap,
             ..
         } = self;
-        let ws = loop_ws.get_or_insert_with(|| plan.workspace());
         let flat = py.detach(|| -> PyResult<Vec<i64>> {
             let mut out = vec![0i64; b * n];
-            sample_looped(plan, ws, layout, &view, b, beta, seed, &mut out)?;
+            if single {
+                let ws = loop_ws.get_or_insert_with(|| plan.workspace());
+                sample_looped(plan, ws, layout, &view, b, beta, seed, &mut out)?;
+                return Ok(out);
+            }
+            // The engine's batched pass: instance b draws from instance_rng(seed, b), which is
+            // stream_rng(seed, b), bit for bit the single-instance draws.
+            Self::batch_ws(plan, batch, b, *cap)?;
+            let Some(bws) = batch.as_mut() else {
+                return Err(value_error("no batch workspace"));
+            };
+            for i in 0..b {
+                view.scatter(layout, i, scratch)?;
+                bws.set_sorted_tables(i, scratch).py()?;
+            }
+            let x = plan.sample_batch(bws, beta, seed).py()?;
+            for (o, &xi) in out.iter_mut().zip(x) {
+                *o = xi as i64;
+            }
             Ok(out)
         })?;
         Self::assignments_array(py, b, n, flat)
