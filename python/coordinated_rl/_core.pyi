@@ -89,8 +89,11 @@ class EliminationPlan:
         per factor, or packed (B, total_entries)."""
     def ln_partition_batch(self, tables: Tables, beta: float = 1.0) -> FloatArray:
         """ln Z per instance, (B,)."""
-    def marginals_batch(self, tables: Tables, beta: float = 1.0) -> tuple[FloatArray, list[FloatArray]]:
-        """(ln Z (B,), per-variable marginals (B, cards[v]))."""
+    def marginals_batch(
+        self, tables: Tables, beta: float = 1.0
+    ) -> tuple[FloatArray, list[FloatArray], list[FloatArray]]:
+        """(ln Z (B,), per-variable marginals (B, cards[v]), per-factor marginals (B, *cards of
+        the factor, declared scope order))."""
     def sample_batch(self, tables: Tables, beta: float = 1.0, seed: int = 0) -> IntArray:
         """One draw per instance, (B, num_vars); instance b from stream (seed, b)."""
 

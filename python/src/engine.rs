@@ -470,8 +470,12 @@ impl EliminationPlan {
 type MaxBatchOut<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<i64>>);
 /// `(ln Z, variable marginals, factor marginals)`.
 type MarginalsOut<'py> = (f64, Vec<Bound<'py, PyArray1<f64>>>, Vec<Bound<'py, PyAny>>);
-/// `(ln Z (B,), variable marginals (B, card))`.
-type MarginalsBatchOut<'py> = (Bound<'py, PyArray1<f64>>, Vec<Bound<'py, PyArray2<f64>>>);
+/// `(ln Z (B,), variable marginals (B, card), factor marginals (B, *cards))`.
+type MarginalsBatchOut<'py> = (
+    Bound<'py, PyArray1<f64>>,
+    Vec<Bound<'py, PyArray2<f64>>>,
+    Vec<Bound<'py, PyAny>>,
+);
 
 /// Batched marginals as B single-instance passes (GIL released by the caller), for plans
 /// without messages; the others take the engine's batched pass.
@@ -485,6 +489,7 @@ fn marginals_looped(
     beta: f64,
     ln_z: &mut [f64],
     var_out: &mut [Vec<f64>],
+    fac_out: &mut [Vec<f64>],
 ) -> PyResult<()> {
     for b in 0..batch {
         view.scatter(layout, b, ws.sorted_factor_tables_mut())?;
@@ -492,6 +497,11 @@ fn marginals_looped(
         for (v, out) in var_out.iter_mut().enumerate() {
             let c = layout.cards[v];
             out[b * c..(b + 1) * c].copy_from_slice(ws.var_marginal(VarId::new(v)));
+        }
+        for (k, out) in fac_out.iter_mut().enumerate() {
+            let s = layout.sizes[k];
+            ws.copy_factor_marginal(FactorId::new(k), &mut out[b * s..(b + 1) * s])
+                .py()?;
         }
     }
     Ok(())
@@ -810,8 +820,9 @@ impl EliminationPlan {
         Ok(values.into_pyarray(py))
     }
 
-    /// Batched marginals: `(ln_z (B,), var_marginals)`, `var_marginals[v]` of shape
-    /// `(B, cards[v])`; identical to B single calls.
+    /// Batched marginals: `(ln_z (B,), var_marginals, factor_marginals)`, `var_marginals[v]`
+    /// of shape `(B, cards[v])` and `factor_marginals[k]` of shape `(B, *cards of factor k)`
+    /// in its declared scope order; identical to B single calls.
     #[pyo3(signature = (tables, beta=1.0))]
     fn marginals_batch<'py>(
         &mut self,
@@ -836,13 +847,15 @@ impl EliminationPlan {
             cap,
             ..
         } = self;
-        let (ln_z, vars) = py.detach(|| -> PyResult<_> {
+        let (ln_z, vars, facs) = py.detach(|| -> PyResult<_> {
             let mut ln_z = vec![0.0; b];
             let mut vars: Vec<Vec<f64>> = layout.cards.iter().map(|&c| vec![0.0; b * c]).collect();
+            let mut facs: Vec<Vec<f64>> = layout.sizes.iter().map(|&s| vec![0.0; b * s]).collect();
             if single {
                 let ws = loop_ws.get_or_insert_with(|| plan.workspace());
-                marginals_looped(plan, ws, layout, &view, b, beta, &mut ln_z, &mut vars)?;
-                return Ok((ln_z, vars));
+                let (z, vm, fm) = (&mut ln_z, &mut vars, &mut facs);
+                marginals_looped(plan, ws, layout, &view, b, beta, z, vm, fm)?;
+                return Ok((ln_z, vars, facs));
             }
             // The engine's batched pass (bit-identical to single passes).
             Self::batch_ws(plan, batch, b, *cap)?;
@@ -860,7 +873,14 @@ impl EliminationPlan {
                     out[i * c..(i + 1) * c].copy_from_slice(bws.var_marginal(i, VarId::new(v)));
                 }
             }
-            Ok((ln_z, vars))
+            for (k, out) in facs.iter_mut().enumerate() {
+                let s = layout.sizes[k];
+                for i in 0..b {
+                    bws.copy_factor_marginal(i, FactorId::new(k), &mut out[i * s..(i + 1) * s])
+                        .py()?;
+                }
+            }
+            Ok((ln_z, vars, facs))
         })?;
         let vars = vars
             .into_iter()
@@ -871,7 +891,16 @@ impl EliminationPlan {
                     .map_err(|e| value_error(e.to_string()))
             })
             .collect::<PyResult<Vec<_>>>()?;
-        Ok((ln_z.into_pyarray(py), vars))
+        let facs = facs
+            .into_iter()
+            .enumerate()
+            .map(|(k, f)| {
+                let mut shape = vec![b];
+                shape.extend(self.layout.fcards[k].iter().copied());
+                f.into_pyarray(py).reshape(shape).map(Bound::into_any)
+            })
+            .collect::<PyResult<Vec<_>>>()?;
+        Ok((ln_z.into_pyarray(py), vars, facs))
     }
 
     /// Batched samples: one exact draw per instance, shape `(B, num_vars)`; instance b draws

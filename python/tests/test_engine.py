@@ -100,7 +100,7 @@ def test_batched_equals_looped(case):
     batch = [rng.normal(size=(b, *[cards[v] for v in s])) for s in scopes]
     values, assign = plan.max_batch(batch)
     ln_z = plan.ln_partition_batch(batch, beta=0.7)
-    ln_z_m, var_m = plan.marginals_batch(batch, beta=0.7)
+    ln_z_m, var_m, fac_bm = plan.marginals_batch(batch, beta=0.7)
     samples = plan.sample_batch(batch, beta=0.7, seed=11)
     assert values.shape == (b,) and assign.shape == (b, len(cards)) and samples.shape == (b, len(cards))
     # Packed and flat per-factor inputs give the same results.
@@ -117,10 +117,13 @@ def test_batched_equals_looped(case):
         assert v == values[i]
         np.testing.assert_array_equal(x, assign[i])
         assert single.ln_partition(0.7) == ln_z[i]
-        lz, vm, _ = single.marginals(0.7)
+        lz, vm, fm = single.marginals(0.7)
         assert lz == ln_z_m[i]
         for var in range(len(cards)):
             np.testing.assert_array_equal(vm[var], var_m[var][i])
+        for k in range(len(scopes)):
+            assert fac_bm[k].shape == (b, *fm[k].shape)
+            np.testing.assert_array_equal(fm[k], fac_bm[k][i])
     # Instance 0 of a batched sample is the single sample with the same seed.
     single.set_tables([t[0] for t in batch])
     np.testing.assert_array_equal(single.sample(0.7, seed=11)[0], samples[0])
@@ -295,7 +298,7 @@ def test_degenerate_graphs_batched_equals_looped(cards, scopes):
     batch = rng.normal(size=(b, plan.total_entries))
     values, assign = plan.max_batch(batch)
     ln_z = plan.ln_partition_batch(batch)
-    ln_z_m, _ = plan.marginals_batch(batch)
+    ln_z_m, _, _ = plan.marginals_batch(batch)
     assert assign.shape == (b, len(cards)) and plan.sample_batch(batch).shape == (b, len(cards))
     single = compiled(cards, scopes, None)
     for i in range(b):
