@@ -323,6 +323,37 @@ fn typed_errors_of_the_krylov_path() {
         lspi_corpus(&mut q5.clone(), &mut stored, &with(LspiSolver::Krylov)),
         Err(Error::ShapeMismatch { .. })
     ));
+    // The same number of features but other tables (other failure probabilities), or another
+    // structure of the same size: refused too, not run on the stored rows (nor a panic).
+    let params = SysAdminParams {
+        p_fail_base: 0.1,
+        ..SysAdminParams::default()
+    };
+    let sys2 = SysAdmin::new(Topology::Ring { n: 4 }, params).unwrap();
+    let mdp2 = sys2.to_factored_mdp().unwrap();
+    let basis2 = sysadmin_basis(&sys2, &mdp2, SysAdminBasis::Pair).unwrap();
+    let q2 = LinearQFunction::new(basis2, &PlanOptions::default()).unwrap();
+    assert_eq!(q2.num_features(), q0.num_features());
+    let (_, qs, _) = setup(Topology::Star { n: 4 });
+    for mut other in [q2, qs] {
+        if other.num_features() != q0.num_features() {
+            continue;
+        }
+        assert!(matches!(
+            lspi_corpus(&mut other, &mut stored, &with(LspiSolver::Krylov)),
+            Err(Error::ShapeMismatch { .. })
+        ));
+    }
+    // The last allowed iteration solves exactly, whatever the forcing.
+    let cfg = LspiConfig {
+        max_iterations: 2,
+        krylov_forcing: 0.5,
+        ..with(LspiSolver::Krylov)
+    };
+    let r = lspi_corpus(&mut q0.clone(), &mut stored, &cfg).unwrap();
+    let last = r.iterations.last().unwrap();
+    assert_eq!(last.solve_tolerance, cfg.krylov_tolerance);
+    assert!(r.iterations[0].solve_tolerance > cfg.krylov_tolerance);
     for bad in [
         LspiConfig {
             krylov_tolerance: 0.0,

@@ -83,6 +83,8 @@ pub struct LspiCorpus {
     pub(super) next_states: PackedStates,
     pub(super) discount: Option<f64>,
     pub(super) num_features: usize,
+    /// [`basis_signature`] of the basis it was stored for.
+    pub(super) signature: u64,
 }
 
 impl LspiCorpus {
@@ -193,6 +195,7 @@ struct Builder {
     tape: AnyTape,
     next_states: PackedStates,
     k: usize,
+    signature: u64,
 }
 
 impl Builder {
@@ -217,6 +220,7 @@ impl Builder {
             tape,
             next_states: PackedStates::new(q.basis().state_cards(), samples),
             k: q.num_features(),
+            signature: basis_signature(q),
         })
     }
 
@@ -251,6 +255,7 @@ impl Builder {
             next_states: self.next_states,
             discount,
             num_features: self.k,
+            signature: self.signature,
         }
     }
 }
@@ -277,7 +282,7 @@ fn check_values(what: &str, values: &[usize], cards: &[usize]) -> Result<()> {
     Ok(())
 }
 
-/// Refuses a corpus stored for another basis size.
+/// Refuses a corpus stored for another basis (its size, or its structure and tables).
 pub(super) fn check_corpus(q: &LinearQFunction, c: &LspiCorpus) -> Result<()> {
     if c.num_features != q.num_features() {
         return Err(Error::ShapeMismatch {
@@ -286,5 +291,58 @@ pub(super) fn check_corpus(q: &LinearQFunction, c: &LspiCorpus) -> Result<()> {
             got: c.num_features.to_string(),
         });
     }
+    let sig = basis_signature(q);
+    if c.signature != sig {
+        return Err(Error::ShapeMismatch {
+            what: "LspiCorpus basis (stored for another basis of the same size: cardinalities, \
+                   block scopes or tables differ)"
+                .into(),
+            expected: format!("signature {sig:016x}"),
+            got: format!("signature {:016x}", c.signature),
+        });
+    }
     Ok(())
+}
+
+/// FNV-1a over everything of `q`'s basis the tape depends on: the state cardinalities, the
+/// action counts, and per block its owner, scopes, kind, feature count and tables.
+fn basis_signature(q: &LinearQFunction) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut eat = |x: u64| {
+        for b in x.to_le_bytes() {
+            h ^= u64::from(b);
+            h = h.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    };
+    let basis = q.basis();
+    for &c in basis.state_cards() {
+        eat(c as u64);
+    }
+    eat(u64::MAX);
+    for &c in basis.action_counts() {
+        eat(c as u64);
+    }
+    for blk in basis.blocks() {
+        eat(u64::MAX - 1);
+        eat(blk.owner().index() as u64);
+        for v in blk.state_scope() {
+            eat(v.index() as u64);
+        }
+        eat(u64::MAX - 2);
+        for a in blk.agent_scope() {
+            eat(a.index() as u64);
+        }
+        eat(blk.num_features() as u64);
+        match blk.kind() {
+            crate::basis::BlockKind::Indicator => eat(1),
+            crate::basis::BlockKind::Tables { values, .. } => {
+                eat(2);
+                for v in values {
+                    eat(v.to_bits());
+                }
+            }
+            _ => eat(3),
+        }
+    }
+    h
 }

@@ -106,16 +106,23 @@ impl GreedyPlan {
             groups.push((g, len));
         }
         let graph = CoordinationGraph::new(cards, factors).ok()?;
-        let plan = EliminationPlan::new(&graph, &PlanOptions::default()).ok()?;
+        // At most about 4 times the Q-function's own plan, refused before allocating.
         let own = q.plan().total_entries();
-        if plan.total_entries() > own.saturating_mul(4).saturating_add(1 << 16) {
-            return None;
-        }
+        let cap = own.saturating_mul(4).saturating_add(1 << 16);
+        let options = PlanOptions {
+            max_entries: u64::try_from(cap).unwrap_or(u64::MAX),
+            ..PlanOptions::default()
+        };
+        let plan = EliminationPlan::new(&graph, &options).ok()?;
         let mut out = Vec::with_capacity(groups.len());
         for (k, &(g, len)) in groups.iter().enumerate() {
             out.push((g, plan.factor_layout(FactorId::new(k)).ok()?.offset(), len));
         }
-        let tables_len = plan.workspace().sorted_factor_tables().len();
+        let tables_len = out
+            .iter()
+            .map(|&(_, off, len)| off + len)
+            .max()
+            .unwrap_or(0);
         Some(GreedyPlan {
             plan,
             factors: out,
@@ -298,9 +305,14 @@ fn run<I: Idx>(
         // Each loose tolerance is at most a quarter of the previous one, so after a few
         // iterations every solve is exact (a policy cycling on near-ties of loose solves
         // cannot persist).
-        let tol = config
-            .krylov_tolerance
-            .max((config.krylov_forcing * frac).min(last_tol / 4.0));
+        // The last iteration allowed solves exactly: a run never ends on a loose solve.
+        let last_allowed = it + 1 == config.max_iterations;
+        let loose_tol = (config.krylov_forcing * frac).min(last_tol / 4.0);
+        let tol = if last_allowed {
+            config.krylov_tolerance
+        } else {
+            config.krylov_tolerance.max(loose_tol)
+        };
         last_tol = tol;
         let loose = tol > config.krylov_tolerance;
         let at = || format!("iteration {}", it + 1);

@@ -150,7 +150,9 @@ pub struct LspiConfig {
     /// residual max(`krylov_tolerance`, f · c): while the policy still moves, its evaluation
     /// need not be exact (inexact policy iteration); each loose tolerance is also at most a
     /// quarter of the previous iteration's, so after a few iterations every solve is exact
-    /// (on SysAdmin rings after at most 6). The run never stops on a loose solve:
+    /// (on SysAdmin rings after at most 6), and the last iteration
+    /// [`max_iterations`](Self::max_iterations) allows is always solved exactly. The run never
+    /// stops on a loose solve:
     /// when the policy is stable, or the weights converged, after a loose solve, the same
     /// system is solved again to `krylov_tolerance` and iteration goes on, so the final
     /// weights are, as with f = 0, the exact LSTDQ solution for a policy greedy in them on the

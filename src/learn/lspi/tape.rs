@@ -90,8 +90,8 @@ impl Slot {
 /// union is larger keep one group per distinct scope.
 const MERGE_MAX_ENTRIES: usize = 4096;
 
-/// Most entries of a slot of several groups. At 4 096 a slot's projected values and histogram
-/// take 32 KB each and stay in the L1 cache while a block of samples streams by.
+/// Most entries of a slot of several groups (at 8 192 a slot's projected values and histogram
+/// take 64 KB each; on SysAdmin rings a slot has 5 832 entries, 46 KB).
 pub(super) const SLOT_MAX_ENTRIES: usize = 8192;
 
 /// Samples per tape block (the last block of a small corpus is shorter).
@@ -275,7 +275,7 @@ fn build_slot(
         for e in 0..entries {
             decode(e, &state_terms, &action_terms, &mut state, &mut action);
             for (j, &g) in members.iter().enumerate() {
-                // Group entries are below MERGE_MAX_ENTRIES, so they fit u32.
+                // A member's entries are at most the slot's (≤ SLOT_MAX_ENTRIES): they fit u32.
                 maps[j * entries + e] = groups[g].entry(&state, &action) as u32;
             }
         }
@@ -593,14 +593,16 @@ pub(super) fn tape_estimate(layout: &Layout, samples: usize, shards: usize) -> M
     e.add_bytes(2 * g * padded * layout.entry_bytes() as u128);
     e.add::<f64>(samples);
     e.add::<bool>(samples);
-    // Per running shard (at most min(shards, threads)) a slot and a group histogram, plus the
-    // slot and group projections, the groups' rows and the slots' maps, per shard a k-vector
-    // and two block buffers, and the operator's k-vectors.
-    let running = shards.min(rayon::current_num_threads()).max(1) as u128;
-    e.add_u128::<f64>((running + 1) * layout.slot_entries() as u128);
-    e.add_u128::<f64>((running + 1) * layout.group_entries() as u128);
+    // Per shard (at most one per block; independent of the thread count) a slot and a group
+    // histogram (the product's pool, or the diagonal's counts), three k-vectors (the product's
+    // output, the diagonal's and the greedy pass's cross parts) and two block buffers; once the
+    // slot and group projections, the projected weights, the groups' rows and the slots' maps,
+    // and the operator's k-vectors.
+    let shards = (shards as u128).clamp(1, (samples as u128).div_ceil(block).max(1));
+    e.add_u128::<f64>((shards + 1) * layout.slot_entries() as u128);
+    e.add_u128::<f64>((shards + 2) * layout.group_entries() as u128);
     e.add_bytes(layout.table_bytes());
-    e.add_u128::<f64>((4 + shards as u128) * layout.k as u128 + 2 * shards as u128 * block);
+    e.add_u128::<f64>((4 + 3 * shards) * layout.k as u128 + 2 * shards * block);
     e
 }
 
