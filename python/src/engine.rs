@@ -439,18 +439,29 @@ impl EliminationPlan {
         self.layout.total == 0 || self.plan.message_entries() == 0
     }
 
-    /// The batch workspace for `b` instances (rebuilt when B changes).
-    fn batch_ws(
+    /// The batch workspace for `b` instances (rebuilt when B changes), filled with instance i's
+    /// tables from `view` for every i (through `scratch`, the stored layout).
+    fn filled_batch<'s>(
         plan: &RsPlan,
-        slot: &mut Option<BatchWorkspace>,
+        slot: &'s mut Option<BatchWorkspace>,
         b: usize,
         cap: MemoryCap,
-    ) -> PyResult<()> {
+        view: &View<'_>,
+        layout: &Layout,
+        scratch: &mut [f64],
+    ) -> PyResult<&'s mut BatchWorkspace> {
         if slot.as_ref().map(BatchWorkspace::batch_size) != Some(b) {
             *slot = None;
             *slot = Some(plan.batch_workspace(b, cap).py()?);
         }
-        Ok(())
+        let Some(bws) = slot.as_mut() else {
+            return Err(value_error("no batch workspace"));
+        };
+        for i in 0..b {
+            view.scatter(layout, i, scratch)?;
+            bws.set_sorted_tables(i, scratch).py()?;
+        }
+        Ok(bws)
     }
 
     /// `flat` (instance-major, `n` per instance) as a `(rows, n)` int64 array.
@@ -747,14 +758,7 @@ impl EliminationPlan {
             ..
         } = self;
         let (values, assign) = py.detach(|| -> PyResult<(Vec<f64>, Vec<i64>)> {
-            Self::batch_ws(plan, batch, b, *cap)?;
-            let Some(bws) = batch.as_mut() else {
-                return Err(value_error("no batch workspace"));
-            };
-            for i in 0..b {
-                view.scatter(layout, i, scratch)?;
-                bws.set_sorted_tables(i, scratch).py()?;
-            }
+            let bws = Self::filled_batch(plan, batch, b, *cap, &view, layout, scratch)?;
             let values = plan.max_batch(bws).py()?.to_vec();
             let mut assign = Vec::with_capacity(b * n);
             for i in 0..b {
@@ -807,14 +811,7 @@ impl EliminationPlan {
             ..
         } = self;
         let values = py.detach(|| -> PyResult<Vec<f64>> {
-            Self::batch_ws(plan, batch, b, *cap)?;
-            let Some(bws) = batch.as_mut() else {
-                return Err(value_error("no batch workspace"));
-            };
-            for i in 0..b {
-                view.scatter(layout, i, scratch)?;
-                bws.set_sorted_tables(i, scratch).py()?;
-            }
+            let bws = Self::filled_batch(plan, batch, b, *cap, &view, layout, scratch)?;
             Ok(plan.ln_partition_batch(bws, beta).py()?.to_vec())
         })?;
         Ok(values.into_pyarray(py))
@@ -858,14 +855,7 @@ impl EliminationPlan {
                 return Ok((ln_z, vars, facs));
             }
             // The engine's batched pass (bit-identical to single passes).
-            Self::batch_ws(plan, batch, b, *cap)?;
-            let Some(bws) = batch.as_mut() else {
-                return Err(value_error("no batch workspace"));
-            };
-            for i in 0..b {
-                view.scatter(layout, i, scratch)?;
-                bws.set_sorted_tables(i, scratch).py()?;
-            }
+            let bws = Self::filled_batch(plan, batch, b, *cap, &view, layout, scratch)?;
             ln_z.copy_from_slice(plan.marginals_batch(bws, beta).py()?);
             for (v, out) in vars.iter_mut().enumerate() {
                 let c = layout.cards[v];
@@ -939,14 +929,7 @@ impl EliminationPlan {
             }
             // The engine's batched pass: instance b draws from instance_rng(seed, b), which is
             // stream_rng(seed, b), bit for bit the single-instance draws.
-            Self::batch_ws(plan, batch, b, *cap)?;
-            let Some(bws) = batch.as_mut() else {
-                return Err(value_error("no batch workspace"));
-            };
-            for i in 0..b {
-                view.scatter(layout, i, scratch)?;
-                bws.set_sorted_tables(i, scratch).py()?;
-            }
+            let bws = Self::filled_batch(plan, batch, b, *cap, &view, layout, scratch)?;
             let x = plan.sample_batch(bws, beta, seed).py()?;
             for (o, &xi) in out.iter_mut().zip(x) {
                 *o = xi as i64;

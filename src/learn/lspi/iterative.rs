@@ -131,18 +131,6 @@ impl GreedyPlan {
     }
 }
 
-/// `dst.copy_from_slice(src)`, inlined for the small tables of pairs and triples of binary
-/// agents (a `memcpy` call per table cost more than the copy).
-#[inline]
-fn copy_small(dst: &mut [f64], src: &[f64]) {
-    match (dst.len(), src.len()) {
-        (2, 2) => dst.copy_from_slice(&src[..2]),
-        (4, 4) => dst.copy_from_slice(&src[..4]),
-        (8, 8) => dst.copy_from_slice(&src[..8]),
-        _ => dst.copy_from_slice(src),
-    }
-}
-
 /// The greedy pass: rewrites φ' entries for the greedy actions of `q`'s weights (whose group
 /// projection is `pw`), returns how many samples' entries changed.
 fn greedy_pass<I: Idx>(
@@ -154,8 +142,7 @@ fn greedy_pass<I: Idx>(
     cap: crate::memory::MemoryCap,
     track: bool,
 ) -> Result<(usize, Vec<f64>)> {
-    let terminal: Vec<bool> = (0..tape.len()).map(|i| tape.is_terminal(i)).collect();
-    let (layout, block, parts) = tape.next_by_shard();
+    let (layout, block, terminal, parts) = tape.next_by_shard();
     let num_vars = q.basis().state_cards().len();
     let cross_len = if track { layout.cross_len() } else { 0 };
     let counts: Vec<Result<(usize, Vec<f64>)>> = parts
@@ -203,7 +190,7 @@ fn greedy_pass<I: Idx>(
                         next_states.get(i, st);
                         for &(g, off, len) in &gp.factors {
                             let s0 = layout.group_table_start(g, st);
-                            copy_small(&mut tables[off..off + len], &pw[s0..s0 + len]);
+                            tables[off..off + len].copy_from_slice(&pw[s0..s0 + len]);
                         }
                         bw.set_sorted_tables(pending, &tables)?;
                         locals[pending] = local;

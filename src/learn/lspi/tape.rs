@@ -563,6 +563,10 @@ impl Layout {
 /// A shard's sample range, its φ' entries and its φ entries (from the shard's first block).
 pub(super) type ShardSlice<'a, I> = (std::ops::Range<usize>, &'a mut [I], &'a [I]);
 
+/// What [`Tape::next_by_shard`] hands a greedy pass: the layout, the block length, whether
+/// each sample's x' is terminal, and the shards' slices.
+pub(super) type NextByShard<'a, I> = (&'a Layout, usize, &'a [bool], Vec<ShardSlice<'a, I>>);
+
 /// The entries of every sample, for φ(x, a) and for φ(x', π(x')).
 #[derive(Clone, Debug)]
 pub(super) struct Tape<I> {
@@ -709,9 +713,10 @@ impl<I: Idx> Tape<I> {
         changed
     }
 
-    /// The layout, the block length and, per shard, its sample range, its φ' entries and its
-    /// φ entries, for a greedy pass to rewrite with [`write_next`](Self::write_next).
-    pub(super) fn next_by_shard(&mut self) -> (&Layout, usize, Vec<ShardSlice<'_, I>>) {
+    /// The layout, the block length, the terminal flags and, per shard, its sample range, its
+    /// φ' entries and its φ entries, for a greedy pass to rewrite with
+    /// [`write_next`](Self::write_next).
+    pub(super) fn next_by_shard(&mut self) -> NextByShard<'_, I> {
         let per_block = self.block * self.layout.num_slots();
         let mut rest: &mut [I] = &mut self.next;
         let mut cur: &[I] = &self.cur;
@@ -724,7 +729,7 @@ impl<I: Idx> Tape<I> {
             rest = tail;
             cur = ctail;
         }
-        (&self.layout, self.block, parts)
+        (&self.layout, self.block, &self.terminal, parts)
     }
 
     /// b = Σ φ r.
@@ -833,11 +838,14 @@ impl<I: Idx> Tape<I> {
             .zip(self.ranges.par_iter())
             .for_each(|(ys, r)| {
                 let taken = pool.lock().ok().and_then(|mut p| p.pop());
-                let (mut h, mut hg) = taken
-                    .unwrap_or_else(|| (vec![0.0; l.slot_entries()], vec![0.0; l.group_entries()]));
+                let mut bufs = taken.unwrap_or_else(|| ShardBuffers {
+                    h: vec![0.0; l.slot_entries()],
+                    hg: vec![0.0; l.group_entries()],
+                    t: vec![0.0; block],
+                    t2: vec![0.0; block],
+                });
+                let ShardBuffers { h, hg, t, t2 } = &mut bufs;
                 h.fill(0.0);
-                let mut t = vec![0.0; block];
-                let mut t2 = vec![0.0; block];
                 let mut start = r.start;
                 while start < r.end {
                     let len = block.min(r.end - start);
@@ -857,12 +865,12 @@ impl<I: Idx> Tape<I> {
                             }
                         }
                     }
-                    scatter_block(&mut h, t, soff, cur, block);
+                    scatter_block(h, t, soff, cur, block);
                     start += len;
                 }
-                l.back_project(&h, &mut hg, ys);
+                l.back_project(h, hg, ys);
                 if let Ok(mut p) = pool.lock() {
-                    p.push((h, hg));
+                    p.push(bufs);
                 }
             });
         y.fill(0.0);
@@ -945,12 +953,21 @@ fn scatter_block<I: Idx>(h: &mut [f64], t: &[f64], soff: &[usize], blk: &[I], bl
 }
 
 /// Buffers of [`Tape::apply`]: the group and slot projections, one k-vector per shard, and a
-/// pool of (slot histogram, group histogram) pairs, one per thread that ran a shard.
+/// pool of [`ShardBuffers`], one per thread that ran a shard.
 pub(super) struct Scratch {
     pg: Vec<f64>,
     ps: Vec<f64>,
     ys: Vec<Vec<f64>>,
-    pool: std::sync::Mutex<Vec<(Vec<f64>, Vec<f64>)>>,
+    pool: std::sync::Mutex<Vec<ShardBuffers>>,
+}
+
+/// What one running shard of [`Tape::apply`] works in: the slot and group histograms and the
+/// block's two sums t (φ · v) and t2 (φ' · v).
+struct ShardBuffers {
+    h: Vec<f64>,
+    hg: Vec<f64>,
+    t: Vec<f64>,
+    t2: Vec<f64>,
 }
 
 impl Scratch {
