@@ -19,8 +19,7 @@
 //! [`collect_protocol_samples`]: the spec's LSPI training set, 40·n episodes of 15 steps, each from
 //! the initial state under the uniformly random joint policy (600·n samples).
 
-use rand::rngs::Xoshiro256PlusPlus;
-use rand::{Rng, SeedableRng};
+use rand::Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -37,42 +36,7 @@ pub const PROTOCOL_EPISODES_PER_AGENT: usize = 40;
 /// Steps per episode of the spec's sample protocol.
 pub const PROTOCOL_EPISODE_LENGTH: usize = 15;
 
-/// SplitMix64's increment (2^64 / φ, odd).
-const GOLDEN_GAMMA: u64 = 0x9E37_79B9_7F4A_7C15;
-
-/// The SplitMix64 output function (Steele, Lea & Flood 2014): a bijection of `u64` with good
-/// avalanche.
-#[inline]
-fn splitmix64_mix(mut z: u64) -> u64 {
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
-/// A sub-seed for task (or stream) `stream` of a computation seeded with `seed`.
-///
-/// It is output number `stream` (counting from 0) of the SplitMix64 generator started from state
-/// `seed`: `mix(seed + (stream + 1) · 0x9E3779B97F4A7C15)` with wrapping arithmetic and SplitMix64's
-/// output mix. Distinct streams of one seed give distinct sub-seeds (the map is a bijection in
-/// `stream` for a fixed `seed`), so parallel tasks seeded by `(seed, task_index)` are
-/// reproducible and do not depend on the scheduling.
-///
-/// # Examples
-/// ```
-/// use coordinated_rl::eval::derive_seed;
-/// // SplitMix64 from state 0: its first output.
-/// assert_eq!(derive_seed(0, 0), 0xE220_A839_7B1D_CDAF);
-/// assert_ne!(derive_seed(7, 0), derive_seed(7, 1));
-/// ```
-pub fn derive_seed(seed: u64, stream: u64) -> u64 {
-    splitmix64_mix(seed.wrapping_add(stream.wrapping_add(1).wrapping_mul(GOLDEN_GAMMA)))
-}
-
-/// The generator of stream `stream` of `seed`:
-/// `Xoshiro256PlusPlus::seed_from_u64(derive_seed(seed, stream))`.
-pub fn stream_rng(seed: u64, stream: u64) -> Xoshiro256PlusPlus {
-    Xoshiro256PlusPlus::seed_from_u64(derive_seed(seed, stream))
-}
+pub use crate::rng::{derive_seed, stream_rng};
 
 /// Settings of the Monte-Carlo evaluation protocol.
 ///

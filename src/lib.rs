@@ -65,6 +65,7 @@
 //!   distributed baselines DR and DVF.
 //! - [`eval`]: the Monte-Carlo evaluation protocol (deterministic in parallel) and the spec's
 //!   sample protocol.
+//! - [`rng`]: the seed streams the library derives from a caller's seed.
 //! - [`memory`]: the memory cap every learner, evaluator and planner checks its predicted
 //!   allocations against before allocating.
 //! - [`planning`]: the factored approximate linear program (model-based planning) and its greedy policy.
@@ -72,7 +73,9 @@
 //! ## Conventions
 //! Every fallible function returns [`Result`] with the crate's [`Error`]; every stochastic
 //! function takes the random-number generator as an argument (`rng: &mut R` with
-//! `R: rand::Rng + ?Sized`), and the library never seeds one itself.
+//! `R: rand::Rng + ?Sized`, or `&mut dyn Rng` on the object-safe traits). Where the library
+//! makes streams of its own (parallel tasks, batched instances, LSPI's uniform first policy),
+//! it derives them from a seed the caller gives, in one place: [`rng`].
 #![warn(missing_docs)]
 
 pub mod basis;
@@ -90,6 +93,7 @@ pub mod memory;
 pub mod nalgebra;
 pub mod planning;
 pub mod qfunction;
+pub mod rng;
 pub mod uai;
 
 /// The random-number crate whose traits every stochastic call takes (`rand::Rng`,

@@ -12,6 +12,7 @@
 mod common;
 
 use common::ModelReference;
+use common::models::pumps;
 use coordinated_rl::basis::{BasisKind, IndicatorCoding, local_basis, local_basis_coded};
 use coordinated_rl::elimination::PlanOptions;
 use coordinated_rl::eval::{collect_protocol_samples, stream_rng};
@@ -19,45 +20,11 @@ use coordinated_rl::learn::baselines::{DistributedConfig, DistributedScheme, tra
 use coordinated_rl::learn::lspi::{LspiConfig, LspiMethod, LspiSolver, lspi};
 use coordinated_rl::learn::policy_gradient::{PolicyGradientConfig, policy_gradient};
 use coordinated_rl::learn::qlearning::{QLearningConfig, coordinated_q_learning};
-use coordinated_rl::mdp::{
-    FactoredLocalView, FactoredMdp, FactoredMdpBuilder, InitialDistribution, UniformRandomPolicy,
-};
+use coordinated_rl::mdp::{FactoredLocalView, FactoredMdp, UniformRandomPolicy};
 use coordinated_rl::planning::{FactoredLp, LpConfig, local_state_basis, lp_q_function};
 use coordinated_rl::qfunction::{GreedyPolicy, LinearQFunction};
 
-const GAMMA: f64 = 0.9;
-
-fn pumps(n: usize) -> FactoredMdp {
-    let mut b = FactoredMdpBuilder::new(GAMMA);
-    let w: Vec<_> = (0..n)
-        .map(|i| b.add_state_var(format!("tank{i}"), 3))
-        .collect();
-    let a: Vec<_> = (0..n).map(|i| b.add_agent(format!("pump{i}"), 2)).collect();
-    for i in 0..n {
-        let parents = if i == 0 {
-            vec![w[0]]
-        } else {
-            vec![w[i - 1], w[i]]
-        };
-        b.set_transition_fn(w[i], parents, vec![a[i]], |x, act, row| {
-            let level = *x.last().unwrap();
-            let upstream_dry = x.len() == 2 && x[0] == 0;
-            if act[0] == 1 {
-                row[(level + 1).min(2)] += 0.8;
-                row[level] += 0.2;
-            } else {
-                let p = if upstream_dry { 0.6 } else { 0.3 };
-                row[level.saturating_sub(1)] += p;
-                row[level] += 1.0 - p;
-            }
-        })
-        .unwrap();
-        b.add_reward(a[i], vec![w[i]], vec![], vec![0.0, 1.0, 1.0]);
-        b.add_reward(a[i], vec![], vec![a[i]], vec![0.0, -0.3]);
-    }
-    b.set_initial_distribution(InitialDistribution::uniform(&vec![3; n]));
-    b.build().unwrap()
-}
+const GAMMA: f64 = common::models::PUMPS_GAMMA;
 
 /// The model's exact reference, with two sanity checks: the optimal table policy runs as a
 /// `Policy` and has the optimal value, and good control matters.

@@ -213,3 +213,45 @@ fn caps_and_bad_inputs_are_refused() {
         Err(Error::NotConverged { iterations: 3, .. })
     ));
 }
+
+/// Several policies evaluated at once, in interleaved lanes, give every policy's values bit
+/// for bit as a single evaluation does, and agree with a dense finite-horizon recursion; more
+/// policies than lanes, and a bad table, are handled.
+#[test]
+fn batched_horizon_evaluation_equals_single_evaluations() {
+    use coordinated_rl::mdp::POLICY_LANES;
+    let (_, mdp) = sysadmin(Topology::Ring { n: 3 });
+    let solver = ExactSolver::new(&mdp, ExactConfig::default()).unwrap();
+    let ns = solver.space().num_states();
+    let na = solver.space().num_joint_actions();
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(3);
+    let tables: Vec<Vec<usize>> = (0..POLICY_LANES + 3)
+        .map(|_| (0..ns).map(|_| rng.random_range(0..na)).collect())
+        .collect();
+    let refs: Vec<&[usize]> = tables.iter().map(|t| t.as_slice()).collect();
+    let batched = solver.evaluate_table_policies_horizon(&refs, 25).unwrap();
+    assert_eq!(batched.len(), tables.len());
+    let dense = Dense::new(&mdp);
+    for (t, b) in tables.iter().zip(&batched) {
+        let single = solver.evaluate_table_policy_horizon(t, 25).unwrap();
+        assert_eq!(&single, b);
+        // Dense: v_{h+1} = R_π + γ P_π v_h.
+        let mut v = vec![0.0; ns];
+        for _ in 0..25 {
+            let q = dense.q(&v);
+            v = (0..ns).map(|x| q[x * na + t[x]]).collect();
+        }
+        assert!(max_diff(&v, b) < 1e-9);
+    }
+    let bad = vec![na; ns];
+    assert!(matches!(
+        solver.evaluate_table_policies_horizon(&[&bad], 5),
+        Err(Error::InvalidAssignment { .. })
+    ));
+    assert!(
+        solver
+            .evaluate_table_policies_horizon(&[], 5)
+            .unwrap()
+            .is_empty()
+    );
+}

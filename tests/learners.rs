@@ -8,7 +8,8 @@ use coordinated_rl::learn::lspi::{LspiConfig, lspi};
 use coordinated_rl::learn::policy_gradient::{
     PolicyGradientConfig, policy_gradient, score_function,
 };
-use coordinated_rl::learn::qlearning::{QLearningConfig, coordinated_q_learning};
+use coordinated_rl::learn::qlearning::{QCredit, QLearningConfig, coordinated_q_learning};
+use coordinated_rl::qfunction::LocalCredit;
 use std::cell::Cell;
 
 use coordinated_rl::Error;
@@ -239,6 +240,7 @@ fn q_learning_matches_a_plain_reference_loop() {
         let basis = sysadmin_basis(&sys, &mdp, SysAdminBasis::Pair).unwrap();
         let q0 = LinearQFunction::new(basis, &PlanOptions::default()).unwrap();
         let config = QLearningConfig {
+            credit: QCredit::Team,
             episodes_per_agent: 3,
             episode_length: 40,
             ..QLearningConfig::default()
@@ -341,6 +343,7 @@ fn td_session_loop_matches_the_learner_and_the_reference_loop() {
     )
     .unwrap();
     let config = QLearningConfig {
+        credit: QCredit::Team,
         episodes_per_agent: 3,
         episode_length: 30,
         ..QLearningConfig::default()
@@ -364,6 +367,7 @@ fn td_session_loop_matches_the_learner_and_the_reference_loop() {
 fn dropping_a_td_session_mid_episode_flushes() {
     let s = setup(SysAdminBasis::Pair);
     let config = QLearningConfig {
+        credit: QCredit::Team,
         episodes_per_agent: 2,
         episode_length: 20,
         ..QLearningConfig::default()
@@ -382,11 +386,15 @@ fn dropping_a_td_session_mid_episode_flushes() {
 #[test]
 fn diverging_q_learning_is_an_error() {
     let s = setup(SysAdminBasis::Pair);
-    for local_rewards in [false, true] {
+    for credit in [
+        QCredit::Team,
+        QCredit::Local(LocalCredit::Owner),
+        QCredit::Local(LocalCredit::Scope),
+    ] {
         let mut q = s.q.clone();
         q.weights_mut().fill(1e308);
         let config = QLearningConfig {
-            local_rewards,
+            credit,
             ..QLearningConfig::default()
         };
         let err = coordinated_q_learning(&s.sys, &mut q, &config, &mut stream_rng(1, 0));
@@ -395,7 +403,7 @@ fn diverging_q_learning_is_an_error() {
                 assert_eq!(learner, "coordinated Q-learning");
                 assert!(at.starts_with("step 1 "), "{at}");
             }
-            other => panic!("local rewards {local_rewards}: {other:?}"),
+            other => panic!("credit {credit:?}: {other:?}"),
         }
         // Nothing was applied.
         assert!(q.weights().iter().all(|&w| w == 1e308));
@@ -497,6 +505,7 @@ impl Simulator for FailingAt {
 fn q_learning_keeps_completed_updates_on_error() {
     let s = setup(SysAdminBasis::Pair);
     let config = QLearningConfig {
+        credit: QCredit::Team,
         episodes_per_agent: 2,
         episode_length: 20,
         ..QLearningConfig::default()

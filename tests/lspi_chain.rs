@@ -137,7 +137,8 @@ fn config(rule: LspiStopRule) -> LspiConfig {
         // The paper solves without a ridge; every (state, action) is visited.
         ridge: 0.0,
         stop_rule: rule,
-        ..Default::default()
+        // The plain algorithm, which the hand-written loops below reproduce.
+        ..LspiConfig::without_safeguards()
     }
 }
 

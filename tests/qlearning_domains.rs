@@ -13,8 +13,9 @@ use coordinated_rl::basis::{BasisKind, IndicatorCoding, local_basis_coded};
 use coordinated_rl::elimination::PlanOptions;
 use coordinated_rl::env::sysadmin::{SysAdminBasis, sysadmin_basis_coded};
 use coordinated_rl::eval::stream_rng;
-use coordinated_rl::learn::qlearning::{QLearningConfig, coordinated_q_learning};
+use coordinated_rl::learn::qlearning::{QCredit, QLearningConfig, coordinated_q_learning};
 use coordinated_rl::mdp::{FactoredMdp, FactoredMdpBuilder, InitialDistribution, Simulator};
+use coordinated_rl::qfunction::LocalCredit;
 use coordinated_rl::qfunction::{GreedyPolicy, LinearQFunction};
 use coordinated_rl::{Error, SysAdmin, SysAdminParams, Topology};
 
@@ -206,9 +207,13 @@ fn exploding_values_are_divergence() {
     let basis = local_basis_coded(&mdp, BasisKind::Single, IndicatorCoding::OneHot).unwrap();
     let mut q = LinearQFunction::new(basis, &PlanOptions::default()).unwrap();
     q.weights_mut().fill(1e9);
-    for local_rewards in [false, true] {
+    for credit in [
+        QCredit::Team,
+        QCredit::Local(LocalCredit::Owner),
+        QCredit::Local(LocalCredit::Scope),
+    ] {
         let config = QLearningConfig {
-            local_rewards,
+            credit,
             ..QLearningConfig::default()
         };
         match coordinated_q_learning(&sys, &mut q.clone(), &config, &mut stream_rng(3, 0)) {
@@ -218,7 +223,7 @@ fn exploding_values_are_divergence() {
                 assert_eq!(learner, "coordinated Q-learning");
                 assert!(quantity.starts_with("Q(x, a)"), "{quantity}");
             }
-            other => panic!("local rewards {local_rewards}: {other:?}"),
+            other => panic!("credit {credit:?}: {other:?}"),
         }
     }
     let off = QLearningConfig {

@@ -135,11 +135,11 @@ enum Pass {
 
 /// The generator of instance `b` in [`EliminationPlan::sample_batch`] with seed `seed`:
 /// `Xoshiro256PlusPlus::seed_from_u64(derive_seed(seed, b))` with
-/// [`derive_seed`](crate::eval::derive_seed) (SplitMix64 over `seed + (b + 1) · γ`), the same as
+/// [`derive_seed`](crate::rng::derive_seed) (SplitMix64 over `seed + (b + 1) · γ`), the same as
 /// [`stream_rng(seed, b)`](crate::eval::stream_rng). Drawing from the single-instance
 /// [`EliminationPlan::sample`] with this generator gives instance b's sample.
 pub fn instance_rng(seed: u64, b: usize) -> Xoshiro256PlusPlus {
-    Xoshiro256PlusPlus::seed_from_u64(crate::eval::derive_seed(seed, b as u64))
+    Xoshiro256PlusPlus::seed_from_u64(crate::rng::derive_seed(seed, b as u64))
 }
 
 impl EliminationPlan {

@@ -3,9 +3,12 @@
 //! - [`sysadmin`]: the SysAdmin network-administration benchmark (Guestrin, Koller & Parr 2001).
 //! - [`firefighting`]: FireFightingGraph, a line of firefighters between burning houses
 //!   (Oliehoek, Spaan, Whiteson & Vlassis 2008).
+//! - [`zoo`]: small factored MDPs of our own (a supply line, a repair crew) built through the
+//!   public model builder, for checking learners on models they were not tuned on.
 
 pub mod firefighting;
 pub mod sysadmin;
+pub mod zoo;
 
 use crate::error::{Error, Result};
 

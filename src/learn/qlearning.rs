@@ -1,12 +1,20 @@
 //! Coordinated Q-learning (Guestrin, Lagoudakis & Parr 2002, Section 4): online linear
-//! Q-learning whose every maximisation — the greedy action and max_a' Q(x', a') in the TD
-//! target — is a max pass over the coordination graph, never a loop over joint actions.
+//! Q-learning whose every maximisation — the greedy action and the joint greedy action a'* of
+//! the TD target — is a max pass over the coordination graph, never a loop over joint actions.
 //!
-//! With the global reward, Δ = r − r̄ + γ max_a' Q(x', a') − Q(x, a) and
-//! w ← w + α Δ φ(x, a) / max(1, ‖φ‖²) (normalised LMS: the step does not grow with the number
-//! of agents). With local rewards, each agent j's terms use their own error
-//! Δ_j = r_j − r̄_j + γ Q_j(x', a'*) − Q_j(x, a), where a'* is the joint greedy action, and Q_j
-//! sums the blocks j owns.
+//! # Credit ([`QCredit`])
+//! The default learns from **local** errors: agent j's share of the blocks, Q_j, moves with
+//! δ_j = r_j − r̄_j + γ Q_j(x', a'*) − Q_j(x, a), a'* the *joint* greedy action, each agent's
+//! step normalised by its own feature norm (an NLMS step per agent), and each block shared by
+//! its owner and the agents whose actions it reads (after Kok & Vlassis, *Collaborative
+//! multiagent reinforcement learning by payoff propagation*, JMLR 2006; see
+//! [`TdStep::update_local`](crate::qfunction::TdStep::update_local)). The paper's global
+//! variant, δ = r − r̄ + γ max_a' Q(x', a') − Q(x, a) with w ← w + α δ φ / max(1, ‖φ‖²), is
+//! [`QCredit::Team`]: every block learns from every agent's reward, and off-policy (ε near 1
+//! early in training) those coupled updates diverge on SysAdmin from n = 5 machines on (star,
+//! SysAdmin one-hot bases, 10 seeds: `Error::Diverged` on 10 of 10 with the single basis at
+//! n = 5, with both bases at n = 10); with local errors the same runs reach q ≥ 0.99 at
+//! n = 5 and match or beat LSPI at n = 10 and 50 (`examples/learner_matrix.rs`).
 //!
 //! # What makes it work beyond SysAdmin
 //! Three parts of the learner, each measured on SysAdmin and the fire-fighting graph (the
@@ -37,18 +45,44 @@ use rand::{Rng, RngExt};
 use serde::{Deserialize, Serialize};
 
 use super::baselines::{Exploration, LearningRate};
-use crate::basis::BlockKind;
 use crate::error::{Error, Result};
 use crate::mdp::{Simulator, StepStatus};
-use crate::qfunction::{LinearQFunction, SparseFeatures, TdSession};
+use crate::qfunction::{LinearQFunction, LocalCredit, TdSession};
+
+/// Which TD error coordinated Q-learning's blocks learn from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+#[non_exhaustive]
+pub enum QCredit {
+    /// Every block from the team error δ = r − r̄ + γ max_a' Q(x', a') − Q(x, a), with r the sum
+    /// of the agents' rewards (the paper's global variant), w ← w + α δ φ / max(1, ‖φ‖²).
+    /// Measured on SysAdmin with the one-hot pair basis it diverged from n = 5 on (star,
+    /// ring; `Error::Diverged` within the first 20 episodes, while ε was near 1): every block
+    /// learns from every agent's reward, and off-policy the coupled updates can grow without
+    /// bound.
+    Team,
+    /// Local errors (see [`TdStep::update_local`](crate::qfunction::TdStep::update_local)):
+    /// each agent's share of the blocks learns the agent's own reward, every agent's step
+    /// normalised by its own feature norm. Stable on every model and size of the learner
+    /// matrix. The rewards must be local: a simulator that pays the whole team reward to one
+    /// agent should use [`Team`](Self::Team).
+    Local(LocalCredit),
+}
+
+impl Default for QCredit {
+    fn default() -> Self {
+        QCredit::Local(LocalCredit::Scope)
+    }
+}
 
 /// Coordinated Q-learning settings.
 ///
-/// Defaults: 100 episodes per agent of 100 steps (10 000·n steps), γ = 0.95, a constant step
-/// size α = 0.1, ε from 1 to 0.05 over the first half of training, global reward, reward
+/// Defaults: 200 episodes per agent of 100 steps (20 000·n steps), γ = 0.95, a constant step
+/// size α = 0.1 (per agent, normalised by the agent's feature norm), ε from 1 to 0.05 over the
+/// first half of training, local credit shared by scope ([`QCredit::default`]), reward
 /// centering with step 0.01, averaging of the weights over the second half, divergence factor
-/// 1000. They are the same on SysAdmin and the fire-fighting graph (measured with the
-/// one-hot local basis: see the module docs).
+/// 1000. They are the same on every model of the learner matrix (measured with the one-hot
+/// pair basis: see the module docs and the README).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct QLearningConfig {
@@ -62,8 +96,9 @@ pub struct QLearningConfig {
     pub learning_rate: LearningRate,
     /// ε-greedy exploration schedule over episodes.
     pub exploration: Exploration,
-    /// Use each agent's own reward for its own terms (the paper's local variant).
-    pub local_rewards: bool,
+    /// Which TD error each block learns from (default [`QCredit::Local`] with
+    /// [`LocalCredit::Scope`]).
+    pub credit: QCredit,
     /// Cap on the run's predicted memory (the four per-episode traces, the averaged weights and the
     /// per-agent step buffers), checked before allocating ([`crate::memory::MemoryCap::DEFAULT`]).
     pub memory_cap: crate::memory::MemoryCap,
@@ -80,7 +115,7 @@ pub struct QLearningConfig {
 impl Default for QLearningConfig {
     fn default() -> Self {
         QLearningConfig {
-            episodes_per_agent: 100,
+            episodes_per_agent: 200,
             episode_length: 100,
             discount: 0.95,
             learning_rate: LearningRate {
@@ -89,7 +124,7 @@ impl Default for QLearningConfig {
                 min: 0.1,
             },
             exploration: Exploration::default(),
-            local_rewards: false,
+            credit: QCredit::default(),
             memory_cap: crate::memory::MemoryCap::DEFAULT,
             reward_centering: 0.01,
             average_weights: true,
@@ -186,10 +221,11 @@ pub struct QLearningReport {
 
 /// Trains `q` online in `env` by coordinated Q-learning, starting from its current weights.
 ///
-/// With the global reward the steps run through a [`TdSession`] (one sweep over the blocks
-/// per step); with local rewards, through the per-feature primitives of [`LinearQFunction`].
-/// On success `q` holds the averaged weights (or the last ones, without averaging), with the
-/// reward offset r̄/(1 − γ) added to its constant feature when it has one.
+/// The steps run through a [`TdSession`] (one sweep over the blocks per step): team updates
+/// for [`QCredit::Team`], local updates for [`QCredit::Local`]. On success `q` holds the
+/// averaged weights (or the last ones, without averaging), with the reward offset r̄/(1 − γ)
+/// (summed over the agents' r̄_j with local credit) added to its constant feature when it has
+/// one.
 ///
 /// # Errors
 /// [`Error::InvalidConfig`] for a bad config; [`Error::Diverged`] when a TD error becomes
@@ -250,10 +286,9 @@ where
             averaged_episodes: 0,
         },
     };
-    let result = if config.local_rewards {
-        run.local_rewards(env, q, config, episodes, rng)
-    } else {
-        run.global_reward(env, q, config, episodes, rng)
+    let result = match config.credit {
+        QCredit::Local(credit) => run.local_rewards(env, q, config, episodes, credit, rng),
+        _ => run.global_reward(env, q, config, episodes, rng),
     };
     if result.is_ok() {
         run.report.averaged_episodes = run.average.count;
@@ -264,30 +299,12 @@ where
     let offset: f64 = run.offsets.iter().sum();
     run.report.reward_offset = offset;
     if offset != 0.0 {
-        if let Some(c) = constant_feature(q) {
+        if let Some(c) = q.constant_feature() {
             q.weights_mut()[c] += offset / (1.0 - config.discount);
             run.report.offset_in_constant = true;
         }
     }
     result.map(|()| run.report)
-}
-
-/// The index of a constant feature of `q` (a block over no state variable and no agent whose
-/// one feature is 1), if it has one.
-fn constant_feature(q: &LinearQFunction) -> Option<usize> {
-    q.basis().blocks().iter().enumerate().find_map(|(k, b)| {
-        let constant = b.state_scope().is_empty()
-            && b.agent_scope().is_empty()
-            && match b.kind() {
-                BlockKind::Tables {
-                    num_features: 1,
-                    values,
-                } => values.as_slice() == [1.0],
-                BlockKind::Indicator => true,
-                _ => false,
-            };
-        if constant { q.feature_offset(k) } else { None }
-    })
 }
 
 /// The running mean of the end-of-episode weights after ε's decay.
@@ -407,6 +424,15 @@ impl Run {
         centred
     }
 
+    /// Agent `slot`'s centred reward r_j − r̄_j, whose r̄_j then moves toward r_j (the scale of
+    /// the divergence check is the team's, widened by the caller).
+    fn centre_local(&mut self, slot: usize, r: f64, config: &QLearningConfig) -> f64 {
+        let offset = &mut self.offsets[slot];
+        let centred = r - *offset;
+        *offset += config.reward_centering * centred;
+        centred
+    }
+
     /// Refuses an exploded estimate: |Q(x, a)| above the divergence factor times
     /// max |r − r̄| / (1 − γ).
     fn check_explosion(&self, value: f64, config: &QLearningConfig, episode: usize) -> Result<()> {
@@ -492,77 +518,56 @@ impl Run {
         Ok(())
     }
 
-    /// Local-reward Q-learning: each agent's terms move with their own error
-    /// Δ_j = r_j − r̄_j + γ Q_j(x', a'*) − Q_j(x, a).
+    /// Local-reward Q-learning through a TD session with local credit: each agent's share of
+    /// the blocks moves with its own error δ_j = r_j − r̄_j + γ Q_j(x', a'*) − Q_j(x, a).
     fn local_rewards<E, R>(
         &mut self,
         env: &E,
         q: &mut LinearQFunction,
         config: &QLearningConfig,
         episodes: usize,
+        credit: LocalCredit,
         rng: &mut R,
     ) -> Result<()>
     where
         E: Simulator<State = Vec<usize>>,
         R: Rng + ?Sized,
     {
-        let owner = feature_owners(q);
-        let mut ws = q.workspace();
-        let (mut phi, mut next_phi) = (SparseFeatures::default(), SparseFeatures::default());
-        let mut delta_j = vec![0.0; self.n];
-        let mut a_star = vec![0usize; self.n];
+        let mut session = TdSession::with_local_credit(q, credit);
+        let mut centred = vec![0.0; self.n];
         for episode in 0..episodes {
             let eps = config.exploration.at(episode, episodes);
             let mut state = env.reset(&mut &mut *rng);
+            let mut ep = session.start(&state)?;
             let mut ret = (0.0, 1.0);
             for _ in 0..config.episode_length {
                 if !self.explore(eps, rng) {
-                    q.greedy(&mut ws, &state)?;
-                    self.action.copy_from_slice(ws.action());
+                    ep.greedy()?;
+                    self.action.copy_from_slice(ep.action());
                 }
                 let (_, alpha, status) = self.act(env, &state, config, &mut ret, rng)?;
-                q.features_into(&mut ws, &state, &self.action, &mut phi)?;
-                let norm2 = phi.values.iter().map(|v| v * v).sum::<f64>().max(1.0);
-                for (j, d) in delta_j.iter_mut().enumerate() {
-                    *d = self.centre(j, self.rewards[j], config);
+                let mut team = 0.0;
+                for (j, c) in centred.iter_mut().enumerate() {
+                    *c = self.centre_local(j, self.rewards[j], config);
+                    team += *c;
                 }
-                // Each agent's Q_j(x, a) leaves its error; their sum is Q(x, a).
-                let mut value = 0.0;
-                for (&i, &v) in phi.indices.iter().zip(&phi.values) {
-                    let term = q.weights()[i] * v;
-                    delta_j[owner[i]] -= term;
-                    value += term;
-                }
-                self.check_explosion(value, config, episode)?;
-                if !status.terminated {
-                    q.greedy(&mut ws, &self.next_state)?;
-                    a_star.copy_from_slice(ws.action());
-                    q.features_into(&mut ws, &self.next_state, &a_star, &mut next_phi)?;
-                    for (&i, &v) in next_phi.indices.iter().zip(&next_phi.values) {
-                        delta_j[owner[i]] += config.discount * q.weights()[i] * v;
-                    }
-                }
-                if let Some(j) = delta_j.iter().position(|d| !d.is_finite()) {
-                    return Err(Error::Diverged {
-                        learner: LEARNER,
-                        at: format!("step {} (episode {episode})", self.report.steps),
-                        quantity: format!("TD error of agent {j}"),
-                        value: delta_j[j],
-                    });
-                }
-                self.squared_errors.0 += delta_j.iter().map(|d| d * d).sum::<f64>();
+                self.reward_scale = self.reward_scale.max(team.abs());
+                let step = ep.step(&self.action, &self.next_state)?;
+                self.check_explosion(step.current().value, config, episode)?;
+                let steps = self.report.steps;
+                let up = step
+                    .update_local(&centred, config.discount, !status.terminated, alpha)
+                    .map_err(|e| relabel(e, steps, episode))?;
+                self.squared_errors.0 += up.squared_errors;
                 self.squared_errors.1 += self.n as u64;
-                let w = q.weights_mut();
-                for (&i, &v) in phi.indices.iter().zip(&phi.values) {
-                    w[i] += alpha * delta_j[owner[i]] * v / norm2;
-                }
                 std::mem::swap(&mut state, &mut self.next_state);
                 if status.terminated || status.truncated {
                     break;
                 }
             }
-            self.record(ret, eps, episode, q.weights());
+            self.record(ret, eps, episode, session.weights());
         }
+        session.finish();
         Ok(())
     }
 }
@@ -583,17 +588,4 @@ fn relabel(e: Error, steps: u64, episode: usize) -> Error {
         },
         e => e,
     }
-}
-
-/// The agent owning each feature.
-pub(crate) fn feature_owners(q: &LinearQFunction) -> Vec<usize> {
-    let mut owner = vec![0; q.num_features()];
-    for (k, b) in q.basis().blocks().iter().enumerate() {
-        let (lo, hi) = (
-            q.feature_offset(k).unwrap_or(0),
-            q.feature_offset(k + 1).unwrap_or(0),
-        );
-        owner[lo..hi].fill(b.owner().index());
-    }
-    owner
 }

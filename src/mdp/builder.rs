@@ -188,6 +188,56 @@ impl FactoredMdpBuilder {
         self
     }
 
+    /// Adds a local reward owned by `agent` by calling `f(state_values, agent_actions)` for
+    /// every assignment of (state scope, agent scope), in the row-major order of
+    /// [`add_reward`](Self::add_reward).
+    ///
+    /// # Errors
+    /// [`Error::UnknownModelIndex`] when `agent` or a scope member has not been declared yet;
+    /// [`Error::InvalidReward`] when the table size overflows; [`Error::ResourceLimit`] above
+    /// [`MAX_CPT_ENTRIES`] entries. Non-finite values are refused by `build`.
+    ///
+    /// # Examples
+    /// ```
+    /// use coordinated_rl::mdp::FactoredMdpBuilder;
+    /// let mut b = FactoredMdpBuilder::new(0.9);
+    /// let x = b.add_state_var("stock", 4);
+    /// let a = b.add_agent("shop", 3);
+    /// b.set_transition_fn(x, vec![x], vec![], |s, _, row| row[s[0]] = 1.0)?;
+    /// // Holding cost 0.1 per unit, 0.2 per unit ordered.
+    /// b.add_reward_fn(a, vec![x], vec![a], |s, q| -0.1 * s[0] as f64 - 0.2 * q[0] as f64)?;
+    /// let mdp = b.build()?;
+    /// assert!((mdp.reward(&[3], &[2])? + 0.7).abs() < 1e-12);
+    /// # Ok::<(), coordinated_rl::Error>(())
+    /// ```
+    pub fn add_reward_fn(
+        &mut self,
+        agent: AgentId,
+        state_scope: Vec<StateVar>,
+        agent_scope: Vec<AgentId>,
+        mut f: impl FnMut(&[usize], &[usize]) -> f64,
+    ) -> Result<&mut Self> {
+        let index = self.rewards.len();
+        let context = || format!("reward {index}");
+        self.agent_card(agent, &context)?;
+        let cards = self.parent_cards(&state_scope, &agent_scope, &context)?;
+        let size = checked_product(&cards, || Error::InvalidReward {
+            index,
+            reason: "table size overflows".into(),
+        })?;
+        if size > MAX_CPT_ENTRIES {
+            return Err(Error::ResourceLimit {
+                what: format!("reward table {index} (entries)"),
+                needed: size as u128,
+                cap: MAX_CPT_ENTRIES as u128,
+            });
+        }
+        let ns = state_scope.len();
+        let mut values = Vec::with_capacity(size);
+        for_each_assignment(&cards, |a| values.push(f(&a[..ns], &a[ns..])));
+        Ok(self.add_reward(agent, state_scope, agent_scope, values))
+    }
+
     /// Sets a fixed initial state (one value per state variable). Without this or
     /// [`FactoredMdpBuilder::set_initial_distribution`], episodes start in the all-zeros state.
     pub fn set_initial_state(&mut self, state: Vec<usize>) -> &mut Self {

@@ -15,6 +15,9 @@ use crate::error::{Error, Result};
 use crate::mdp::model::{FactoredMdp, check_values};
 use crate::memory::{MemoryCap, MemoryEstimate};
 
+/// Policies [`ExactSolver::evaluate_table_policies_horizon`] evaluates in one pass.
+pub const POLICY_LANES: usize = 8;
+
 /// Settings of the [`ExactSolver`].
 ///
 /// Defaults: `tolerance = 1e-10`, `max_iterations = 100_000`, `max_entries = 2^24`
@@ -273,6 +276,42 @@ struct Contraction {
     t_stride_v: usize,
 }
 
+impl Contraction {
+    /// The same contraction over fewer, longer axes: adjacent output axes that step through
+    /// both the table and the CPT as one axis would (stride of the outer = stride of the inner
+    /// × its cardinality, in both) are merged, and axes of one value dropped. The output's
+    /// row-major order is unchanged; the kernel's inner loop gets longer.
+    fn coalesced(mut self) -> Self {
+        let (mut cards, mut ts, mut ps) = (Vec::new(), Vec::new(), Vec::new());
+        for ((&c, &t), &p) in self
+            .out_cards
+            .iter()
+            .zip(&self.t_strides)
+            .zip(&self.p_strides)
+        {
+            if c == 1 {
+                continue;
+            }
+            if let (Some(lc), Some(lt), Some(lp)) = (cards.last_mut(), ts.last_mut(), ps.last_mut())
+                && *lt == t * c
+                && *lp == p * c
+            {
+                *lc *= c;
+                *lt = t;
+                *lp = p;
+                continue;
+            }
+            cards.push(c);
+            ts.push(t);
+            ps.push(p);
+        }
+        self.out_cards = cards;
+        self.t_strides = ts;
+        self.p_strides = ps;
+        self
+    }
+}
+
 /// How a policy picks actions, per flat state.
 enum PolicyTable<'p> {
     Deterministic(&'p [usize]),
@@ -442,21 +481,25 @@ impl ExactSolver {
             let out_cards: Vec<usize> = best_scope.iter().map(|&v| id_cards[v]).collect();
             let out_size = best_size as usize;
             buffer_len = buffer_len.max(out_size);
-            plan.push(Contraction {
-                cpt: i,
-                card,
-                t_strides: best_scope
-                    .iter()
-                    .map(|&v| stride_in_t(v).unwrap_or(0))
-                    .collect(),
-                p_strides: best_scope
-                    .iter()
-                    .map(|&v| stride_in_p(v).unwrap_or(0))
-                    .collect(),
-                t_stride_v: stride_in_t(m + k + i).expect("x'_i is in the table until eliminated"),
-                out_cards,
-                out_size,
-            });
+            plan.push(
+                Contraction {
+                    cpt: i,
+                    card,
+                    t_strides: best_scope
+                        .iter()
+                        .map(|&v| stride_in_t(v).unwrap_or(0))
+                        .collect(),
+                    p_strides: best_scope
+                        .iter()
+                        .map(|&v| stride_in_p(v).unwrap_or(0))
+                        .collect(),
+                    t_stride_v: stride_in_t(m + k + i)
+                        .expect("x'_i is in the table until eliminated"),
+                    out_cards,
+                    out_size,
+                }
+                .coalesced(),
+            );
             scope = best_scope;
         }
         let (f_str, _) = strides(&scope.iter().map(|&v| id_cards[v]).collect::<Vec<_>>());
@@ -546,8 +589,14 @@ impl ExactSolver {
         &self.rewards
     }
 
-    /// Q(x, a) = R(x, a) + γ E[v(x') | x, a] into `q` (state-major).
-    fn q_into(&self, v: &[f64], bufs: &mut [Vec<f64>; 2], q: &mut [f64]) {
+    /// E[v(x') | x, a] as the last table of the elimination (indexed through
+    /// `final_strides`), for `L` interleaved value functions; `bufs` hold at least
+    /// `buffer_len · L` entries each.
+    fn expectation<'b, const L: usize>(
+        &self,
+        v: &'b [f64],
+        bufs: &'b mut [Vec<f64>; 2],
+    ) -> &'b [f64] {
         let [a, b] = bufs;
         for (j, c) in self.plan.iter().enumerate() {
             let (src, dst): (&[f64], &mut [f64]) = if j == 0 {
@@ -557,18 +606,106 @@ impl ExactSolver {
             } else {
                 (&b[..], &mut a[..])
             };
-            contract(c, src, &self.cpt_probs[c.cpt], &mut dst[..c.out_size]);
+            contract::<L>(c, src, &self.cpt_probs[c.cpt], &mut dst[..c.out_size * L]);
         }
-        let src: &[f64] = match self.plan.len() {
+        match self.plan.len() {
             0 => v,
             l if l % 2 == 1 => a,
             _ => b,
-        };
+        }
+    }
+
+    /// Q(x, a) = R(x, a) + γ E[v(x') | x, a] into `q` (state-major).
+    fn q_into(&self, v: &[f64], bufs: &mut [Vec<f64>; 2], q: &mut [f64]) {
+        let src = self.expectation::<1>(v, bufs);
         let g = self.discount;
         let r = &self.rewards;
         for_each_offset(&self.sa_cards, &self.final_strides, |flat, off| {
             q[flat] = r[flat] + g * src[off];
         });
+    }
+
+    /// The exact finite-horizon discounted values Σ_{t=0}^{H−1} γ^t E\[R_t\] of several
+    /// deterministic stationary policies, each given as a flat table (one joint-action index
+    /// per flat state, e.g. [`ExactSolution::policy`]), from every state: one vector per
+    /// policy, equal to [`ExactSolver::evaluate_table_policy_horizon`] of that policy.
+    ///
+    /// The policies are evaluated [`POLICY_LANES`] at a time, interleaved, so that one pass of
+    /// the expectation serves all of them; only E[v(x') | x, π(x)] is read, and Q(x, a) is
+    /// never formed. Each lane sums in the order of a single evaluation, so the values are
+    /// bit-identical to it (tested).
+    ///
+    /// # Errors
+    /// [`Error::InvalidAssignment`] for a table of the wrong length or with an invalid index;
+    /// [`Error::ResourceLimit`] when the interleaved buffers would exceed the memory cap.
+    ///
+    /// # Complexity
+    /// Per [`POLICY_LANES`] policies and step: one pass of the expectation's contractions over
+    /// `POLICY_LANES` lanes, and O(|S|·`POLICY_LANES`) for the policies' entries.
+    pub fn evaluate_table_policies_horizon(
+        &self,
+        policies: &[&[usize]],
+        horizon: usize,
+    ) -> Result<Vec<Vec<f64>>> {
+        const L: usize = POLICY_LANES;
+        for p in policies {
+            self.check_table_policy(p)?;
+        }
+        let ns = self.space.num_states();
+        let na = self.space.num_joint_actions();
+        let mut need = MemoryEstimate::new("exact evaluation of several policies");
+        need.add_u128::<f64>((self.buffer_len as u128).saturating_mul(2 * L as u128))
+            .add_u128::<f64>((ns as u128).saturating_mul(2 * L as u128))
+            .add_u128::<usize>((ns as u128).saturating_mul(2 * L as u128))
+            .add_u128::<f64>((ns as u128).saturating_mul(policies.len() as u128));
+        self.config.memory_cap.check(&need)?;
+        let mut out = Vec::with_capacity(policies.len());
+        let mut bufs = [
+            vec![0.0; self.buffer_len * L],
+            vec![0.0; self.buffer_len * L],
+        ];
+        let (mut x, mut act) = (vec![0; self.space.state_cards.len()], vec![0; na.max(1)]);
+        act.truncate(self.space.action_counts.len());
+        for group in policies.chunks(L) {
+            // Per lane and state: where R(x, π(x)) and E[v(x') | x, π(x)] are. Lanes past the
+            // last policy repeat it.
+            let mut reward_at = vec![0usize; ns * L];
+            let mut expect_at = vec![0usize; ns * L];
+            for l in 0..L {
+                let pol = group[l.min(group.len() - 1)];
+                for (i, &a) in pol.iter().enumerate() {
+                    self.space.state_into(i, &mut x)?;
+                    self.space.joint_action_into(a, &mut act)?;
+                    let m = x.len();
+                    let off: usize = x
+                        .iter()
+                        .enumerate()
+                        .map(|(k, &v)| v * self.final_strides[k])
+                        .chain(
+                            act.iter()
+                                .enumerate()
+                                .map(|(j, &v)| v * self.final_strides[m + j]),
+                        )
+                        .sum();
+                    reward_at[i * L + l] = i * na + a;
+                    expect_at[i * L + l] = off * L + l;
+                }
+            }
+            let mut v = vec![0.0; ns * L];
+            let mut next = vec![0.0; ns * L];
+            let g = self.discount;
+            for _ in 0..horizon {
+                let src = self.expectation::<L>(&v, &mut bufs);
+                for ((o, &ra), &ea) in next.iter_mut().zip(&reward_at).zip(&expect_at) {
+                    *o = self.rewards[ra] + g * src[ea];
+                }
+                std::mem::swap(&mut v, &mut next);
+            }
+            for l in 0..group.len() {
+                out.push((0..ns).map(|i| v[i * L + l]).collect());
+            }
+        }
+        Ok(out)
     }
 
     fn workspace(&self) -> ([Vec<f64>; 2], Vec<f64>) {
@@ -903,27 +1040,63 @@ impl ExactSolver {
 }
 
 /// out[z] = Σ_v probs[p_off(z) + v] · t[t_off(z) + v · t_stride_v].
-fn contract(c: &Contraction, t: &[f64], probs: &[f64], out: &mut [f64]) {
+/// One elimination step of the expectation, over `L` value functions at once: `t` and `out`
+/// hold `L` interleaved lanes per entry (entry e, lane l at `e · L + l`), and every lane is
+/// summed in the same order as a single one (`L = 1` is the single pass), so a lane's values
+/// are bit-identical to a single pass of its value function.
+fn contract<const L: usize>(c: &Contraction, t: &[f64], probs: &[f64], out: &mut [f64]) {
     let r = c.out_cards.len();
     let d = c.card;
     let sv = c.t_stride_v;
     if r == 0 {
-        out[0] = (0..d).map(|v| probs[v] * t[v * sv]).sum();
+        let mut acc = [0.0; L];
+        for (v, &pv) in probs[..d].iter().enumerate() {
+            for (a, &x) in acc.iter_mut().zip(&t[v * sv * L..(v * sv + 1) * L]) {
+                *a += pv * x;
+            }
+        }
+        out[..L].copy_from_slice(&acc);
         return;
     }
     let inner_card = c.out_cards[r - 1];
     let (its, ips) = (c.t_strides[r - 1], c.p_strides[r - 1]);
     let mut idx = vec![0usize; r - 1];
     let (mut ot, mut op) = (0usize, 0usize);
-    for chunk in out.chunks_exact_mut(inner_card) {
-        for (j, slot) in chunk.iter_mut().enumerate() {
-            let bt = ot + j * its;
-            let p = &probs[op + j * ips..op + j * ips + d];
-            let mut acc = 0.0;
+    for chunk in out.chunks_exact_mut(inner_card * L) {
+        if ips == 0 {
+            // One CPT row for the whole inner axis: d axpys over it (contiguous when its = 1,
+            // which the compiler vectorises).
+            let p = &probs[op..op + d];
+            chunk.fill(0.0);
             for (v, &pv) in p.iter().enumerate() {
-                acc += pv * t[bt + v * sv];
+                let base = ot + v * sv;
+                if its == 1 {
+                    let src = &t[base * L..base * L + chunk.len()];
+                    for (slot, &x) in chunk.iter_mut().zip(src) {
+                        *slot += pv * x;
+                    }
+                } else {
+                    for (j, slot) in chunk.chunks_exact_mut(L).enumerate() {
+                        let src = &t[(base + j * its) * L..(base + j * its + 1) * L];
+                        for (o, &x) in slot.iter_mut().zip(src) {
+                            *o += pv * x;
+                        }
+                    }
+                }
             }
-            *slot = acc;
+        } else {
+            for (j, slot) in chunk.chunks_exact_mut(L).enumerate() {
+                let bt = ot + j * its;
+                let p = &probs[op + j * ips..op + j * ips + d];
+                let mut acc = [0.0; L];
+                for (v, &pv) in p.iter().enumerate() {
+                    let src = &t[(bt + v * sv) * L..(bt + v * sv + 1) * L];
+                    for (a, &x) in acc.iter_mut().zip(src) {
+                        *a += pv * x;
+                    }
+                }
+                slot.copy_from_slice(&acc);
+            }
         }
         for ax in (0..r - 1).rev() {
             idx[ax] += 1;

@@ -27,7 +27,7 @@ mod sample;
 mod simulator;
 
 pub use exact::{
-    ExactConfig, ExactSolution, ExactSolver, FlatSpace, PolicyEvaluation, TablePolicy,
+    ExactConfig, ExactSolution, ExactSolver, FlatSpace, POLICY_LANES, PolicyEvaluation, TablePolicy,
 };
 pub use initial::InitialDistribution;
 pub use local_view::{FactoredLocalView, LocalView, MAX_LOCAL_STATES};

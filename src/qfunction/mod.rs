@@ -24,14 +24,16 @@ use crate::graph::{CoordinationGraph, FactorId};
 use crate::mdp::AgentId;
 
 mod io;
+mod local_td;
 mod policy;
 mod program;
 mod td;
 
 pub use policy::GreedyPolicy;
 
+pub use local_td::LocalCredit;
 use program::{Program, StepKind};
-pub use td::{TdEpisode, TdSession, TdStep};
+pub use td::{LocalTdUpdate, TdEpisode, TdSession, TdStep};
 
 /// The table offset that marks a state-only block in `LinearQFunction::sweep_order`.
 const STATE_ONLY: usize = usize::MAX;
@@ -189,6 +191,8 @@ pub struct LinearQFunction {
     norm_offsets: Vec<usize>,
     /// (agent, stride) of each group's agents in its table, groups concatenated.
     group_terms: Vec<(usize, usize)>,
+    /// Start of each block's action entries in [`QWorkspace::block_phi`], and the total.
+    block_phi_offsets: Vec<usize>,
 }
 
 /// Reusable buffers for queries on one [`LinearQFunction`].
@@ -212,6 +216,12 @@ pub struct QWorkspace {
     phi_constant: f64,
     /// φ(x, a) of the last sweep's tables blocks, by feature (0 for other blocks).
     saved_phi: Vec<f64>,
+    /// Per block, x' ↦ φ_b(x, a) · φ_b(x', a') over its action entries (local TD sweeps).
+    block_phi: Vec<f64>,
+    /// Per block, Q_b(x', ·) over its action entries (local TD sweeps).
+    block_q: Vec<f64>,
+    /// Per block, Q_b(x, a) and ‖φ_b(x, a)‖² of the last local TD sweep.
+    block_cur: Vec<[f64; 2]>,
     action: Vec<usize>,
     /// The per-state constant of the last conditioned state.
     constant: f64,
@@ -306,6 +316,13 @@ impl LinearQFunction {
             norm_offsets.push(norm_offsets[g] + cards.iter().product::<usize>());
         }
         sweep_order.extend(state_only.iter().map(|&k| (k, STATE_ONLY)));
+        let mut block_phi_offsets = Vec::with_capacity(program.steps.len() + 1);
+        let mut acc_ae = 0;
+        for st in &program.steps {
+            block_phi_offsets.push(acc_ae);
+            acc_ae += st.action_entries;
+        }
+        block_phi_offsets.push(acc_ae);
         Ok(LinearQFunction {
             weights: vec![0.0; acc],
             basis,
@@ -318,6 +335,31 @@ impl LinearQFunction {
             sweep_order,
             norm_offsets,
             group_terms,
+            block_phi_offsets,
+        })
+    }
+
+    /// The index of the basis' first constant feature — a block over no state variable and no
+    /// agent whose one feature is 1 (an indicator block, or a table `[1.0]`) — if it has one.
+    /// Learners use it to move a common offset of the values into one weight (reward
+    /// centering in Q-learning, the ridge's centre in LSPI).
+    pub fn constant_feature(&self) -> Option<usize> {
+        self.basis.blocks().iter().enumerate().find_map(|(k, b)| {
+            let constant = b.state_scope().is_empty()
+                && b.agent_scope().is_empty()
+                && match b.kind() {
+                    BlockKind::Tables {
+                        num_features: 1,
+                        values,
+                    } => values.as_slice() == [1.0],
+                    BlockKind::Indicator => true,
+                    _ => false,
+                };
+            if constant {
+                self.feature_offset(k)
+            } else {
+                None
+            }
         })
     }
 
@@ -422,6 +464,9 @@ impl LinearQFunction {
             phi_tables: vec![0.0; self.norm_offsets.last().copied().unwrap_or(0)],
             phi_constant: 0.0,
             saved_phi: vec![0.0; self.weights.len()],
+            block_phi: vec![0.0; self.block_phi_offsets.last().copied().unwrap_or(0)],
+            block_q: vec![0.0; self.block_phi_offsets.last().copied().unwrap_or(0)],
+            block_cur: vec![[0.0; 2]; self.program.steps.len()],
             action: vec![0; self.basis.action_counts().len()],
             constant: 0.0,
         }

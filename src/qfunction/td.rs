@@ -23,8 +23,9 @@
 //! (condition, look up Q(x, a), sweep, bootstrap, correct, apply) is the only one the types
 //! allow, and the pending update is applied on every read of the weights and on drop.
 
+use super::local_td::{LocalCredit, Sharing};
 use super::program::StepKind;
-use super::{LinearQFunction, LmsStep, QWorkspace, STATE_ONLY, ValueAndNorm};
+use super::{LinearQFunction, LmsStep, QWorkspace, STATE_ONLY, SparseFeatures, ValueAndNorm};
 use crate::error::{Error, Result};
 
 /// One tables block of a sweep: its weights `w`, where its φ is at the current (x, a) (`e`)
@@ -39,7 +40,8 @@ struct SweptBlock<'v> {
 impl SweptBlock<'_> {
     /// Runs the block with `k` features over `ae` action entries; the common shapes
     /// (`shape`, see [`sweep_shape`]) are compiled with fixed sizes, which unrolls the loops
-    /// into registers.
+    /// into registers. With a non-empty `local` (per-block sweeps) it also writes the block's
+    /// own Q_b(x', ·) there and returns Q_b(x, a) and ‖φ_b(x, a)‖² in `cur`.
     #[inline(always)]
     // Separate slices, not a struct of them: bundling the three output tables measured 6%
     // more instructions per Q-learning step (callgrind, ring n = 500).
@@ -53,39 +55,46 @@ impl SweptBlock<'_> {
         table: &mut [f64],
         phi: &mut [f64],
         norms: &mut [f64],
+        local: &mut [f64],
+        cur: &mut [f64; 2],
     ) {
         macro_rules! shapes {
-            ($($code:literal => ($k:literal, $a:literal)),*) => {
+            ($($k:literal),*) => {
                 match shape {
-                    $($code => self.fixed::<$k, $a>(saved, table, phi, norms),)*
-                    _ => self.any(k, ae, saved, table, phi, norms),
+                    $(
+                        s if s == 3 * ($k - 1) => self.fixed::<$k, 1>(saved, table, phi, norms, local, cur),
+                        s if s == 3 * ($k - 1) + 1 => self.fixed::<$k, 2>(saved, table, phi, norms, local, cur),
+                        s if s == 3 * ($k - 1) + 2 => self.fixed::<$k, 4>(saved, table, phi, norms, local, cur),
+                    )*
+                    _ => self.any(k, ae, saved, table, phi, norms, local, cur),
                 }
             };
         }
-        shapes!(
-            0 => (1, 1), 1 => (1, 2), 2 => (1, 4),
-            3 => (2, 1), 4 => (2, 2), 5 => (2, 4),
-            6 => (4, 1), 7 => (4, 2), 8 => (4, 4),
-            9 => (8, 1), 10 => (8, 2), 11 => (8, 4)
-        )
+        shapes!(1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16)
     }
 
     #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
     fn fixed<const K: usize, const A: usize>(
         &self,
         saved: &mut [f64],
         table: &mut [f64],
         phi: &mut [f64],
         norms: &mut [f64],
+        local: &mut [f64],
+        cur: &mut [f64; 2],
     ) {
         let (w, saved) = (&self.w[..K], &mut saved[..K]);
         let (table, phi, norms) = (&mut table[..A], &mut phi[..A], &mut norms[..A]);
         let current = &self.values[self.e..self.e + (K - 1) * A + 1];
         let rows = &self.values[self.r..self.r + (K + 1) * A];
         let (mut t, mut p) = ([0.0; A], [0.0; A]);
+        let (mut v, mut nn) = (0.0, 0.0);
         for f in 0..K {
             let (wf, pf) = (w[f], current[f * A]);
             saved[f] = pf;
+            v += wf * pf;
+            nn += pf * pf;
             for a in 0..A {
                 t[a] += wf * rows[f * A + a];
                 p[a] += pf * rows[f * A + a];
@@ -96,8 +105,13 @@ impl SweptBlock<'_> {
             phi[a] += p[a];
             norms[a] += rows[K * A + a];
         }
+        if !local.is_empty() {
+            local[..A].copy_from_slice(&t);
+            *cur = [v, nn];
+        }
     }
 
+    #[allow(clippy::too_many_arguments)]
     fn any(
         &self,
         k: usize,
@@ -106,9 +120,14 @@ impl SweptBlock<'_> {
         table: &mut [f64],
         phi: &mut [f64],
         norms: &mut [f64],
+        local: &mut [f64],
+        cur: &mut [f64; 2],
     ) {
+        let (mut v, mut nn) = (0.0, 0.0);
         for (f, s) in saved[..k].iter_mut().enumerate() {
             *s = self.values[self.e + f * ae];
+            v += self.w[f] * *s;
+            nn += *s * *s;
         }
         let rows = &self.values[self.r..self.r + (k + 1) * ae];
         for a in 0..ae {
@@ -120,19 +139,29 @@ impl SweptBlock<'_> {
             table[a] += t;
             phi[a] += p;
             norms[a] += rows[k * ae + a];
+            if !local.is_empty() {
+                local[a] = t;
+            }
+        }
+        if !local.is_empty() {
+            *cur = [v, nn];
         }
     }
 }
 
-/// The code [`SweptBlock::run`] dispatches on: 3·log₂k + log₂|A| for k ∈ {1, 2, 4, 8} features
+/// The code [`SweptBlock::run`] dispatches on: 3·(k − 1) + log₂|A| for k ∈ 1..=16 features
 /// and |A| ∈ {1, 2, 4} action entries, `u8::MAX` (the generic loop) otherwise.
 pub(super) fn sweep_shape(k: usize, ae: usize) -> u8 {
-    let log = |v: usize, max: u32| {
-        (v.is_power_of_two() && v.trailing_zeros() <= max).then(|| v.trailing_zeros() as u8)
+    let la = match ae {
+        1 => 0,
+        2 => 1,
+        4 => 2,
+        _ => return u8::MAX,
     };
-    match (log(k, 3), log(ae, 2)) {
-        (Some(lk), Some(la)) => 3 * lk + la,
-        _ => u8::MAX,
+    if (1..=16).contains(&k) {
+        (3 * (k - 1) + la) as u8
+    } else {
+        u8::MAX
     }
 }
 
@@ -205,7 +234,11 @@ impl LinearQFunction {
     /// Q_w(x', ·) into the factors, φ(x, a) · φ(x', ·) and ‖φ(x', ·)‖² beside them.
     ///
     /// `action` and `next` must be valid (the caller checks them first).
-    fn td_sweep(&self, ws: &mut QWorkspace, action: &[usize], next: &[usize]) {
+    ///
+    /// With `per_block`, each block's φ(x, a) · φ(x', ·) goes to its own slice of
+    /// `ws.block_phi` instead of being summed into its factor's (the local update scales each
+    /// block by its own step).
+    fn td_sweep(&self, ws: &mut QWorkspace, action: &[usize], next: &[usize], per_block: bool) {
         let QWorkspace {
             elim,
             norms,
@@ -213,12 +246,19 @@ impl LinearQFunction {
             entries,
             rows,
             saved_phi,
+            block_phi,
+            block_q,
+            block_cur,
             ..
         } = ws;
         let tables = elim.sorted_factor_tables_mut();
         tables.fill(0.0);
         norms.fill(0.0);
-        phi_tables.fill(0.0);
+        if per_block {
+            block_phi.fill(0.0);
+        } else {
+            phi_tables.fill(0.0);
+        }
         let (mut constant, mut phi_constant, mut norm_constant) = ([0.0], [0.0], [0.0]);
         let prog = &self.program;
         let weights = &self.weights;
@@ -239,17 +279,27 @@ impl LinearQFunction {
                     &mut norms[span],
                 )
             };
+            let o = self.block_phi_offsets[k];
+            let (phi, local): (&mut [f64], &mut [f64]) = if per_block {
+                (&mut block_phi[o..o + ae], &mut block_q[o..o + ae])
+            } else {
+                (phi, &mut [])
+            };
             match st.kind {
                 StepKind::Indicator => {
                     let e = st.weights + rows[k] + prog.entry(st, action);
                     entries[k] = e;
                     rows[k] = prog.row(st, next);
                     let r = st.weights + rows[k];
-                    for (a, ((t, p), n)) in table.iter_mut().zip(phi).zip(norms).enumerate() {
+                    for (a, ((t, p), n)) in table.iter_mut().zip(&mut *phi).zip(norms).enumerate() {
                         *t += weights[r + a];
                         // φ(x, a) is the indicator of weight e; φ(x', a') of weight r + a'.
                         *p += if r + a == e { 1.0 } else { 0.0 };
                         *n += 1.0;
+                    }
+                    if per_block {
+                        local.copy_from_slice(&weights[r..r + ae]);
+                        block_cur[k] = [weights[e], 1.0];
                     }
                 }
                 StepKind::Tables => {
@@ -264,7 +314,17 @@ impl LinearQFunction {
                         e,
                         r,
                     };
-                    block.run(st.shape, st.k, ae, saved, table, phi, norms);
+                    block.run(
+                        st.shape,
+                        st.k,
+                        ae,
+                        saved,
+                        table,
+                        phi,
+                        norms,
+                        local,
+                        &mut block_cur[k],
+                    );
                 }
                 // Excluded by `supports_td_sweep`: sessions with custom blocks take the plain
                 // path.
@@ -377,6 +437,38 @@ pub struct TdSession<'q> {
     action: Vec<usize>,
     /// Updates applied so far.
     updates: u64,
+    /// The buffers of local updates ([`with_local_credit`](Self::with_local_credit)).
+    local: Option<Box<LocalState>>,
+}
+
+/// What a session keeps for [`TdStep::update_local`]: the sharing of the blocks, per-block and
+/// per-agent buffers, the pending per-block steps, and the plain path's features.
+#[derive(Debug)]
+struct LocalState {
+    sharing: Sharing,
+    block_cur: Vec<f64>,
+    block_norm: Vec<f64>,
+    block_next: Vec<f64>,
+    block_scale: Vec<f64>,
+    q_cur: Vec<f64>,
+    q_next: Vec<f64>,
+    nu: Vec<f64>,
+    delta: Vec<f64>,
+    /// Swept path: `block_scale` waits to be applied to the weights.
+    pending: bool,
+    feature_block: Vec<usize>,
+    phi: SparseFeatures,
+    next_phi: SparseFeatures,
+    a_star: Vec<usize>,
+}
+
+/// The outcome of one [`TdStep::update_local`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LocalTdUpdate {
+    /// Σ_j δ_j² over the agents.
+    pub squared_errors: f64,
+    /// Q(x, a) before the update (the sum of the agents' Q_j).
+    pub value: f64,
 }
 
 impl<'q> TdSession<'q> {
@@ -393,7 +485,46 @@ impl<'q> TdSession<'q> {
             action: Vec::new(),
             updates: 0,
             q,
+            local: None,
         }
+    }
+
+    /// A session whose steps can also take local (per-agent) updates,
+    /// [`TdStep::update_local`], with the blocks shared among agents as `credit` says. Team
+    /// updates ([`TdStep::update`]) work as in [`new`](Self::new).
+    pub fn with_local_credit(q: &'q mut LinearQFunction, credit: LocalCredit) -> Self {
+        let blocks = q.basis.blocks().len();
+        let n = q.basis.action_counts().len();
+        let local = LocalState {
+            sharing: Sharing::new(q, credit),
+            block_cur: vec![0.0; blocks],
+            block_norm: vec![0.0; blocks],
+            block_next: vec![0.0; blocks],
+            block_scale: vec![0.0; blocks],
+            q_cur: vec![0.0; n],
+            q_next: vec![0.0; n],
+            nu: vec![0.0; n],
+            delta: vec![0.0; n],
+            pending: false,
+            feature_block: q.feature_blocks(),
+            phi: SparseFeatures::default(),
+            next_phi: SparseFeatures::default(),
+            a_star: vec![0; n],
+        };
+        let mut s = TdSession::new(q);
+        s.local = Some(Box::new(local));
+        s
+    }
+
+    /// The sharing of local updates, if the session takes them.
+    pub fn local_credit(&self) -> Option<LocalCredit> {
+        self.local.as_ref().map(|l| l.sharing.credit)
+    }
+
+    /// Every agent's TD error δ_j of the last [`TdStep::update_local`] (empty for a session
+    /// without local credit).
+    pub fn local_errors(&self) -> &[f64] {
+        self.local.as_ref().map_or(&[], |l| &l.delta)
     }
 
     /// Starts an episode at `state` (ending the previous one).
@@ -447,6 +578,12 @@ impl<'q> TdSession<'q> {
         if self.pending != 0.0 {
             self.q.apply_pending(&self.ws, self.pending);
             self.pending = 0.0;
+        }
+        if let Some(l) = self.local.as_mut()
+            && l.pending
+        {
+            self.q.apply_pending_blocks(&self.ws, &l.block_scale);
+            l.pending = false;
         }
     }
 }
@@ -544,7 +681,7 @@ impl<'q> TdEpisode<'_, 'q> {
             // From the tables of x, before the sweep replaces them with those of x'.
             let current = s.q.conditioned_value_and_norm(&s.ws, action)?;
             s.flush();
-            s.q.td_sweep(&mut s.ws, action, next);
+            s.q.td_sweep(&mut s.ws, action, next, s.local.is_some());
             current
         } else {
             let current = s.q.value_and_norm(&mut s.ws, &s.state, action)?;
@@ -660,8 +797,19 @@ impl TdStep<'_, '_> {
             });
         }
         if s.swept {
-            s.q.td_correct(&mut s.ws, scale);
-            s.pending = scale;
+            match s.local.as_mut() {
+                // The per-block sweep left no factor-wise φ(x, a) · φ(x', ·): every block
+                // takes the same step.
+                Some(l) => {
+                    l.block_scale.fill(scale);
+                    s.q.td_correct_blocks(&mut s.ws, &l.block_scale);
+                    l.pending = true;
+                }
+                None => {
+                    s.q.td_correct(&mut s.ws, scale);
+                    s.pending = scale;
+                }
+            }
         } else {
             s.q.add_features(&mut s.ws, &s.previous, &s.action, scale)?;
         }
@@ -669,6 +817,136 @@ impl TdStep<'_, '_> {
         Ok(LmsStep {
             delta,
             squared_norm: self.current.squared_norm,
+        })
+    }
+
+    /// The local TD update of this step (see `qfunction::local_td` for the rule): agent j's
+    /// error δ_j = `rewards[j]` + `discount` · Q_j(x', a*) − Q_j(x, a), with a* the joint
+    /// greedy action at x' under the weights before the update (0 in place of Q_j(x', a*)
+    /// when `bootstrap` is false, for a terminal x'), and every block moves by the mean of
+    /// the normalised errors of the agents it serves, times `step_size`. The session must come
+    /// from [`TdSession::with_local_credit`]. Afterwards [`TdStep::action`] is a* (when
+    /// bootstrapping) and [`TdSession::local_errors`] holds the errors.
+    ///
+    /// # Errors
+    /// [`crate::Error::InvalidConfig`] for a session without local credit, a `step_size` that
+    /// is negative or not finite, or a discount outside [0, 1); [`crate::Error::ShapeMismatch`]
+    /// for `rewards` not one per agent; [`crate::Error::Diverged`] when an error or a step is
+    /// not finite (no weight changes then); errors of the max pass.
+    ///
+    /// # Complexity
+    /// On the swept path a max pass at x' and O(blocks · features + Σ blocks' action entries)
+    /// besides the step's sweep; no allocation.
+    pub fn update_local(
+        self,
+        rewards: &[f64],
+        discount: f64,
+        bootstrap: bool,
+        step_size: f64,
+    ) -> Result<LocalTdUpdate> {
+        let s = self.session;
+        let value = self.current.value;
+        if !(step_size.is_finite() && step_size >= 0.0) {
+            return Err(Error::InvalidConfig {
+                field: "step_size".into(),
+                value: step_size.to_string(),
+                reason: "must be finite and at least 0".into(),
+            });
+        }
+        if !(0.0..1.0).contains(&discount) {
+            return Err(Error::InvalidConfig {
+                field: "discount".into(),
+                value: discount.to_string(),
+                reason: "must lie in [0, 1)".into(),
+            });
+        }
+        let n = s.q.basis.action_counts().len();
+        if rewards.len() != n {
+            return Err(Error::ShapeMismatch {
+                what: "rewards of a local TD update (one per agent)".into(),
+                expected: n.to_string(),
+                got: rewards.len().to_string(),
+            });
+        }
+        let Some(l) = s.local.as_deref_mut() else {
+            return Err(Error::InvalidConfig {
+                field: "TdSession".into(),
+                value: "TdSession::new".into(),
+                reason: "local updates need a session from TdSession::with_local_credit".into(),
+            });
+        };
+        if s.swept {
+            for (k, c) in s.ws.block_cur.iter().enumerate() {
+                l.block_cur[k] = c[0];
+                l.block_norm[k] = c[1];
+            }
+            if bootstrap {
+                s.q.greedy_conditioned(&mut s.ws)?;
+                s.q.block_values_next(&s.ws, &s.ws.action, &mut l.block_next);
+            } else {
+                l.block_next.fill(0.0);
+            }
+        } else {
+            // x = the state before the step, x' = the current one.
+            let fb = &l.feature_block;
+            s.q.features_into(&mut s.ws, &s.previous, &s.action, &mut l.phi)?;
+            l.block_cur.fill(0.0);
+            l.block_norm.fill(0.0);
+            for (&i, &v) in l.phi.indices.iter().zip(&l.phi.values) {
+                l.block_cur[fb[i]] += s.q.weights[i] * v;
+                l.block_norm[fb[i]] += v * v;
+            }
+            l.block_next.fill(0.0);
+            if bootstrap {
+                s.q.greedy(&mut s.ws, &s.state)?;
+                l.a_star.copy_from_slice(&s.ws.action);
+                s.q.features_into(&mut s.ws, &s.state, &l.a_star, &mut l.next_phi)?;
+                for (&i, &v) in l.next_phi.indices.iter().zip(&l.next_phi.values) {
+                    l.block_next[fb[i]] += s.q.weights[i] * v;
+                }
+            }
+        }
+        l.sharing.to_agents(
+            [&l.block_cur, &l.block_next, &l.block_norm],
+            [&mut l.q_cur, &mut l.q_next, &mut l.nu],
+        );
+        for (j, d) in l.delta.iter_mut().enumerate() {
+            *d = rewards[j] + discount * l.q_next[j] - l.q_cur[j];
+        }
+        let update = s.updates + 1;
+        let diverged = |quantity: String, value: f64| Error::Diverged {
+            learner: "TD session",
+            at: format!("update {update}"),
+            quantity,
+            value,
+        };
+        if let Some(j) = l.delta.iter().position(|d| !d.is_finite()) {
+            return Err(diverged(
+                format!("local TD error of agent {j} (reward {})", rewards[j]),
+                l.delta[j],
+            ));
+        }
+        l.sharing
+            .block_scales(step_size, &l.delta, &l.nu, &mut l.block_scale);
+        if let Some(b) = l.block_scale.iter().position(|c| !c.is_finite()) {
+            return Err(diverged(
+                format!("local TD step of block {b}"),
+                l.block_scale[b],
+            ));
+        }
+        if s.swept {
+            s.q.td_correct_blocks(&mut s.ws, &l.block_scale);
+            l.pending = true;
+        } else {
+            let fb = &l.feature_block;
+            for (&i, &v) in l.phi.indices.iter().zip(&l.phi.values) {
+                s.q.weights[i] += l.block_scale[fb[i]] * v;
+            }
+        }
+        s.updates += 1;
+        Ok(LocalTdUpdate {
+            squared_errors: l.delta.iter().map(|d| d * d).sum(),
+            value,
         })
     }
 }
@@ -736,7 +1014,7 @@ mod tests {
             assert!((vn.value - plain.value(&x, &a).unwrap()).abs() < 1e-12);
             assert!((vn.squared_norm - norm).abs() < 1e-12);
             swept.apply_pending(&ws, pending);
-            swept.td_sweep(&mut ws, &a, &next);
+            swept.td_sweep(&mut ws, &a, &next, false);
             // Before the correction: the tables of x' under the weights before this update.
             let before = swept.max_value_conditioned(&mut ws).unwrap();
             assert!((before - plain.max_value(&mut pws, &next).unwrap()).abs() < 1e-12);
@@ -787,6 +1065,172 @@ mod tests {
         assert!(matches!(
             step.update(f64::INFINITY, 0.5),
             Err(Error::Diverged { .. })
+        ));
+        assert_eq!(session.updates(), 0);
+        assert_eq!(session.weights(), &w0[..]);
+    }
+
+    /// One local update by hand: per-block values and norms from the features, the joint
+    /// greedy action at x', the agents' errors over the blocks they share, the blocks' steps.
+    #[allow(clippy::too_many_arguments)]
+    fn reference_local_step(
+        q: &LinearQFunction,
+        credit: LocalCredit,
+        x: &[usize],
+        a: &[usize],
+        r: &[f64],
+        next: &[usize],
+        gamma: f64,
+        alpha: f64,
+    ) -> Vec<f64> {
+        let n = q.basis().action_counts().len();
+        let blocks = q.basis().blocks();
+        let serve: Vec<Vec<usize>> = blocks
+            .iter()
+            .map(|b| {
+                let mut k = vec![b.owner().index()];
+                if credit == LocalCredit::Scope {
+                    k.extend(b.agent_scope().iter().map(|a| a.index()));
+                }
+                k.sort_unstable();
+                k.dedup();
+                k
+            })
+            .collect();
+        let per_block = |state: &[usize], action: &[usize]| -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+            let mut f = SparseFeatures::default();
+            q.features(state, action, &mut f).unwrap();
+            let (mut v, mut nn) = (vec![0.0; blocks.len()], vec![0.0; blocks.len()]);
+            let mut dense = vec![0.0; q.num_features()];
+            for (&i, &x) in f.indices.iter().zip(&f.values) {
+                let b = (0..blocks.len())
+                    .find(|&b| q.feature_offset(b + 1).unwrap() > i)
+                    .unwrap();
+                v[b] += q.weights()[i] * x;
+                nn[b] += x * x;
+                dense[i] += x;
+            }
+            (v, nn, dense)
+        };
+        let (cur, norm, phi) = per_block(x, a);
+        let mut ws = q.workspace();
+        q.greedy(&mut ws, next).unwrap();
+        let (nxt, _, _) = per_block(next, ws.action());
+        let mut qj = vec![0.0; n];
+        let mut qn = vec![0.0; n];
+        let mut nu = vec![0.0; n];
+        for (b, k) in serve.iter().enumerate() {
+            for &j in k {
+                qj[j] += cur[b] / k.len() as f64;
+                qn[j] += nxt[b] / k.len() as f64;
+                nu[j] += norm[b] / k.len() as f64;
+            }
+        }
+        let delta: Vec<f64> = (0..n).map(|j| r[j] + gamma * qn[j] - qj[j]).collect();
+        let mut w = q.weights().to_vec();
+        for (b, k) in serve.iter().enumerate() {
+            let c: f64 =
+                alpha * k.iter().map(|&j| delta[j] / nu[j].max(1.0)).sum::<f64>() / k.len() as f64;
+            let (lo, hi) = (
+                q.feature_offset(b).unwrap(),
+                q.feature_offset(b + 1).unwrap(),
+            );
+            for i in lo..hi {
+                w[i] += c * phi[i];
+            }
+        }
+        w
+    }
+
+    /// The swept local update (per-block sweep, deferred per-block steps) and the plain path
+    /// (a basis with a custom block) against the hand computation, step after step; the next
+    /// greedy query sees the updated weights.
+    #[test]
+    fn local_updates_match_a_hand_computation() {
+        let swept = q();
+        let mut with_custom = swept.clone().basis().clone();
+        with_custom
+            .add_custom(
+                "custom",
+                AgentId::new(1),
+                vec![StateVar::new(1)],
+                vec![AgentId::new(1), AgentId::new(2)],
+                2,
+                crate::basis::CustomFeatures::new(|x, a, out| {
+                    out[0] = (x[0] + a[0]) as f64 * 0.5;
+                    out[1] = if a[1] == 1 { 1.0 } else { -0.5 };
+                }),
+            )
+            .unwrap();
+        let mut plain = LinearQFunction::new(with_custom, &PlanOptions::default()).unwrap();
+        let w: Vec<f64> = (0..plain.num_features())
+            .map(|i| ((i * 13) % 7) as f64 * 0.3 - 1.0)
+            .collect();
+        plain.set_weights(&w).unwrap();
+        let path: [([usize; 2], [usize; 3], [f64; 3]); 4] = [
+            ([2, 1], [1, 2, 0], [1.0, -0.5, 0.25]),
+            ([0, 1], [0, 1, 1], [0.0, 2.0, -1.0]),
+            ([1, 0], [1, 0, 1], [0.5, 0.5, 0.5]),
+            ([2, 0], [0, 0, 0], [0.0, 0.0, 0.0]),
+        ];
+        for credit in [LocalCredit::Scope, LocalCredit::Owner] {
+            for q0 in [swept.clone(), plain.clone()] {
+                let mut reference = q0.clone();
+                let mut q = q0.clone();
+                let mut session = TdSession::with_local_credit(&mut q, credit);
+                assert_eq!(session.swept(), q0.supports_td_sweep());
+                assert_eq!(session.local_credit(), Some(credit));
+                let mut ep = session.start(&path[0].0).unwrap();
+                for i in 0..3 {
+                    let ((x, a, r), next) = (path[i], path[i + 1].0);
+                    let want =
+                        reference_local_step(&reference, credit, &x, &a, &r, &next, 0.9, 0.4);
+                    reference.set_weights(&want).unwrap();
+                    let step = ep.step(&a, &next).unwrap();
+                    step.update_local(&r, 0.9, true, 0.4).unwrap();
+                    for (g, w) in ep.weights().iter().zip(&want) {
+                        assert!((g - w).abs() < 1e-12, "{credit:?} step {i}: {g} vs {w}");
+                    }
+                    let value = ep.greedy().unwrap();
+                    let mut rws = reference.workspace();
+                    let want_value = reference.greedy(&mut rws, &next).unwrap();
+                    assert!((value - want_value).abs() < 1e-12);
+                    assert_eq!(ep.action(), rws.action());
+                }
+                assert_eq!(session.local_errors().len(), 3);
+            }
+        }
+    }
+
+    /// Local updates need a session with local credit, one reward per agent, a finite step.
+    #[test]
+    fn local_update_refuses_bad_input() {
+        let mut q = q();
+        let w0 = q.weights().to_vec();
+        let mut plain_session = TdSession::new(&mut q);
+        let mut ep = plain_session.start(&[0, 0]).unwrap();
+        let step = ep.step(&[0, 0, 0], &[1, 1]).unwrap();
+        assert!(matches!(
+            step.update_local(&[0.0; 3], 0.9, true, 0.1),
+            Err(Error::InvalidConfig { .. })
+        ));
+        drop(plain_session);
+        let mut session = TdSession::with_local_credit(&mut q, LocalCredit::Scope);
+        let mut ep = session.start(&[0, 0]).unwrap();
+        let step = ep.step(&[0, 0, 0], &[1, 1]).unwrap();
+        assert!(matches!(
+            step.update_local(&[0.0; 2], 0.9, true, 0.1),
+            Err(Error::ShapeMismatch { .. })
+        ));
+        let step = ep.step(&[0, 0, 0], &[1, 1]).unwrap();
+        assert!(matches!(
+            step.update_local(&[f64::NAN, 0.0, 0.0], 0.9, true, 0.1),
+            Err(Error::Diverged { .. })
+        ));
+        let step = ep.step(&[0, 0, 0], &[1, 1]).unwrap();
+        assert!(matches!(
+            step.update_local(&[0.0; 3], 1.0, true, 0.1),
+            Err(Error::InvalidConfig { .. })
         ));
         assert_eq!(session.updates(), 0);
         assert_eq!(session.weights(), &w0[..]);

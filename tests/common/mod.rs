@@ -2,6 +2,8 @@
 //! small graphs by enumeration, and dense models of small factored MDPs.
 #![allow(dead_code)]
 
+pub mod models;
+
 use coordinated_rl::mdp::{FactoredMdp, FlatSpace};
 use coordinated_rl::{CoordinationGraph, Factor, VarId};
 use proptest::prelude::*;

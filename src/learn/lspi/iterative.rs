@@ -4,8 +4,15 @@ use rayon::prelude::*;
 
 use super::corpus::{AnyTape, LspiCorpus, PackedStates, check_corpus};
 use super::krylov::gmres;
+use super::safeguards::{
+    History, RangeCheck, finish, raised_ridge, ridge_centre, starts_uniform, stop_after,
+    uniform_joint_action,
+};
 use super::tape::{Idx, Layout, Scratch, Tape};
-use super::{LspiConfig, LspiIteration, LspiMethod, LspiReport, LspiStop, LspiStopRule};
+use super::{
+    LspiConfig, LspiIteration, LspiMethod, LspiReport, LspiSafeguard, LspiStop, LspiStopRule,
+    RidgeSelection, bad_field,
+};
 use crate::elimination::{EliminationPlan, PlanOptions};
 use crate::error::{Error, Result};
 use crate::qfunction::LinearQFunction;
@@ -34,8 +41,13 @@ use crate::{CoordinationGraph, Factor, FactorId, VarId};
 /// Products and the diagonal are summed over the corpus's fixed shards in shard order: the
 /// result does not depend on the number of threads.
 ///
+/// The safeguards of [`super::lspi`] apply (the uniform first policy, the ridge centred at the
+/// mean value, the range check, the best iterate on a cycle), except the cross-validated
+/// ridge: every candidate ridge would cost a GMRES solve per fold, so the ridge is
+/// [`LspiConfig::ridge`].
+///
 /// # Errors
-/// As [`super::lspi`]; [`Error::ShapeMismatch`] for a corpus stored for another basis;
+/// As [`super::lspi`]; [`Error::InvalidConfig`] for [`RidgeSelection::CrossValidated`]; [`Error::ShapeMismatch`] for a corpus stored for another basis;
 /// [`Error::Singular`] when the solve's weights come out non-finite.
 ///
 /// # Complexity
@@ -55,6 +67,13 @@ pub fn lspi_corpus(
         return Err(Error::EmptyCorpus { what: "lspi" });
     }
     check_corpus(q, corpus)?;
+    if config.ridge_selection == RidgeSelection::CrossValidated {
+        return Err(bad_field(
+            "ridge_selection",
+            "CrossValidated",
+            "the Krylov solver takes a fixed ridge (Auto or Fixed)",
+        ));
+    }
     // GMRES keeps the Krylov basis and its preconditioned directions, plus a few k-vectors.
     let mut need = crate::memory::MemoryEstimate::new("LSPI Krylov vectors");
     need.add_u128::<f64>(
@@ -133,6 +152,7 @@ impl GreedyPlan {
 
 /// The greedy pass: rewrites φ' entries for the greedy actions of `q`'s weights (whose group
 /// projection is `pw`), returns how many samples' entries changed.
+#[allow(clippy::too_many_arguments)]
 fn greedy_pass<I: Idx>(
     q: &LinearQFunction,
     gp: Option<&GreedyPlan>,
@@ -141,7 +161,9 @@ fn greedy_pass<I: Idx>(
     next_states: &PackedStates,
     cap: crate::memory::MemoryCap,
     track: bool,
+    uniform: Option<u64>,
 ) -> Result<(usize, Vec<f64>)> {
+    let counts = q.basis().action_counts().to_vec();
     let (layout, block, terminal, parts) = tape.next_by_shard();
     let num_vars = q.basis().state_cards().len();
     let cross_len = if track { layout.cross_len() } else { 0 };
@@ -151,6 +173,22 @@ fn greedy_pass<I: Idx>(
             let mut state = vec![0usize; num_vars];
             let mut changed = 0;
             let mut cross = vec![0.0; cross_len];
+            if let Some(seed) = uniform {
+                // The uniform random first policy: the same draws as the dense solver's.
+                let mut a = vec![0usize; counts.len()];
+                for (local, i) in range.enumerate() {
+                    if terminal[i] {
+                        continue;
+                    }
+                    next_states.get(i, &mut state);
+                    uniform_joint_action(seed, i, &counts, &mut a);
+                    let acc = track.then_some(&mut cross[..]);
+                    if Tape::write_next(layout, block, local, &state, &a, out, cur, acc) {
+                        changed += 1;
+                    }
+                }
+                return Ok((changed, cross));
+            }
             match gp {
                 Some(gp) => {
                     // Batches of GREEDY_BATCH next states through the batched max pass
@@ -255,7 +293,18 @@ fn run<I: Idx>(
         stop_rule: config.stop_rule,
         solver: LspiMethod::Krylov,
         unconverged_solves: 0,
+        ridge_selection: RidgeSelection::Fixed,
+        safeguards: Vec::new(),
+        kept: 0,
     };
+    let range = RangeCheck::of_rewards(tape.rewards().iter().copied(), gamma);
+    let mean_reward = tape.rewards().iter().sum::<f64>() / tape.len().max(1) as f64;
+    let centre = ridge_centre(q, config, &mean_reward, gamma);
+    let uniform = starts_uniform(q, config);
+    if uniform {
+        report.safeguards.push(LspiSafeguard::UniformInitialPolicy);
+    }
+    let mut history = History::default();
     let non_terminal = (0..tape.len()).filter(|&i| !tape.is_terminal(i)).count();
     let mut scratch = Scratch::new(tape);
     let mut last_loose = false;
@@ -275,6 +324,7 @@ fn run<I: Idx>(
             next_states,
             config.memory_cap,
             track,
+            (it == 0 && uniform).then_some(config.seed),
         )?;
         // The first pass finds every non-terminal sample's action (as the dense solver
         // counts it); later ones count the samples whose φ(x', π(x')) moved.
@@ -285,6 +335,11 @@ fn run<I: Idx>(
             && !last_loose
         {
             report.stop = LspiStop::PolicyStable;
+            break;
+        }
+        let cycle = history.push(tape.next_fingerprint(), !(it == 0 && uniform));
+        if cycle.is_some() && config.stop_rule == LspiStopRule::StableOrRelative && !last_loose {
+            report.stop = LspiStop::PolicyCycle;
             break;
         }
         // Inexact early solves (`krylov_forcing`): loose while the policy moves.
@@ -320,59 +375,116 @@ fn run<I: Idx>(
                 value: diag[i],
             });
         }
-        let lambda = config.ridge * diag.iter().map(|d| d.abs()).sum::<f64>() / k.max(1) as f64;
-        if !lambda.is_finite() {
-            return Err(Error::Diverged {
-                learner: "LSPI",
-                at: at(),
-                quantity: "ridge λ (relative ridge times the mean |A_ii|)".into(),
-                value: lambda,
-            });
-        }
-        // Jacobi: measured on SysAdmin rings, it took fewer products than block-Jacobi on the
-        // groups' blocks of M = Σ φ φᵀ (which ignores the −γ C part).
-        let inv: Vec<f64> = diag
-            .iter()
-            .map(|d| {
-                let d = d + lambda;
-                if d != 0.0 { 1.0 / d } else { 1.0 }
-            })
-            .collect();
-        let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
-        for d in &diag {
-            let a = (d + lambda).abs();
-            lo = lo.min(a);
-            hi = hi.max(a);
-        }
-        let condition_estimate = if lo > 0.0 { hi / lo } else { f64::INFINITY };
-        let precond = |r: &[f64], z: &mut [f64]| {
-            for ((z, r), d) in z.iter_mut().zip(r).zip(&inv) {
-                *z = r * d;
+        let mean_diag = diag.iter().map(|d| d.abs()).sum::<f64>() / k.max(1) as f64;
+        let mut r = config.ridge;
+        let w0 = q.weights().to_vec();
+        // The ridge's centre c·e_j: solve for w − c·e_j with b − c·A e_j (one product).
+        let rhs = match centre {
+            Some((j, c)) => {
+                let mut unit = vec![0.0; k];
+                unit[j] = 1.0;
+                let mut col = vec![0.0; k];
+                tape.apply(gamma, &unit, &mut col, &mut scratch);
+                b.iter().zip(&col).map(|(b, a)| b - c * a).collect()
+            }
+            None => b.clone(),
+        };
+        // Solved again with a larger ridge while the fit fails the range check.
+        let (w, stats, condition_estimate, policy_value, accepted) = loop {
+            let lambda = r * mean_diag;
+            if !lambda.is_finite() {
+                return Err(Error::Diverged {
+                    learner: "LSPI",
+                    at: at(),
+                    quantity: "ridge λ (relative ridge times the mean |A_ii|)".into(),
+                    value: lambda,
+                });
+            }
+            // Jacobi: measured on SysAdmin rings, it took fewer products than block-Jacobi on the
+            // groups' blocks of M = Σ φ φᵀ (which ignores the −γ C part).
+            let inv: Vec<f64> = diag
+                .iter()
+                .map(|d| {
+                    let d = d + lambda;
+                    if d != 0.0 { 1.0 / d } else { 1.0 }
+                })
+                .collect();
+            let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
+            for d in &diag {
+                let a = (d + lambda).abs();
+                lo = lo.min(a);
+                hi = hi.max(a);
+            }
+            let condition_estimate = if lo > 0.0 { hi / lo } else { f64::INFINITY };
+            let precond = |r: &[f64], z: &mut [f64]| {
+                for ((z, r), d) in z.iter_mut().zip(r).zip(&inv) {
+                    *z = r * d;
+                }
+            };
+            let t: &Tape<I> = tape;
+            let mut apply = |v: &[f64], y: &mut [f64]| {
+                t.apply(gamma, v, y, &mut scratch);
+                for (y, v) in y.iter_mut().zip(v) {
+                    *y += lambda * v;
+                }
+            };
+            let mut w = w0.clone();
+            if let Some((j, c)) = centre {
+                w[j] -= c;
+            }
+            let stats = gmres(
+                &mut apply,
+                &precond,
+                &rhs,
+                &mut w,
+                tol,
+                config.krylov_restart,
+                config.krylov_max_iterations,
+            );
+            if let Some((j, c)) = centre {
+                w[j] += c;
+            }
+            if let Some(i) = w.iter().position(|v| !v.is_finite()) {
+                return Err(Error::Singular {
+                    k: i,
+                    condition_estimate,
+                });
+            }
+            let (sum, next_sum, live) = tape.value_sums(&w, &mut scratch);
+            let mean_q = sum / tape.len().max(1) as f64;
+            let mean_next = if live > 0 {
+                next_sum / live as f64
+            } else {
+                mean_q
+            };
+            if !config.range_check || range.accepts(mean_q, mean_next) {
+                break (w, stats, condition_estimate, mean_next, true);
+            }
+            match raised_ridge(r, &config.ridge_grid, false) {
+                Some(next) => {
+                    report.safeguards.push(LspiSafeguard::RidgeRaised {
+                        iteration: it + 1,
+                        from: r,
+                        to: next,
+                        mean_q,
+                        mean_next_q: mean_next,
+                        bounds: range.bounds(),
+                    });
+                    r = next;
+                }
+                None => {
+                    report
+                        .safeguards
+                        .push(LspiSafeguard::RangeCheckFailed { iteration: it + 1 });
+                    break (w, stats, condition_estimate, mean_next, false);
+                }
             }
         };
-        let t: &Tape<I> = tape;
-        let mut apply = |v: &[f64], y: &mut [f64]| {
-            t.apply(gamma, v, y, &mut scratch);
-            for (y, v) in y.iter_mut().zip(v) {
-                *y += lambda * v;
-            }
-        };
-        let mut w = q.weights().to_vec();
-        let stats = gmres(
-            &mut apply,
-            &precond,
-            &b,
-            &mut w,
-            tol,
-            config.krylov_restart,
-            config.krylov_max_iterations,
-        );
-        if let Some(i) = w.iter().position(|v| !v.is_finite()) {
-            return Err(Error::Singular {
-                k: i,
-                condition_estimate,
-            });
+        if !accepted {
+            report.stop = LspiStop::FitRejected;
+            break;
         }
+        let stale = history.set_value(policy_value);
         if !stats.converged {
             report.unconverged_solves += 1;
         }
@@ -393,16 +505,16 @@ fn run<I: Idx>(
             solver_iterations: stats.iterations,
             solve_converged: stats.converged,
             solve_tolerance: tol,
+            ridge: r,
+            ridge_errors: Vec::new(),
+            policy_value,
         });
         last_loose = loose;
-        if !loose
-            && config
-                .stop_rule
-                .converged(change, norm, config.weight_tolerance)
-        {
-            report.stop = LspiStop::WeightsConverged;
+        if let Some(stop) = stop_after(config, change, norm, stale, loose) {
+            report.stop = stop;
             break;
         }
     }
+    finish(q, &mut report, &history, config)?;
     Ok(report)
 }

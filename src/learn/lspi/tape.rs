@@ -820,31 +820,94 @@ impl<I: Idx> Tape<I> {
         (own, cross)
     }
 
+    /// The rewards of the samples, in order.
+    pub(super) fn rewards(&self) -> &[f64] {
+        &self.rewards
+    }
+
+    /// A fingerprint of the φ' entries of every non-terminal sample (equal entries, equal
+    /// fingerprints): the identity of the policy the next entries were written for, as far as
+    /// LSTDQ can tell policies apart.
+    pub(super) fn next_fingerprint(&self) -> u64 {
+        let g = self.layout.num_slots();
+        let entries = (0..self.len())
+            .filter(|&s| !self.terminal[s])
+            .flat_map(move |s| {
+                let base = self.base(s);
+                (0..g).map(move |j| self.next[base + j * self.block].get() as u64)
+            });
+        super::safeguards::fingerprint(entries)
+    }
+
+    /// (Σ_i φ(x_i, a_i)·v, Σ_i φ(x'_i, π(x'_i))·v over the non-terminal samples, their count),
+    /// summed over shards in order; `scratch` from [`Scratch::new`].
+    pub(super) fn value_sums(&self, v: &[f64], scratch: &mut Scratch) -> (f64, f64, usize) {
+        let l = &self.layout;
+        let g = l.num_slots();
+        let block = self.block;
+        let Scratch { pg, ps, .. } = scratch;
+        l.project_groups(v, pg);
+        l.project_slots(pg, ps);
+        let p: &[f64] = ps;
+        let soff = &l.soff;
+        let parts: Vec<(f64, f64, usize)> = self
+            .ranges
+            .par_iter()
+            .map(|r| {
+                let (mut cur_sum, mut next_sum, mut live) = (0.0, 0.0, 0);
+                let mut t = vec![0.0; block];
+                let mut t2 = vec![0.0; block];
+                let mut start = r.start;
+                while start < r.end {
+                    let len = block.min(r.end - start);
+                    let base = (start / block) * block * g;
+                    let (t, t2) = (&mut t[..len], &mut t2[..len]);
+                    t.fill(0.0);
+                    t2.fill(0.0);
+                    gather_block(t, p, soff, &self.cur[base..base + g * block], block);
+                    gather_block(t2, p, soff, &self.next[base..base + g * block], block);
+                    let term = &self.terminal[start..start + len];
+                    for ((a, b), &x) in t.iter().zip(t2.iter()).zip(term) {
+                        cur_sum += a;
+                        if !x {
+                            next_sum += b;
+                            live += 1;
+                        }
+                    }
+                    start += len;
+                }
+                (cur_sum, next_sum, live)
+            })
+            .collect();
+        parts
+            .into_iter()
+            .fold((0.0, 0.0, 0), |(a, b, c), (x, y, z)| (a + x, b + y, c + z))
+    }
+
     /// y = A v (no ridge), with `scratch` from [`Scratch::new`].
     pub(super) fn apply(&self, gamma: f64, v: &[f64], y: &mut [f64], scratch: &mut Scratch) {
         let l = &self.layout;
         let g = l.num_slots();
         let block = self.block;
-        let Scratch { pg, ps, ys, pool } = scratch;
+        let Scratch {
+            pg,
+            ps,
+            hs,
+            hg,
+            blocks,
+        } = scratch;
         l.project_groups(v, pg);
         l.project_slots(pg, ps);
         let p: &[f64] = ps;
-        let pool: &std::sync::Mutex<_> = pool;
         let soff = &l.soff;
-        // Each shard fills a slot histogram from the pool (one per running thread, not per
-        // shard) and back-projects it to its own k-vector; the k-vectors are added in shard
-        // order.
-        ys.par_iter_mut()
+        // Each shard fills its own slot histogram; the histograms are added in shard order
+        // (the result does not depend on the thread count) and back-projected once: the
+        // back-projection walks every entry of every slot, which on small corpora over
+        // large tables cost more than the samples themselves when each shard did its own.
+        hs.par_iter_mut()
+            .zip(blocks.par_iter_mut())
             .zip(self.ranges.par_iter())
-            .for_each(|(ys, r)| {
-                let taken = pool.lock().ok().and_then(|mut p| p.pop());
-                let mut bufs = taken.unwrap_or_else(|| ShardBuffers {
-                    h: vec![0.0; l.slot_entries()],
-                    hg: vec![0.0; l.group_entries()],
-                    t: vec![0.0; block],
-                    t2: vec![0.0; block],
-                });
-                let ShardBuffers { h, hg, t, t2 } = &mut bufs;
+            .for_each(|((h, (t, t2)), r)| {
                 h.fill(0.0);
                 let mut start = r.start;
                 while start < r.end {
@@ -868,14 +931,14 @@ impl<I: Idx> Tape<I> {
                     scatter_block(h, t, soff, cur, block);
                     start += len;
                 }
-                l.back_project(h, hg, ys);
-                if let Ok(mut p) = pool.lock() {
-                    p.push(bufs);
-                }
             });
-        y.fill(0.0);
-        for ys in ys.iter() {
-            y.iter_mut().zip(ys).for_each(|(a, b)| *a += b);
+        if let Some((first, rest)) = hs.split_first_mut() {
+            for h in rest.iter() {
+                first.iter_mut().zip(h).for_each(|(a, b)| *a += b);
+            }
+            l.back_project(first, hg, y);
+        } else {
+            y.fill(0.0);
         }
     }
 }
@@ -952,32 +1015,27 @@ fn scatter_block<I: Idx>(h: &mut [f64], t: &[f64], soff: &[usize], blk: &[I], bl
     }
 }
 
-/// Buffers of [`Tape::apply`]: the group and slot projections, one k-vector per shard, and a
-/// pool of [`ShardBuffers`], one per thread that ran a shard.
+/// Buffers of [`Tape::apply`]: the group and slot projections, one slot histogram and one
+/// pair of block sums t (φ · v) and t2 (φ' · v) per shard, and the group histogram of the
+/// back-projection.
 pub(super) struct Scratch {
     pg: Vec<f64>,
     ps: Vec<f64>,
-    ys: Vec<Vec<f64>>,
-    pool: std::sync::Mutex<Vec<ShardBuffers>>,
-}
-
-/// What one running shard of [`Tape::apply`] works in: the slot and group histograms and the
-/// block's two sums t (φ · v) and t2 (φ' · v).
-struct ShardBuffers {
-    h: Vec<f64>,
+    hs: Vec<Vec<f64>>,
     hg: Vec<f64>,
-    t: Vec<f64>,
-    t2: Vec<f64>,
+    blocks: Vec<(Vec<f64>, Vec<f64>)>,
 }
 
 impl Scratch {
     pub(super) fn new<I: Idx>(t: &Tape<I>) -> Scratch {
         let l = &t.layout;
+        let shards = t.ranges.len();
         Scratch {
             pg: vec![0.0; l.group_entries()],
             ps: vec![0.0; l.slot_entries()],
-            ys: vec![vec![0.0; l.k]; t.ranges.len()],
-            pool: std::sync::Mutex::new(Vec::new()),
+            hs: vec![vec![0.0; l.slot_entries()]; shards],
+            hg: vec![0.0; l.group_entries()],
+            blocks: vec![(vec![0.0; t.block], vec![0.0; t.block]); shards],
         }
     }
 }
