@@ -285,3 +285,58 @@ fn policy_gradient_from_scratch() {
         assert!(new >= 0.8, "{name}: {new}");
     }
 }
+
+/// A Q-function for another number of agents than the simulator's is a typed error for every
+/// online learner, whatever the exploration (a greedy first step used to index past it).
+#[test]
+fn mismatched_q_and_simulator_are_typed_errors() {
+    let small = pumps(3);
+    let big = pumps(4);
+    let q0 = LinearQFunction::new(
+        local_basis_coded(&small, BasisKind::Pair, IndicatorCoding::OneHot).unwrap(),
+        &PlanOptions::default(),
+    )
+    .unwrap();
+    for start in [1.0, 0.0] {
+        let config = QLearningConfig {
+            discount: big.discount(),
+            exploration: coordinated_rl::learn::baselines::Exploration {
+                start,
+                end: 0.0,
+                decay_fraction: 0.5,
+            },
+            ..QLearningConfig::default()
+        };
+        let r = coordinated_q_learning(&big, &mut q0.clone(), &config, &mut stream_rng(0, 0));
+        assert!(r.is_err(), "start {start}");
+    }
+    let config = PolicyGradientConfig {
+        discount: big.discount(),
+        ..PolicyGradientConfig::default()
+    };
+    assert!(policy_gradient(&big, &mut q0.clone(), &config, &mut stream_rng(0, 0)).is_err());
+}
+
+/// Policy gradient from zero weights returns trained weights, not the zero weights' greedy
+/// tie-break, and measures its final weights (one return more than iterations).
+#[test]
+fn policy_gradient_from_zero_keeps_trained_weights() {
+    let mdp = pumps(3);
+    let mut q = LinearQFunction::new(
+        local_basis_coded(&mdp, BasisKind::Pair, IndicatorCoding::OneHot).unwrap(),
+        &PlanOptions::default(),
+    )
+    .unwrap();
+    let config = PolicyGradientConfig {
+        discount: mdp.discount(),
+        iterations: 3,
+        ..PolicyGradientConfig::default()
+    };
+    let rep = policy_gradient(&mdp, &mut q, &config, &mut stream_rng(3, 0)).unwrap();
+    assert_eq!(rep.iteration_returns.len(), 4);
+    assert_eq!(rep.gradient_norms.len(), 3);
+    assert!(rep.best_iteration <= 3);
+    if rep.best_iteration > 0 {
+        assert!(q.weights().iter().any(|&w| w != 0.0));
+    }
+}

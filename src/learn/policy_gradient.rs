@@ -34,7 +34,8 @@ pub const MAX_SCORE_ENTRIES: usize = 1 << 27;
 pub enum PgStep {
     /// The natural gradient by conjugate gradients on the Fisher matrix of the iteration's
     /// scores, scaled to a predicted KL divergence of
-    /// [`PolicyGradientConfig::kl_per_agent`] × n per iteration (see the module docs).
+    /// [`PolicyGradientConfig::kl_per_agent`] × n × (the policy's mean entropy over the
+    /// iteration's states ÷ the uniform policy's) per iteration (see the module docs).
     #[default]
     Natural,
     /// w ← w + [`PolicyGradientConfig::step_size`] · g (every release before this one).
@@ -73,7 +74,9 @@ pub struct PolicyGradientConfig {
     /// How the gradient becomes a step.
     pub step: PgStep,
     /// Predicted KL divergence between the policies before and after a natural step, per
-    /// agent (the step's budget is this × the number of agents), > 0.
+    /// agent, > 0. The step's budget is this × the number of agents × the entropy share
+    /// H(π)/H(uniform) of the current policy (mean over the iteration's states): full steps
+    /// from zero weights, small ones from a sharp seed such as LSPI's weights.
     pub kl_per_agent: f64,
     /// Most conjugate-gradient steps of the natural direction, at least 1.
     pub cg_iterations: usize,
@@ -180,7 +183,9 @@ impl PolicyGradientConfig {
 /// The learning curve of a run.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PolicyGradientReport {
-    /// Per iteration, the mean over its episodes of (1/n) Σ_t γ^t r_t under the softmax policy.
+    /// Per iteration, the mean over its episodes of (1/n) Σ_t γ^t r_t under the softmax policy
+    /// of the weights before its step; one entry more than `iterations`: the last measures the
+    /// final weights (their episodes take no step).
     pub iteration_returns: Vec<f64>,
     /// Norm of each gradient estimate.
     pub gradient_norms: Vec<f64>,
@@ -300,7 +305,8 @@ where
     let mut episode_returns = vec![0.0; m];
     // The entropy of the uniform joint policy, Σ_i ln |A_i|.
     let max_entropy: f64 = env.action_counts().iter().map(|&c| (c as f64).ln()).sum();
-    for it in 0..config.iterations {
+    // Iteration `config.iterations` only measures the final weights (no step).
+    for it in 0..=config.iterations {
         let mut mean_return = 0.0;
         let (mut entropy, mut visited) = (0.0, 0usize);
         for e in 0..m {
@@ -351,6 +357,9 @@ where
             report.best_iteration = it;
         }
         report.iteration_returns.push(mean_return);
+        if it == config.iterations {
+            break;
+        }
         // Returns-to-go G_t (discounted from t), per-time baseline, gradient.
         let mut togo = vec![0.0; m * h];
         for e in 0..m {
@@ -428,7 +437,9 @@ where
         // acts greedily. Keep the seed unless the trained weights' greedy policy does at
         // least as well on the same episodes (common random numbers: every episode's
         // simulator stream is shared by both policies).
-        if report.best_iteration > 0 {
+        // Not from zero weights: their greedy policy is the tie-break "action 0 everywhere",
+        // not a seed anyone chose.
+        if report.best_iteration > 0 && initial.iter().any(|&v| v != 0.0) {
             let episodes = 2 * m;
             let base: u64 = rng.random();
             let mut total = [0.0; 2];

@@ -234,9 +234,10 @@ pub struct QLearningReport {
 /// completed step (not averaged), with the reward offset added as on success.
 ///
 /// # Complexity
-/// Per step: a max pass for the behaviour's greedy action, the forward half of one for
-/// max_a' Q(x', a'), and O(nnz φ). Per episode: O(number of features) for the traces and the
-/// average.
+/// Per step, [`QCredit::Team`]: a max pass for the behaviour's greedy action, the forward
+/// half of one for max_a' Q(x', a'), and O(nnz φ). [`QCredit::Local`]: a full max pass for
+/// the joint greedy a'* (its per-block values are needed), plus O(blocks + Σ_b |K_b| + nnz φ)
+/// for the local errors. Per episode: O(number of features) for the traces and the average.
 pub fn coordinated_q_learning<E, R>(
     env: &E,
     q: &mut LinearQFunction,
@@ -253,10 +254,19 @@ where
         config.discount,
         env.discount(),
     )?;
+    crate::mdp::check_same_action_counts(q.basis().action_counts(), env.action_counts())?;
     let n = env.num_agents();
     let episodes = config.episodes_per_agent.saturating_mul(n.max(1));
     let mut need = crate::memory::MemoryEstimate::new("coordinated Q-learning");
-    // Four per-episode traces, the sum of averaged weights, the per-agent step buffers.
+    // Four per-episode traces, the sum of averaged weights, the per-agent step buffers, and
+    // the local credit's per-feature block index, per-block values and sharing lists.
+    let blocks = q.basis().blocks().len() as u128;
+    let sharing: u128 = q
+        .basis()
+        .blocks()
+        .iter()
+        .map(|b| 1 + b.agent_scope().len() as u128)
+        .sum();
     need.add_u128::<f64>((config.episodes_per_agent as u128 * n.max(1) as u128) * 4)
         .add::<f64>(if config.average_weights {
             q.num_features()
@@ -264,6 +274,11 @@ where
             0
         })
         .add_u128::<f64>(n as u128 * 5);
+    if matches!(config.credit, QCredit::Local(_)) {
+        need.add::<usize>(q.num_features())
+            .add_u128::<f64>(blocks * 8 + n as u128 * 6)
+            .add_u128::<usize>(sharing + blocks + 1);
+    }
     config.memory_cap.check(&need)?;
     let mut run = Run {
         counts: env.action_counts().to_vec(),

@@ -664,8 +664,10 @@ impl ExactSolver {
             vec![0.0; self.buffer_len * L],
             vec![0.0; self.buffer_len * L],
         ];
-        let (mut x, mut act) = (vec![0; self.space.state_cards.len()], vec![0; na.max(1)]);
-        act.truncate(self.space.action_counts.len());
+        let (mut x, mut act) = (
+            vec![0; self.space.state_cards.len()],
+            vec![0; self.space.action_counts.len()],
+        );
         for group in policies.chunks(L) {
             // Per lane and state: where R(x, π(x)) and E[v(x') | x, π(x)] are. Lanes past the
             // last policy repeat it.

@@ -8,9 +8,11 @@
 //! δ_j = r_j + γ Q_j(x', a*) − Q_j(x, a) with a* the *joint* greedy action at x', and block b
 //! moves by the mean of its agents' normalised errors:
 //! w_b ← w_b + α · (1/|K_b|) Σ_{j ∈ K_b} δ_j / max(1, ν_j) · φ_b(x, a),
-//! ν_j = Σ_{b ∋ j} ‖φ_b(x, a)‖² / |K_b| (agent j's share of the feature norm). Each agent's
-//! Q_j then moves by at most α δ_j toward its target, whatever the number of agents (a
-//! normalised LMS step per agent). The team error Σ_j δ_j = δ couples every feature to every
+//! ν_j = Σ_{b ∋ j} ‖φ_b(x, a)‖² / |K_b| (agent j's share of the feature norm). Agent j's own
+//! error then moves Q_j by at most α δ_j toward its target, whatever the number of agents (a
+//! normalised LMS step per agent); the errors of the agents it shares blocks with move it
+//! too, each by at most the same bound, and their number is the degree of j in the blocks'
+//! scopes, not n. The team error Σ_j δ_j = δ couples every feature to every
 //! agent's reward; the local errors couple a block only to the agents it serves, which kept
 //! coordinated Q-learning stable on SysAdmin at n = 5 to 50 where the team error diverged.
 

@@ -553,7 +553,8 @@ impl<'q> TdSession<'q> {
         self.swept
     }
 
-    /// Updates applied so far (steps whose [`TdStep::update`] succeeded).
+    /// Updates applied so far (steps whose [`TdStep::update`] or [`TdStep::update_local`]
+    /// succeeded).
     pub fn updates(&self) -> u64 {
         self.updates
     }

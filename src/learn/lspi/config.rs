@@ -102,12 +102,15 @@ pub struct LspiConfig {
     /// After each solve, check the fitted Q-function against the corpus's reward range (see
     /// [`LspiSafeguard::RidgeRaised`]) and raise the ridge while it fails (default true).
     pub range_check: bool,
-    /// When the sequence of greedy policies cycles, or the iteration budget runs out, keep the
-    /// iterate whose policy has the highest estimated value instead of the last one (see
+    /// When the run ends unsettled — the greedy policies cycle, the iteration budget runs
+    /// out, a patience stop, a rejected fit — keep the iterate whose greedy policy has the
+    /// highest estimated value instead of the last one (see
     /// [`LspiSafeguard::BestIterateKept`]; default true).
     pub keep_best: bool,
     /// Stop ([`LspiStop::NoImprovement`]) after this many iterations in a row whose
     /// evaluated policy is estimated no better than the best so far (0: never; default 4).
+    /// Only with the default stop rule ([`LspiStopRule::StableOrRelative`]): the classic rule
+    /// runs to convergence or the budget.
     pub patience: usize,
     /// Number of corpus shards accumulated in parallel (fixes the summation order), at least 1.
     pub shards: usize,
@@ -300,8 +303,9 @@ impl LspiConfig {
     /// # Errors
     /// [`Error::InvalidConfig`] naming the first bad field (`LspiConfig.max_iterations`,
     /// `LspiConfig.shards`, `LspiConfig.weight_tolerance`, `LspiConfig.ridge`,
-    /// `LspiConfig.krylov_tolerance`, `LspiConfig.krylov_restart`,
-    /// `LspiConfig.krylov_max_iterations`); the discount is
+    /// `LspiConfig.ridge_grid`, `LspiConfig.ridge_folds`, `LspiConfig.krylov_tolerance`,
+    /// `LspiConfig.krylov_restart`, `LspiConfig.krylov_max_iterations`,
+    /// `LspiConfig.krylov_forcing`); the discount is
     /// checked by the learners' shared discount check.
     pub fn validate(&self) -> Result<()> {
         crate::learn::check_discount("LspiConfig.discount", self.discount)?;

@@ -177,7 +177,8 @@ pub(super) fn lspi_dense(
         fold_of[s]
     };
     let gamma = config.discount;
-    let range = RangeCheck::of_rewards(samples.iter().map(|s| s.reward()), gamma);
+    let episodic = samples.iter().any(|s| s.terminated);
+    let range = RangeCheck::of_rewards(samples.iter().map(|s| s.reward()), gamma, episodic);
     let rewards_mean =
         samples.iter().map(|s| s.reward()).sum::<f64>() / samples.len().max(1) as f64;
     let mut report = LspiReport {

@@ -19,7 +19,8 @@ use crate::qfunction::LinearQFunction;
 use crate::{CoordinationGraph, Factor, FactorId, VarId};
 
 /// Runs multiagent LSPI with the matrix-free Krylov solver on a stored [`LspiCorpus`],
-/// starting from `q`'s weights, and leaves the last weights in `q`.
+/// starting from `q`'s weights, and leaves the final weights in `q` (the last iterate's, or
+/// the best one's when [`LspiConfig::keep_best`] applies; [`LspiReport::kept`] says which).
 ///
 /// Each iteration runs the greedy pass (the max pass at every non-terminal x', rewriting the
 /// tape's φ(x', π(x')) entries), then solves (A + λI) w = b by GMRES
@@ -297,7 +298,8 @@ fn run<I: Idx>(
         safeguards: Vec::new(),
         kept: 0,
     };
-    let range = RangeCheck::of_rewards(tape.rewards().iter().copied(), gamma);
+    let episodic = (0..tape.len()).any(|i| tape.is_terminal(i));
+    let range = RangeCheck::of_rewards(tape.rewards().iter().copied(), gamma, episodic);
     let mean_reward = tape.rewards().iter().sum::<f64>() / tape.len().max(1) as f64;
     let centre = ridge_centre(q, config, &mean_reward, gamma);
     let uniform = starts_uniform(q, config);

@@ -9,14 +9,24 @@
 //! - **First policy** ([`LspiInitialPolicy`]): from zero weights the first policy evaluated is
 //!   the uniform random one, not the tie-break "action 0 everywhere" that zero weights are
 //!   greedy for.
-//! - **Ridge by cross-validation** ([`RidgeSelection`]): on the dense solver each iteration
-//!   takes the ridge of [`LspiConfig::ridge_grid`] with the smallest held-out TD error over
-//!   [`LspiConfig::ridge_folds`] folds of the corpus.
+//! - **Ridge toward the mean value** ([`RidgeCentre`]): the ridge shrinks the constant
+//!   feature's weight toward r̄/(1 − γ) (r̄ the corpus's mean reward) instead of 0, so a small
+//!   ridge no longer drags every Q-value toward zero where the values are far from it (on the
+//!   pumps model of the tests: q 0.55 → 1.00 with the single basis).
 //! - **Range check** ([`LspiConfig::range_check`]): a fit whose mean Q-values leave the range
 //!   the corpus's rewards allow is solved again with a larger ridge.
 //! - **Best iterate** ([`LspiConfig::keep_best`]): when the greedy policies cycle, or the
 //!   iteration budget runs out, the weights whose greedy policy has the highest estimated
 //!   value are kept ([`LspiReport::kept`]).
+//! - **Patience** ([`LspiConfig::patience`]): after that many iterations in a row whose
+//!   policies are estimated no better than the best, the run stops
+//!   ([`LspiStop::NoImprovement`]) with the best kept.
+//!
+//! Opt-in: **ridge by cross-validation** ([`RidgeSelection::CrossValidated`]; dense solver):
+//! each iteration takes the ridge of [`LspiConfig::ridge_grid`] with the smallest held-out TD
+//! error over [`LspiConfig::ridge_folds`] folds of the corpus. Measured on SysAdmin it chose
+//! ridges that fit the held-out TD error better and gave worse policies, so it is not the
+//! default. [`LspiConfig::without_safeguards`] turns everything above off.
 //!
 //! # Building blocks
 //! [`lspi`] is the convenient call. The same loop can be written from public pieces:
@@ -83,8 +93,9 @@ pub use system::{LstdqSolution, LstdqSystem, Ridge};
 
 use dense::{dense_estimate, lspi_dense};
 
-/// Runs multiagent LSPI on `corpus`, starting from `q`'s weights, and leaves the last weights
-/// in `q`.
+/// Runs multiagent LSPI on `corpus`, starting from `q`'s weights, and leaves the final weights
+/// in `q`: the last iterate's, or the best one's when [`LspiConfig::keep_best`] applies
+/// ([`LspiReport::kept`] says which).
 ///
 /// Each iteration evaluates the greedy policy π of the current weights by LSTDQ, solving
 /// (A + λI) w = b with λ as [`Ridge::Relative`]`(config.ridge)`, and stops by

@@ -92,7 +92,9 @@ pub enum LspiSafeguard {
     /// [R_min / (1 − γ), R_max / (1 − γ)] if the corpus's rewards span the model's, so a mean of
     /// Q(x, a) over the samples, or of Q(x', π(x')) over their next states, outside
     /// [R_min / (1 − γ) − s, R_max / (1 − γ) + s] is a fit that went wrong (for example the
-    /// wrong sign).
+    /// wrong sign). When some sample ends in a terminal state a return may stop after one
+    /// reward, and the range is [min(R_min, R_min / (1 − γ)), max(R_max, R_max / (1 − γ))]
+    /// widened by s.
     RidgeRaised {
         /// The iteration (counting from 1).
         iteration: usize,
@@ -150,9 +152,16 @@ pub struct LspiReport {
     #[serde(default)]
     pub safeguards: Vec<LspiSafeguard>,
     /// The iteration (counting from 0) whose weights were left in the Q-function: the last
-    /// one, or the one [`LspiSafeguard::BestIterateKept`] names.
-    #[serde(default)]
+    /// one, or the one [`LspiSafeguard::BestIterateKept`] names. A report saved before this
+    /// field existed loads with `usize::MAX`, which [`LspiReport::final_weights`] reads as
+    /// the last iteration (what those runs left).
+    #[serde(default = "unknown_kept")]
     pub kept: usize,
+}
+
+/// `kept` of a report saved before the field existed: read as the last iteration.
+fn unknown_kept() -> usize {
+    usize::MAX
 }
 
 impl LspiReport {

@@ -52,11 +52,19 @@ pub(super) struct RangeCheck {
 }
 
 impl RangeCheck {
-    /// The range for team rewards between `r_min` and `r_max` and discount `gamma`.
-    pub(super) fn new(r_min: f64, r_max: f64, gamma: f64) -> Self {
+    /// The range for team rewards between `r_min` and `r_max` and discount `gamma`:
+    /// [r_min, r_max] / (1 − γ) without terminal states; with them (`episodic`) a return may
+    /// stop after one reward, so the range is [min(r_min, r_min/(1 − γ)),
+    /// max(r_max, r_max/(1 − γ))]. Plus a slack of 10% of (r_max − r_min)/(1 − γ).
+    pub(super) fn new(r_min: f64, r_max: f64, gamma: f64, episodic: bool) -> Self {
         let h = 1.0 / (1.0 - gamma);
         let slack = 0.1 * (r_max - r_min) * h;
-        let (lo, hi) = (r_min * h - slack, r_max * h + slack);
+        let (lo, hi) = if episodic {
+            (r_min.min(r_min * h), r_max.max(r_max * h))
+        } else {
+            (r_min * h, r_max * h)
+        };
+        let (lo, hi) = (lo - slack, hi + slack);
         // Rounding of sums over many samples.
         let eps = 1e-9 * lo.abs().max(hi.abs()).max(1.0);
         RangeCheck {
@@ -66,12 +74,18 @@ impl RangeCheck {
     }
 
     /// From the rewards of a corpus.
-    pub(super) fn of_rewards(rewards: impl Iterator<Item = f64>, gamma: f64) -> Self {
+    /// From the rewards of a corpus; `episodic` when any of its samples ends in a terminal
+    /// state.
+    pub(super) fn of_rewards(
+        rewards: impl Iterator<Item = f64>,
+        gamma: f64,
+        episodic: bool,
+    ) -> Self {
         let (lo, hi) = rewards.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), r| {
             (a.min(r), b.max(r))
         });
         if lo.is_finite() && hi.is_finite() {
-            RangeCheck::new(lo, hi, gamma)
+            RangeCheck::new(lo, hi, gamma, episodic)
         } else {
             RangeCheck {
                 lo: f64::NEG_INFINITY,
@@ -176,8 +190,6 @@ pub(super) fn fingerprint<T: Copy + Into<u64>>(values: impl Iterator<Item = T>) 
     h
 }
 
-/// The record of [`LspiSafeguard::BestIterateKept`] for keeping iteration `kept` (counting from
-/// 0) out of `total`, or `None` when it is the last one.
 /// The stop after an iteration, if any: the weights converged under the stop rule
 /// (`change` = ‖Δw‖₂, `norm` = ‖w‖₂), or `stale` iterations in a row did no better than the
 /// best ([`LspiConfig::patience`], with the default stop rule). `loose` marks an iteration
@@ -206,6 +218,8 @@ pub(super) fn stop_after(
     }
 }
 
+/// The record of [`LspiSafeguard::BestIterateKept`] for keeping iteration `kept` (counting from
+/// 0) out of `total`, or `None` when it is the last one.
 pub(super) fn best_kept(kept: usize, total: usize, value: f64, last: f64) -> Option<LspiSafeguard> {
     (kept + 1 != total).then_some(LspiSafeguard::BestIterateKept {
         iteration: kept + 1,
@@ -214,9 +228,11 @@ pub(super) fn best_kept(kept: usize, total: usize, value: f64, last: f64) -> Opt
     })
 }
 
-/// Ends a run: on a cycle or at the iteration budget, with [`LspiConfig::keep_best`], leaves
-/// the best iterate's weights in `q` (see [`LspiSafeguard::BestIterateKept`]); records which
-/// iteration was kept.
+/// Ends a run: on a cycle, at the iteration budget, on a patience stop or a rejected fit, with
+/// [`LspiConfig::keep_best`], leaves the best iterate's weights in `q` (see
+/// [`LspiSafeguard::BestIterateKept`]); records which iteration was kept. The last iterate's
+/// own greedy policy is never evaluated; at the iteration budget, when the best evaluated
+/// policy is the last one, the last weights (its improvement step) are kept.
 pub(super) fn finish(
     q: &mut LinearQFunction,
     report: &mut LspiReport,
@@ -236,6 +252,7 @@ pub(super) fn finish(
         && unsettled
         && let Some((j, value, last)) = history.best()
         && j < total
+        && !(report.stop == LspiStop::MaxIterations && j + 2 == total)
     {
         q.set_weights(&report.iterations[j].weights)?;
         report.kept = j;
@@ -252,12 +269,17 @@ mod tests {
 
     #[test]
     fn range_check_accepts_the_reward_range() {
-        let r = RangeCheck::new(-2.0, 0.0, 0.9);
+        let r = RangeCheck::new(-2.0, 0.0, 0.9, false);
         let (lo, hi) = r.bounds();
         assert!((lo + 20.0 + 2.0).abs() < 1e-6 && (hi - 2.0).abs() < 1e-6);
         assert!(r.accepts(-19.0, -1.0));
         assert!(!r.accepts(5.0, -1.0));
         assert!(!r.accepts(-1.0, f64::NAN));
+        // A cost-only episodic task: r ≡ −1, a return may stop after one step, so Q ∈ [−10, −1].
+        let e = RangeCheck::new(-1.0, -1.0, 0.9, true);
+        assert!(e.accepts(-10.0, -1.0) && e.accepts(-1.0, -1.0));
+        assert!(!RangeCheck::new(-1.0, -1.0, 0.9, false).accepts(-1.0, -1.0));
+        assert!(!e.accepts(0.5, -1.0));
     }
 
     #[test]
