@@ -6,8 +6,9 @@
 //!   the Krylov solver, as [`LspiSolver::Auto`] picks it), from the stored corpus
 //!   ([`LspiCorpus`], built outside the timed routine) for N = 300;
 //! - `qlearning/ring/N`, `policy_gradient/ring/N`: environment steps per second (`qlearning/ring/N`
-//!   on the independent pair basis; `qlearning/ring/N/one-hot` on the one-hot pair basis the
-//!   `sysadmin` example uses).
+//!   on the independent pair basis with the default local credit; `qlearning/ring/N/team`
+//!   the same with the team TD error; `qlearning/ring/N/one-hot` on the one-hot pair basis
+//!   the `sysadmin` example uses).
 
 use std::hint::black_box;
 
@@ -19,7 +20,7 @@ use coordinated_rl::eval::{collect_protocol_samples, stream_rng};
 use coordinated_rl::learn::baselines::Exploration;
 use coordinated_rl::learn::lspi::{LspiConfig, LspiCorpus, LspiSolver, lspi, lspi_corpus};
 use coordinated_rl::learn::policy_gradient::{PolicyGradientConfig, policy_gradient};
-use coordinated_rl::learn::qlearning::{QLearningConfig, coordinated_q_learning};
+use coordinated_rl::learn::qlearning::{QCredit, QLearningConfig, coordinated_q_learning};
 use coordinated_rl::mdp::SampleCorpus;
 use coordinated_rl::mdp::UniformRandomPolicy;
 use coordinated_rl::qfunction::LinearQFunction;
@@ -118,6 +119,19 @@ fn online_benches(c: &mut Criterion) {
             b.iter_batched_ref(
                 || q.clone(),
                 |q| black_box(coordinated_q_learning(&sys, q, &cfg, &mut rng).unwrap()),
+                BatchSize::LargeInput,
+            )
+        });
+        // The paper's team TD error (`QCredit::Team`, the default before local credit): the
+        // cost of the local errors' per-block values is the difference.
+        let team = QLearningConfig {
+            credit: QCredit::Team,
+            ..cfg.clone()
+        };
+        group.bench_function(format!("ring/{n}/team"), |b| {
+            b.iter_batched_ref(
+                || q.clone(),
+                |q| black_box(coordinated_q_learning(&sys, q, &team, &mut rng).unwrap()),
                 BatchSize::LargeInput,
             )
         });
