@@ -303,6 +303,9 @@ where
     let mut best: Option<(f64, Vec<f64>)> = None;
     let initial = q.weights().to_vec();
     let mut episode_returns = vec![0.0; m];
+    let mut action = Vec::with_capacity(env.num_agents());
+    let mut togo = vec![0.0; m * h];
+    let mut alive = Vec::with_capacity(m);
     // The entropy of the uniform joint policy, Σ_i ln |A_i|.
     let max_entropy: f64 = env.action_counts().iter().map(|&c| (c as f64).ln()).sum();
     // Iteration `config.iterations` only measures the final weights (no step).
@@ -313,7 +316,8 @@ where
             let mut state = env.reset(&mut rng);
             let mut t = 0;
             while t < h {
-                let action = q.sample_action(&mut ws, &state, config.beta, rng)?.to_vec();
+                action.clear();
+                action.extend_from_slice(q.sample_action(&mut ws, &state, config.beta, rng)?);
                 let out = &mut scores[(e * h + t) * k..(e * h + t + 1) * k];
                 entropy +=
                     score_and_entropy(q, &mut ws, &state, &action, config.beta, &mut phi, out)?;
@@ -361,7 +365,7 @@ where
             break;
         }
         // Returns-to-go G_t (discounted from t), per-time baseline, gradient.
-        let mut togo = vec![0.0; m * h];
+        togo.fill(0.0);
         for e in 0..m {
             let mut g = 0.0;
             for t in (0..lengths[e]).rev() {
@@ -371,7 +375,8 @@ where
         }
         grad.fill(0.0);
         for t in 0..h {
-            let alive: Vec<usize> = (0..m).filter(|&e| t < lengths[e]).collect();
+            alive.clear();
+            alive.extend((0..m).filter(|&e| t < lengths[e]));
             if alive.is_empty() {
                 break;
             }

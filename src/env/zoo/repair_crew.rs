@@ -85,14 +85,7 @@ impl RepairCrewParams {
         }
         check_cost("RepairCrewParams.repair_cost", self.repair_cost)?;
         check_cost("RepairCrewParams.broken_penalty", self.broken_penalty)?;
-        if !(0.0..1.0).contains(&self.discount) {
-            return Err(Error::InvalidConfig {
-                field: "RepairCrewParams.discount".into(),
-                value: self.discount.to_string(),
-                reason: "must lie in [0, 1)".into(),
-            });
-        }
-        Ok(())
+        crate::learn::check_discount("RepairCrewParams.discount", self.discount)
     }
 }
 

@@ -94,14 +94,7 @@ impl SupplyChainParams {
         ] {
             check_cost(&format!("SupplyChainParams.{field}"), c)?;
         }
-        if !(0.0..1.0).contains(&self.discount) {
-            return Err(Error::InvalidConfig {
-                field: "SupplyChainParams.discount".into(),
-                value: self.discount.to_string(),
-                reason: "must lie in [0, 1)".into(),
-            });
-        }
-        Ok(())
+        crate::learn::check_discount("SupplyChainParams.discount", self.discount)
     }
 }
 

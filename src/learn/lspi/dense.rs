@@ -4,7 +4,7 @@
 use rayon::prelude::*;
 
 use super::safeguards::{
-    History, RangeCheck, fingerprint, finish, raised_ridge, ridge_centre, starts_uniform,
+    History, RangeCheck, fingerprint, finish, raise_ridge, ridge_centre, starts_uniform,
     stop_after, uniform_joint_action,
 };
 use super::system::{FoldStats, accumulate_dense, delta_dense, greedy_actions};
@@ -323,24 +323,9 @@ pub(super) fn lspi_dense(
             if range.accepts(mq, if total.live > 0 { mn } else { mq }) {
                 break (sol, true);
             }
-            match raised_ridge(r, &config.ridge_grid, cv) {
-                Some(next) => {
-                    report.safeguards.push(LspiSafeguard::RidgeRaised {
-                        iteration: it + 1,
-                        from: r,
-                        to: next,
-                        mean_q: mq,
-                        mean_next_q: mn,
-                        bounds: range.bounds(),
-                    });
-                    r = next;
-                }
-                None => {
-                    report
-                        .safeguards
-                        .push(LspiSafeguard::RangeCheckFailed { iteration: it + 1 });
-                    break (sol, false);
-                }
+            match raise_ridge(&mut report, it, r, mq, mn, &range, &config.ridge_grid, cv) {
+                Some(next) => r = next,
+                None => break (sol, false),
             }
         };
         if !accepted {

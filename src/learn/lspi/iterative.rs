@@ -5,7 +5,7 @@ use rayon::prelude::*;
 use super::corpus::{AnyTape, LspiCorpus, PackedStates, check_corpus};
 use super::krylov::gmres;
 use super::safeguards::{
-    History, RangeCheck, finish, raised_ridge, ridge_centre, starts_uniform, stop_after,
+    History, RangeCheck, finish, raise_ridge, ridge_centre, starts_uniform, stop_after,
     uniform_joint_action,
 };
 use super::tape::{Idx, Layout, Scratch, Tape};
@@ -462,24 +462,10 @@ fn run<I: Idx>(
             if !config.range_check || range.accepts(mean_q, mean_next) {
                 break (w, stats, condition_estimate, mean_next, true);
             }
-            match raised_ridge(r, &config.ridge_grid, false) {
-                Some(next) => {
-                    report.safeguards.push(LspiSafeguard::RidgeRaised {
-                        iteration: it + 1,
-                        from: r,
-                        to: next,
-                        mean_q,
-                        mean_next_q: mean_next,
-                        bounds: range.bounds(),
-                    });
-                    r = next;
-                }
-                None => {
-                    report
-                        .safeguards
-                        .push(LspiSafeguard::RangeCheckFailed { iteration: it + 1 });
-                    break (w, stats, condition_estimate, mean_next, false);
-                }
+            let grid = &config.ridge_grid;
+            match raise_ridge(&mut report, it, r, mean_q, mean_next, &range, grid, false) {
+                Some(next) => r = next,
+                None => break (w, stats, condition_estimate, mean_next, false),
             }
         };
         if !accepted {

@@ -107,6 +107,36 @@ impl RangeCheck {
     }
 }
 
+/// After iteration `it` (counting from 0) failed the range check with ridge `r` and mean
+/// Q-values `mean_q`, `mean_next_q`: records [`LspiSafeguard::RidgeRaised`] and returns the
+/// next ridge of [`raised_ridge`], or records [`LspiSafeguard::RangeCheckFailed`] and returns
+/// `None` at the top.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn raise_ridge(
+    report: &mut LspiReport,
+    it: usize,
+    r: f64,
+    mean_q: f64,
+    mean_next_q: f64,
+    range: &RangeCheck,
+    grid: &[f64],
+    cross_validated: bool,
+) -> Option<f64> {
+    let next = raised_ridge(r, grid, cross_validated);
+    report.safeguards.push(match next {
+        Some(to) => LspiSafeguard::RidgeRaised {
+            iteration: it + 1,
+            from: r,
+            to,
+            mean_q,
+            mean_next_q,
+            bounds: range.bounds(),
+        },
+        None => LspiSafeguard::RangeCheckFailed { iteration: it + 1 },
+    });
+    next
+}
+
 /// The next relative ridge after `r` failed the range check: the next larger ridge of the grid
 /// (cross-validated runs) or ten times `r` (at least 1e-6), up to the largest of the grid and
 /// `1.0`; `None` at the top.

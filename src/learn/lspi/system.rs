@@ -53,19 +53,25 @@ pub struct LstdqSystem {
     pub(super) samples: usize,
 }
 
+/// Refuses a dense LSTDQ system over more than [`MAX_LSTDQ_FEATURES`] features.
+fn check_dense_features(k: usize) -> Result<()> {
+    if k > MAX_LSTDQ_FEATURES {
+        return Err(Error::ResourceLimit {
+            what: "LSTDQ system (features)".into(),
+            needed: k as u128,
+            cap: MAX_LSTDQ_FEATURES as u128,
+        });
+    }
+    Ok(())
+}
+
 impl LstdqSystem {
     /// An empty system over `k` features.
     ///
     /// # Errors
     /// [`Error::ResourceLimit`] when `k` is above [`MAX_LSTDQ_FEATURES`] (A is dense k × k).
     pub fn zeros(k: usize) -> Result<Self> {
-        if k > MAX_LSTDQ_FEATURES {
-            return Err(Error::ResourceLimit {
-                what: "LSTDQ system (features)".into(),
-                needed: k as u128,
-                cap: MAX_LSTDQ_FEATURES as u128,
-            });
-        }
+        check_dense_features(k)?;
         Ok(LstdqSystem {
             k,
             a: vec![0.0; k * k],
@@ -358,13 +364,7 @@ pub(super) struct FoldStats {
 
 impl FoldStats {
     fn zeros(k: usize, with_d: bool) -> Result<Self> {
-        if k > MAX_LSTDQ_FEATURES {
-            return Err(Error::ResourceLimit {
-                what: "LSTDQ system (features)".into(),
-                needed: k as u128,
-                cap: MAX_LSTDQ_FEATURES as u128,
-            });
-        }
+        check_dense_features(k)?;
         Ok(FoldStats {
             k,
             a: vec![0.0; k * k],
