@@ -28,6 +28,14 @@ use coordinated_rl::{SysAdmin, SysAdminParams, Topology};
 use criterion::{BatchSize, Criterion, Throughput, criterion_group, criterion_main};
 
 fn setup(t: Topology) -> (SysAdmin, LinearQFunction, SampleCorpus<Vec<usize>>) {
+    let (sys, q) = setup_q(t);
+    let data = collect_protocol_samples(&sys, &mut stream_rng(1, 0)).unwrap();
+    (sys, q, data)
+}
+
+/// The environment and a pair-basis Q-function, without the sample corpus (the online
+/// learners' benches: at ring n = 500 the protocol's corpus is above the default memory cap).
+fn setup_q(t: Topology) -> (SysAdmin, LinearQFunction) {
     let sys = SysAdmin::new(t, SysAdminParams::default()).unwrap();
     let mdp = sys.to_factored_mdp().unwrap();
     let q = LinearQFunction::new(
@@ -35,8 +43,7 @@ fn setup(t: Topology) -> (SysAdmin, LinearQFunction, SampleCorpus<Vec<usize>>) {
         &PlanOptions::default(),
     )
     .unwrap();
-    let data = collect_protocol_samples(&sys, &mut stream_rng(1, 0)).unwrap();
-    (sys, q, data)
+    (sys, q)
 }
 
 fn lspi_benches(c: &mut Criterion) {
@@ -101,7 +108,7 @@ fn lspi_benches(c: &mut Criterion) {
 fn online_benches(c: &mut Criterion) {
     let mut group = c.benchmark_group("qlearning");
     for n in [100, 500] {
-        let (sys, q, _) = setup(Topology::Ring { n });
+        let (sys, q) = setup_q(Topology::Ring { n });
         let cfg = QLearningConfig {
             episodes_per_agent: 1,
             episode_length: 10,
@@ -154,7 +161,7 @@ fn online_benches(c: &mut Criterion) {
     let mut group = c.benchmark_group("policy_gradient");
     group.sample_size(10);
     for n in [100, 500] {
-        let (sys, q, _) = setup(Topology::Ring { n });
+        let (sys, q) = setup_q(Topology::Ring { n });
         let cfg = PolicyGradientConfig {
             iterations: 1,
             episodes_per_iteration: 2,

@@ -129,7 +129,7 @@ fn reference_q_learning(
     let mut ws = q.workspace();
     let mut rng = stream_rng(seed, 0);
     let n = sys.num_agents();
-    let episodes = config.episodes_per_agent * n;
+    let episodes = (config.episodes_per_agent * n).min(config.max_episodes);
     let (mut action, mut rewards) = (vec![0; n], vec![0.0; n]);
     let mut steps = 0u64;
     let mut tail = Tail::new(config, episodes, q.num_features());
@@ -268,7 +268,7 @@ fn session_q_learning(
     let mut q = q0.clone();
     let mut rng = stream_rng(seed, 0);
     let n = sys.num_agents();
-    let episodes = config.episodes_per_agent * n;
+    let episodes = (config.episodes_per_agent * n).min(config.max_episodes);
     let (mut action, mut rewards) = (vec![0; n], vec![0.0; n]);
     let mut steps = 0u64;
     let mut tail = Tail::new(config, episodes, q.num_features());

@@ -147,7 +147,7 @@ fn report_traces_and_offset() {
         let mut q = LinearQFunction::new(basis, &PlanOptions::default()).unwrap();
         let config = QLearningConfig::default();
         let rep = coordinated_q_learning(env, &mut q, &config, &mut stream_rng(1, 0)).unwrap();
-        let episodes = config.episodes_per_agent * 3;
+        let episodes = (config.episodes_per_agent * 3).min(config.max_episodes);
         assert_eq!(rep.td_error_rms.len(), episodes);
         assert_eq!(rep.weight_norms.len(), episodes);
         assert_eq!(rep.averaged_episodes, episodes / 2);
@@ -270,5 +270,45 @@ fn new_config_fields_are_validated() {
             Err(Error::InvalidConfig { field: f, .. }) => assert_eq!(f, field),
             other => panic!("{field}: {other:?}"),
         }
+    }
+}
+
+/// The budget is min(episodes_per_agent × n, max_episodes) episodes, whatever the credit; a
+/// zero cap is a typed error naming the field.
+#[test]
+fn max_episodes_caps_the_budget() {
+    let sys = SysAdmin::new(Topology::Ring { n: 4 }, SysAdminParams::default()).unwrap();
+    let mdp = sys.to_factored_mdp().unwrap();
+    let basis = local_basis_coded(&mdp, BasisKind::Single, IndicatorCoding::OneHot).unwrap();
+    let q0 = LinearQFunction::new(basis, &PlanOptions::default()).unwrap();
+    for (max_episodes, expected) in [(usize::MAX, 12), (12, 12), (7, 7), (1, 1)] {
+        for credit in [QCredit::Team, QCredit::default()] {
+            let config = QLearningConfig {
+                episodes_per_agent: 3,
+                max_episodes,
+                episode_length: 5,
+                credit,
+                ..QLearningConfig::default()
+            };
+            assert_eq!(config.episodes(4), expected);
+            let rep = coordinated_q_learning(&sys, &mut q0.clone(), &config, &mut stream_rng(4, 0))
+                .unwrap();
+            assert_eq!(
+                rep.episode_returns.len(),
+                expected,
+                "{max_episodes} {credit:?}"
+            );
+            assert_eq!(rep.steps, expected as u64 * 5);
+        }
+    }
+    let zero = QLearningConfig {
+        max_episodes: 0,
+        ..QLearningConfig::default()
+    };
+    match coordinated_q_learning(&sys, &mut q0.clone(), &zero, &mut stream_rng(4, 0)) {
+        Err(Error::InvalidConfig { field, .. }) => {
+            assert_eq!(field, "QLearningConfig.max_episodes")
+        }
+        other => panic!("{other:?}"),
     }
 }

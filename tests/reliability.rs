@@ -174,6 +174,24 @@ fn learners_refuse_above_their_memory_cap() {
     let k = q.num_features();
     let d = PolicyGradientConfig::default();
     assert!(d.memory_estimate(k).bytes() >= (10 * 100 * k * 8) as u128);
+    // The run checks its own (sparse) estimate, below the bound for k features: a cap of
+    // exactly that estimate lets a short run through, one byte less refuses it.
+    let short = PolicyGradientConfig {
+        iterations: 1,
+        episodes_per_iteration: 2,
+        episode_length: 5,
+        ..PolicyGradientConfig::default()
+    };
+    let own = short.memory_estimate_of(&q).bytes();
+    assert!(own < short.memory_estimate(k).bytes(), "{own}");
+    for (bytes, ok) in [(own, true), (own - 1, false)] {
+        let config = PolicyGradientConfig {
+            memory_cap: MemoryCap::from_bytes(bytes as u64).unwrap(),
+            ..short.clone()
+        };
+        let run = policy_gradient(&env, &mut q.clone(), &config, &mut rng);
+        assert_eq!(run.is_ok(), ok, "cap {bytes}: {run:?}");
+    }
 
     let ql = QLearningConfig {
         memory_cap: tiny_cap(),

@@ -95,6 +95,24 @@ impl LearningRate {
         (self.initial * (1.0 + updates as f64).powf(-self.exponent)).max(self.min)
     }
 
+    /// The fewest earlier updates from which [`at`](Self::at) is `min` (`u64::MAX` if never):
+    /// the schedule is non-increasing, so from there on a learner can skip the power.
+    pub(crate) fn floor_from(&self) -> u64 {
+        if self.at(u64::MAX) != self.min {
+            return u64::MAX;
+        }
+        let (mut lo, mut hi) = (0u64, u64::MAX);
+        while lo < hi {
+            let mid = lo + (hi - lo) / 2;
+            if self.at(mid) == self.min {
+                hi = mid;
+            } else {
+                lo = mid + 1;
+            }
+        }
+        lo
+    }
+
     pub(crate) fn validate(&self) -> Result<()> {
         let ok = self.initial > 0.0
             && self.initial <= 1.0
@@ -559,6 +577,7 @@ where
         .map(|(&k, &m)| vec![0.0; k * m])
         .collect();
     let mut visits: Vec<Vec<u64>> = tables.iter().map(|t| vec![0; t.len()]).collect();
+    let floor_from = config.learning_rate.floor_from();
     let locals = |state: &E::State, out: &mut [usize]| -> Result<()> {
         for (i, s) in out.iter_mut().enumerate() {
             *s = view
@@ -609,7 +628,12 @@ where
             coupling.targets(scheme, config.discount, &rewards, &next_max, &mut targets);
             for i in 0..n {
                 let idx = ls[i] * action_counts[i] + joint_action[i];
-                let alpha = config.learning_rate.at(visits[i][idx]);
+                let updates = visits[i][idx];
+                let alpha = if updates >= floor_from {
+                    config.learning_rate.min
+                } else {
+                    config.learning_rate.at(updates)
+                };
                 visits[i][idx] += 1;
                 let q = &mut tables[i][idx];
                 *q += alpha * (targets[i] - *q);
@@ -698,6 +722,17 @@ mod tests {
         assert_eq!(lr.at(0), 1.0);
         assert!(lr.at(10) < lr.at(1));
         assert_eq!(lr.at(u64::MAX), 0.05);
+        let f = lr.floor_from();
+        assert!(f > 0 && lr.at(f) == 0.05 && lr.at(f - 1) > 0.05, "{f}");
+        for k in [f, f + 1, f + 1000, u64::MAX / 2] {
+            assert_eq!(lr.at(k), 0.05);
+        }
+        let constant = LearningRate {
+            initial: 0.5,
+            exponent: 0.0,
+            min: 0.1,
+        };
+        assert_eq!(constant.floor_from(), u64::MAX);
         let ex = Exploration::default();
         assert_eq!(ex.at(0, 100), 1.0);
         assert!((ex.at(25, 100) - 0.525).abs() < 1e-12);

@@ -23,7 +23,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::{Error, Result};
 use crate::mdp::Simulator;
 use crate::memory::{MemoryCap, MemoryEstimate};
-use crate::qfunction::{LinearQFunction, SparseFeatures};
+use crate::qfunction::{LinearQFunction, ScoreLayout, SparseFeatures, SparseScore};
 
 /// Most entries of the score buffer one policy-gradient iteration keeps (2^27 f64, 1 GiB).
 pub const MAX_SCORE_ENTRIES: usize = 1 << 27;
@@ -164,14 +164,32 @@ impl PolicyGradientConfig {
     }
 
     /// The predicted dominant allocations of a run with `features` features: the score buffer
-    /// (episodes × length × features `f64`), per-step rewards and returns-to-go (2 × episodes
-    /// × length `f64`), the gradient and the best weights (2 × features `f64`) and the
+    /// (episodes × length × features `f64` and as many segment starts), per-step rewards and
+    /// returns-to-go (2 × episodes × length `f64`), the gradient and the best weights (2 × features `f64`) and the
     /// learning curve (2 × iterations `f64`).
+    ///
+    /// An upper bound for any Q-function of `features` features: the scores are stored
+    /// sparsely, at most `features` values per step (the run itself checks
+    /// [`memory_estimate_of`](Self::memory_estimate_of)).
     pub fn memory_estimate(&self, features: usize) -> MemoryEstimate {
+        self.estimate(features, features, features)
+    }
+
+    /// The predicted memory of a run on `q`: as [`memory_estimate`](Self::memory_estimate),
+    /// with the score buffer at its sparse size (one value per action entry of each block that
+    /// reads an action, one start per such block, per step; see [`policy_gradient`]).
+    pub fn memory_estimate_of(&self, q: &LinearQFunction) -> MemoryEstimate {
+        let layout = q.score_layout();
+        self.estimate(layout.len(), layout.segments(), q.num_features())
+    }
+
+    /// Scores of `values` f64 and `starts` usize per step, `features` weights.
+    fn estimate(&self, values: usize, starts: usize, features: usize) -> MemoryEstimate {
         let steps =
             (self.episodes_per_iteration as u128).saturating_mul(self.episode_length as u128);
         let mut need = MemoryEstimate::new("policy gradient");
-        need.add_u128::<f64>(steps.saturating_mul(features as u128))
+        need.add_u128::<f64>(steps.saturating_mul(values as u128))
+            .add_u128::<usize>(steps.saturating_mul(starts as u128))
             .add_u128::<f64>(steps.saturating_mul(2))
             .add::<usize>(self.episodes_per_iteration)
             .add_u128::<f64>((features as u128).saturating_mul(2))
@@ -247,13 +265,17 @@ fn score_and_entropy(
 ///
 /// # Errors
 /// [`Error::InvalidConfig`] for a bad config; [`Error::ResourceLimit`] when
-/// [`PolicyGradientConfig::memory_estimate`] exceeds `config.memory_cap` or the score buffer
-/// exceeds [`MAX_SCORE_ENTRIES`] (both checked before allocating); [`Error::Diverged`] for a
-/// diverging gradient; errors of the environment or of `q`.
+/// [`PolicyGradientConfig::memory_estimate_of`] exceeds `config.memory_cap` or the score
+/// buffer exceeds [`MAX_SCORE_ENTRIES`] (both checked before allocating); [`Error::Diverged`]
+/// for a diverging gradient; errors of the environment or of `q`.
 ///
 /// # Complexity
-/// Per step: one sample pass and one sum pass with marginals over the coordination graph, plus
-/// O(k) for the score vector of k features.
+/// Per step: one conditioning, one sum pass with marginals and one draw from its forward
+/// messages over the coordination graph. The step's score ∇ ln π(a|x) is stored sparsely: a
+/// state-only feature's score is zero, and an indicator block's is zero outside the row of the
+/// current local state, so a step keeps Σ over blocks that read an action of their action
+/// entries (indicators) or features (tables, custom) — not k values. Each conjugate-gradient
+/// product of the natural step costs O(steps × that sum).
 pub fn policy_gradient<E, R>(
     env: &E,
     q: &mut LinearQFunction,
@@ -275,21 +297,23 @@ where
     let n = env.num_agents().max(1);
     let k = q.num_features();
     let (m, h) = (config.episodes_per_iteration, config.episode_length);
-    config.memory_cap.check(&config.memory_estimate(k))?;
+    config.memory_cap.check(&config.memory_estimate_of(q))?;
+    let layout = q.score_layout();
+    let (sl, ns) = (layout.len(), layout.segments());
     let score_entries = m
         .checked_mul(h)
-        .and_then(|mh| mh.checked_mul(k))
+        .and_then(|mh| mh.checked_mul(sl))
         .filter(|&e| e <= MAX_SCORE_ENTRIES)
         .ok_or_else(|| Error::ResourceLimit {
-            what: "policy-gradient score buffer (episodes x length x features)".into(),
+            what: "policy-gradient score buffer (episodes x length x score entries)".into(),
             needed: (m as u128)
                 .saturating_mul(h as u128)
-                .saturating_mul(k as u128),
+                .saturating_mul(sl as u128),
             cap: MAX_SCORE_ENTRIES as u128,
         })?;
     let mut ws = q.workspace();
-    let mut phi = SparseFeatures::default();
     let mut scores = vec![0.0; score_entries];
+    let mut starts = vec![0usize; m * h * ns];
     let mut rewards_t = vec![0.0; m * h];
     let mut lengths = vec![0usize; m];
     let mut rewards = vec![0.0; env.num_agents()];
@@ -316,11 +340,18 @@ where
             let mut state = env.reset(&mut rng);
             let mut t = 0;
             while t < h {
+                let i = e * h + t;
+                entropy += q.sample_with_score(
+                    &mut ws,
+                    &state,
+                    config.beta,
+                    rng,
+                    &layout,
+                    &mut starts[i * ns..(i + 1) * ns],
+                    &mut scores[i * sl..(i + 1) * sl],
+                )?;
                 action.clear();
-                action.extend_from_slice(q.sample_action(&mut ws, &state, config.beta, rng)?);
-                let out = &mut scores[(e * h + t) * k..(e * h + t + 1) * k];
-                entropy +=
-                    score_and_entropy(q, &mut ws, &state, &action, config.beta, &mut phi, out)?;
+                action.extend_from_slice(ws.action());
                 visited += 1;
                 if next_state.len() != state.len() {
                     next_state = state.clone();
@@ -388,12 +419,7 @@ where
             let disc = config.discount.powi(t as i32);
             for &e in &alive {
                 let c = disc * (togo[e * h + t] - base) / m as f64;
-                for (g, s) in grad
-                    .iter_mut()
-                    .zip(&scores[(e * h + t) * k..(e * h + t + 1) * k])
-                {
-                    *g += c * s;
-                }
+                score_at(&scores, &starts, &layout, e * h + t).add_to(&layout, c, &mut grad);
             }
         }
         let norm = grad.iter().map(|g| g * g).sum::<f64>().sqrt();
@@ -416,6 +442,8 @@ where
                 let steps: usize = lengths.iter().sum();
                 let psi = Scores {
                     scores: &scores,
+                    starts: &starts,
+                    layout: &layout,
                     h,
                     k,
                     lengths: &lengths,
@@ -498,9 +526,26 @@ where
     Ok(ret)
 }
 
-/// The scores ψ of one iteration: episode e's step t at `scores[(e · h + t) · k..]`.
+/// Step `i`'s score in the iteration's buffers.
+fn score_at<'a>(
+    scores: &'a [f64],
+    starts: &'a [usize],
+    layout: &ScoreLayout,
+    i: usize,
+) -> SparseScore<'a> {
+    let (sl, ns) = (layout.len(), layout.segments());
+    SparseScore {
+        starts: &starts[i * ns..(i + 1) * ns],
+        values: &scores[i * sl..(i + 1) * sl],
+    }
+}
+
+/// The scores ψ of one iteration: episode e's step t is step e · h + t of the buffers (see
+/// [`score_at`]); `k` features.
 struct Scores<'a> {
     scores: &'a [f64],
+    starts: &'a [usize],
+    layout: &'a ScoreLayout,
     h: usize,
     k: usize,
     lengths: &'a [usize],
@@ -513,11 +558,8 @@ impl Scores<'_> {
         y.fill(0.0);
         for (e, &len) in self.lengths.iter().enumerate() {
             for t in 0..len {
-                let psi = &self.scores[(e * self.h + t) * self.k..(e * self.h + t + 1) * self.k];
-                let c: f64 = psi.iter().zip(v).map(|(a, b)| a * b).sum();
-                for (y, p) in y.iter_mut().zip(psi) {
-                    *y += c * p;
-                }
+                let psi = score_at(self.scores, self.starts, self.layout, e * self.h + t);
+                psi.add_to(self.layout, psi.dot(self.layout, v), y);
             }
         }
         let n = self.steps.max(1) as f64;
@@ -529,8 +571,8 @@ impl Scores<'_> {
         let mut tr = 0.0;
         for (e, &len) in self.lengths.iter().enumerate() {
             for t in 0..len {
-                let psi = &self.scores[(e * self.h + t) * self.k..(e * self.h + t + 1) * self.k];
-                tr += psi.iter().map(|p| p * p).sum::<f64>();
+                tr +=
+                    score_at(self.scores, self.starts, self.layout, e * self.h + t).squared_norm();
             }
         }
         tr / (self.steps.max(1) as f64 * self.k.max(1) as f64)
@@ -607,8 +649,12 @@ mod tests {
             .map(|i| ((i * 37 % 23) as f64 - 11.0) / 7.0)
             .collect();
         let lengths = [4, 2, 3];
+        let starts = vec![0; m * h];
+        let layout = ScoreLayout::dense(k);
         let psi = Scores {
             scores: &scores,
+            starts: &starts,
+            layout: &layout,
             h,
             k,
             lengths: &lengths,

@@ -75,9 +75,13 @@ impl Default for QCredit {
     }
 }
 
+/// The default [`QLearningConfig::max_episodes`]: 200 episodes per agent up to 5 agents.
+pub const DEFAULT_MAX_EPISODES: usize = 1000;
+
 /// Coordinated Q-learning settings.
 ///
-/// Defaults: 200 episodes per agent of 100 steps (20 000·n steps), γ = 0.95, a constant step
+/// Defaults: 200 episodes per agent, at most 1 000 ([`DEFAULT_MAX_EPISODES`]), of 100 steps
+/// (20 000·n steps up to n = 5, 100 000 from there on), γ = 0.95, a constant step
 /// size α = 0.1 (per agent, normalised by the agent's feature norm), ε from 1 to 0.05 over the
 /// first half of training, local credit shared by scope ([`QCredit::default`]), reward
 /// centering with step 0.01, averaging of the weights over the second half, divergence factor
@@ -86,8 +90,16 @@ impl Default for QCredit {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct QLearningConfig {
-    /// Training episodes per agent (episodes = this × number of agents).
+    /// Training episodes per agent: episodes = min(this × number of agents,
+    /// [`max_episodes`](Self::max_episodes)).
     pub episodes_per_agent: usize,
+    /// Most training episodes whatever the number of agents, at least 1
+    /// (default [`DEFAULT_MAX_EPISODES`]). Under local credit every step is one sample of
+    /// each agent's own error for each agent's own share of the weights, so the samples per
+    /// weight of a step do not fall as agents are added, and the budget need not keep
+    /// growing with n; `usize::MAX` restores episodes = `episodes_per_agent` × n (for
+    /// [`QCredit::Team`], whose one team error per step is shared by all the weights).
+    pub max_episodes: usize,
     /// Steps per episode (each starts from `reset`).
     pub episode_length: usize,
     /// Discount γ in [0, 1).
@@ -116,6 +128,7 @@ impl Default for QLearningConfig {
     fn default() -> Self {
         QLearningConfig {
             episodes_per_agent: 200,
+            max_episodes: DEFAULT_MAX_EPISODES,
             episode_length: 100,
             discount: 0.95,
             learning_rate: LearningRate {
@@ -134,6 +147,14 @@ impl Default for QLearningConfig {
 }
 
 impl QLearningConfig {
+    /// The number of training episodes with `agents` agents:
+    /// min(`episodes_per_agent` × max(1, agents), `max_episodes`).
+    pub fn episodes(&self, agents: usize) -> usize {
+        self.episodes_per_agent
+            .saturating_mul(agents.max(1))
+            .min(self.max_episodes)
+    }
+
     /// Checks every field.
     ///
     /// # Errors
@@ -144,6 +165,7 @@ impl QLearningConfig {
                 "QLearningConfig.episodes_per_agent",
                 self.episodes_per_agent,
             ),
+            ("QLearningConfig.max_episodes", self.max_episodes),
             ("QLearningConfig.episode_length", self.episode_length),
         ] {
             if count == 0 {
@@ -256,7 +278,7 @@ where
     )?;
     crate::mdp::check_same_action_counts(q.basis().action_counts(), env.action_counts())?;
     let n = env.num_agents();
-    let episodes = config.episodes_per_agent.saturating_mul(n.max(1));
+    let episodes = config.episodes(n);
     let mut need = crate::memory::MemoryEstimate::new("coordinated Q-learning");
     // Four per-episode traces, the sum of averaged weights, the per-agent step buffers, and
     // the local credit's per-feature block index, per-block values and sharing lists.
@@ -267,7 +289,7 @@ where
         .iter()
         .map(|b| 1 + b.agent_scope().len() as u128)
         .sum();
-    need.add_u128::<f64>((config.episodes_per_agent as u128 * n.max(1) as u128) * 4)
+    need.add_u128::<f64>(episodes as u128 * 4)
         .add::<f64>(if config.average_weights {
             q.num_features()
         } else {

@@ -27,12 +27,14 @@ mod io;
 mod local_td;
 mod policy;
 mod program;
+mod score;
 mod td;
 
 pub use policy::GreedyPolicy;
 
 pub use local_td::LocalCredit;
 use program::{Program, StepKind};
+pub(crate) use score::{ScoreLayout, SparseScore};
 pub use td::{LocalTdUpdate, TdEpisode, TdSession, TdStep};
 
 /// The table offset that marks a state-only block in `LinearQFunction::sweep_order`.
