@@ -84,7 +84,7 @@ pub struct PolicyGradientConfig {
     pub fisher_damping: f64,
     /// Subtract the mean return-to-go at each time step (across the iteration's episodes).
     pub baseline: bool,
-    /// Cap on the predicted memory of a run ([`PolicyGradientConfig::memory_estimate`]),
+    /// Cap on the predicted memory of a run ([`PolicyGradientConfig::memory_estimate_of`]),
     /// checked before anything is allocated.
     pub memory_cap: MemoryCap,
 }
@@ -163,10 +163,12 @@ impl PolicyGradientConfig {
         Ok(())
     }
 
-    /// The predicted dominant allocations of a run with `features` features: the score buffer
-    /// (episodes × length × features `f64` and as many segment starts), per-step rewards and
-    /// returns-to-go (2 × episodes × length `f64`), the gradient and the best weights (2 × features `f64`) and the
-    /// learning curve (2 × iterations `f64`).
+    /// The predicted dominant allocations of a run with `features` features, besides the
+    /// Q-function's workspace: the score buffer (episodes × length × features `f64` and as
+    /// many segment starts), per-step rewards and returns-to-go (2 × episodes × length
+    /// `f64`), the feature-sized vectors (the gradient, the initial and the best weights, the
+    /// natural step's five conjugate-gradient vectors and the step: 9 × features `f64`) and
+    /// the learning curve (2 × iterations `f64`).
     ///
     /// An upper bound for any Q-function of `features` features: the scores are stored
     /// sparsely, at most `features` values per step (the run itself checks
@@ -192,7 +194,7 @@ impl PolicyGradientConfig {
             .add_u128::<usize>(steps.saturating_mul(starts as u128))
             .add_u128::<f64>(steps.saturating_mul(2))
             .add::<usize>(self.episodes_per_iteration)
-            .add_u128::<f64>((features as u128).saturating_mul(2))
+            .add_u128::<f64>((features as u128).saturating_mul(9))
             .add_u128::<f64>((self.iterations as u128).saturating_mul(2));
         need
     }

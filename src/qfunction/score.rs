@@ -19,7 +19,8 @@ use crate::graph::FactorId;
 /// Where each scored block's segment lies in a step's stored score (see the module docs).
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub(crate) struct ScoreLayout {
-    /// (block, group) of every block that reads an action, group by group.
+    /// (block, group) of every block that reads an action and has features, group by group
+    /// (so there are never more segments than values).
     blocks: Vec<(usize, usize)>,
     /// Start of each scored block's segment in a step's values, and the total at the end.
     offsets: Vec<usize>,
@@ -106,8 +107,11 @@ impl LinearQFunction {
                     StepKind::Indicator => st.action_entries,
                     StepKind::Tables | StepKind::Custom => st.k,
                 };
-                blocks.push((k, g));
-                offsets.push(offsets.last().copied().unwrap_or(0) + len);
+                // A block of no features has no score (and no segment).
+                if len > 0 {
+                    blocks.push((k, g));
+                    offsets.push(offsets.last().copied().unwrap_or(0) + len);
+                }
             }
         }
         ScoreLayout { blocks, offsets }
@@ -221,9 +225,9 @@ mod tests {
     use crate::mdp::{AgentId, StateVar};
     use crate::qfunction::SparseFeatures;
 
-    /// Every block kind (indicator, tables, custom, state-only) on a three-agent chain: the
-    /// sparse score scattered into a dense vector equals `score_function`'s dense score, the
-    /// draw equals `sample_action`'s on the same random numbers, and the entropy equals
+    /// Every block kind (indicator, tables, custom, a table of no features, state-only) on
+    /// three agents: the sparse score scattered into a dense vector equals `score_function`'s
+    /// dense score, the draw equals `sample_action`'s on the same random numbers, and the entropy equals
     /// ln Z − β E_π[Q] computed by brute force over the joint actions.
     #[test]
     fn sparse_scores_equal_the_dense_score_and_the_same_draw() {
@@ -256,6 +260,8 @@ mod tests {
                     out[1] = (x[1] as f64 - a[0] as f64).sin();
                 }),
             )
+            .unwrap()
+            .add_tables("empty", a2, vec![], vec![a2, a0], 0, Vec::new())
             .unwrap()
             .add_indicator("state", a1, vec![x0], vec![])
             .unwrap()
