@@ -181,8 +181,13 @@ impl PolicyGradientConfig {
     /// with the score buffer at its sparse size (one value per action entry of each block that
     /// reads an action, one start per such block, per step; see [`policy_gradient`]).
     pub fn memory_estimate_of(&self, q: &LinearQFunction) -> MemoryEstimate {
-        let layout = q.score_layout();
-        self.estimate(layout.len(), layout.segments(), q.num_features())
+        self.estimate_with(&q.score_layout(), q.num_features())
+    }
+
+    /// [`memory_estimate_of`](Self::memory_estimate_of) for a Q-function of `features`
+    /// features whose scores are laid out by `layout`.
+    fn estimate_with(&self, layout: &ScoreLayout, features: usize) -> MemoryEstimate {
+        self.estimate(layout.len(), layout.segments(), features)
     }
 
     /// Scores of `values` f64 and `starts` usize per step, `features` weights.
@@ -227,30 +232,15 @@ pub fn score_function(
     phi: &mut SparseFeatures,
     out: &mut [f64],
 ) -> Result<()> {
-    score_and_entropy(q, ws, state, action, beta, phi, out).map(|_| ())
-}
-
-/// [`score_function`], returning the entropy of π(·|x): H = ln Z − β E_π[Q(x, ·)].
-fn score_and_entropy(
-    q: &LinearQFunction,
-    ws: &mut crate::qfunction::QWorkspace,
-    state: &[usize],
-    action: &[usize],
-    beta: f64,
-    phi: &mut SparseFeatures,
-    out: &mut [f64],
-) -> Result<f64> {
-    let ln_z = q.expected_features(ws, state, beta, out)?;
-    let mut expected_q = 0.0;
-    for (o, w) in out.iter_mut().zip(q.weights()) {
-        expected_q += *o * w;
+    q.expected_features(ws, state, beta, out)?;
+    for o in out.iter_mut() {
         *o *= -beta;
     }
     q.features_into(ws, state, action, phi)?;
     for (&i, &v) in phi.indices.iter().zip(&phi.values) {
         out[i] += beta * v;
     }
-    Ok(ln_z - beta * expected_q)
+    Ok(())
 }
 
 /// Trains the softmax policy of `q` by gradient ascent on the discounted per-agent return,
@@ -299,8 +289,8 @@ where
     let n = env.num_agents().max(1);
     let k = q.num_features();
     let (m, h) = (config.episodes_per_iteration, config.episode_length);
-    config.memory_cap.check(&config.memory_estimate_of(q))?;
     let layout = q.score_layout();
+    config.memory_cap.check(&config.estimate_with(&layout, k))?;
     let (sl, ns) = (layout.len(), layout.segments());
     let score_entries = m
         .checked_mul(h)
