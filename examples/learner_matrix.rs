@@ -3,7 +3,7 @@
 //! was tuned.
 //!
 //! ```text
-//! cargo run --release --example learner_matrix                     # everything (about 35 min on 2 cores)
+//! cargo run --release --example learner_matrix                     # everything (about 23 min on 2 cores)
 //! cargo run --release --example learner_matrix -- --out docs       # regenerate docs/learner_matrix.*
 //! cargo run --release --example learner_matrix -- --models supply-chain,pumps --sizes 3,5 --seeds 3
 //! ```

@@ -27,8 +27,7 @@ use coordinated_rl::eval::{
     derive_seed, evaluate_with_seed, stream_rng,
 };
 use coordinated_rl::learn::lspi::{
-    KRYLOV_MIN_FEATURES, LspiConfig, LspiCorpus, LspiMethod, LspiReport, LspiSolver, lspi,
-    lspi_corpus,
+    LspiConfig, LspiCorpus, LspiMethod, LspiReport, LspiSolver, lspi, lspi_corpus,
 };
 use coordinated_rl::mdp::UniformRandomPolicy;
 use coordinated_rl::memory::MemoryCap;
@@ -120,11 +119,12 @@ fn row(args: &Args, n: usize, cap: MemoryCap) -> Result<serde_json::Value, coord
         krylov_forcing: args.krylov_forcing.unwrap_or(config.krylov_forcing),
         ..config
     };
-    let krylov = match args.solver {
-        SolverArg::Dense => false,
-        SolverArg::Krylov => true,
-        SolverArg::Auto => k >= KRYLOV_MIN_FEATURES,
-    };
+    // The library's choice (its `Auto` rule for `--solver auto`), asked rather than copied:
+    // the collection and LSPI are timed apart here, so `lspi_collected` is not used.
+    let krylov = config.method_for(
+        &q,
+        PROTOCOL_EPISODES_PER_AGENT * n * PROTOCOL_EPISODE_LENGTH,
+    ) == LspiMethod::Krylov;
     let mut rng = stream_rng(derive_seed(args.seed, 0), 0);
     let started = Instant::now();
     // Krylov rows collect straight into the compact corpus: a corpus of `Vec<usize>` states

@@ -36,11 +36,11 @@ use coordinated_rl::env::sysadmin::sysadmin_state_basis;
 use coordinated_rl::env::sysadmin::{SysAdmin, SysAdminParams, SysAdminPolicy, Topology};
 use coordinated_rl::env::sysadmin::{SysAdminBasis, sysadmin_basis_coded};
 use coordinated_rl::eval::{
-    EvalConfig, PROTOCOL_EPISODE_LENGTH, PROTOCOL_EPISODES_PER_AGENT,
-    collect_protocol_samples_capped, derive_seed, evaluate_with_seed, stream_rng,
+    EvalConfig, PROTOCOL_EPISODE_LENGTH, PROTOCOL_EPISODES_PER_AGENT, derive_seed,
+    evaluate_with_seed, stream_rng,
 };
 use coordinated_rl::learn::baselines::{DistributedConfig, DistributedScheme, train_distributed};
-use coordinated_rl::learn::lspi::{KRYLOV_MIN_FEATURES, LspiConfig, LspiCorpus, lspi, lspi_corpus};
+use coordinated_rl::learn::lspi::{LspiConfig, lspi_collected};
 use coordinated_rl::learn::policy_gradient::{PolicyGradientConfig, policy_gradient};
 use coordinated_rl::learn::qlearning::{QLearningConfig, coordinated_q_learning};
 use coordinated_rl::mdp::{ExactConfig, ExactSolver, UniformRandomPolicy};
@@ -206,25 +206,19 @@ fn learn_once(
             memory_cap: cap,
             ..LspiConfig::default()
         };
-        if q.num_features() >= KRYLOV_MIN_FEATURES {
-            // Where LSPI goes matrix-free, the samples stream into its compact corpus (the
-            // same samples; a corpus of state vectors would need n² memory).
-            let n = env.num_machines();
-            let policy = UniformRandomPolicy::new(vec![2; n])?;
-            let mut corpus = LspiCorpus::collect(
-                env,
-                &policy,
-                PROTOCOL_EPISODES_PER_AGENT.saturating_mul(n),
-                PROTOCOL_EPISODE_LENGTH,
-                &q,
-                &config,
-                &mut train_rng(),
-            )?;
-            lspi_corpus(&mut q, &mut corpus, &config)?;
-        } else {
-            let data = collect_protocol_samples_capped(env, cap, &mut train_rng())?;
-            lspi(&mut q, &data, &config)?;
-        }
+        // The spec's protocol; where LSPI goes matrix-free the library streams the samples
+        // into its compact corpus (a corpus of state vectors would need n² memory).
+        let n = env.num_machines();
+        let policy = UniformRandomPolicy::new(vec![2; n])?;
+        lspi_collected(
+            env,
+            &policy,
+            PROTOCOL_EPISODES_PER_AGENT.saturating_mul(n),
+            PROTOCOL_EPISODE_LENGTH,
+            &mut q,
+            &config,
+            &mut train_rng(),
+        )?;
         Ok(q)
     };
     let q = match learner {

@@ -231,6 +231,27 @@ fn batched_horizon_evaluation_equals_single_evaluations() {
     let refs: Vec<&[usize]> = tables.iter().map(|t| t.as_slice()).collect();
     let batched = solver.evaluate_table_policies_horizon(&refs, 25).unwrap();
     assert_eq!(batched.len(), tables.len());
+    // Every size of a last group (1, 2, 3 and 4 lanes, a full group), with repeated tables
+    // (evaluated once, answered for every input), and on one thread and several: the same
+    // bits.
+    for count in [1, 2, 3, 5, POLICY_LANES, POLICY_LANES + 1] {
+        let mut some: Vec<&[usize]> = refs[..count].to_vec();
+        some.insert(0, refs[count - 1]);
+        some.push(refs[0]);
+        for threads in [1, 3] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let got = pool
+                .install(|| solver.evaluate_table_policies_horizon(&some, 25))
+                .unwrap();
+            assert_eq!(got.len(), count + 2);
+            assert_eq!(got[0], batched[count - 1]);
+            assert_eq!(got[count + 1], batched[0]);
+            assert_eq!(&got[1..=count], &batched[..count]);
+        }
+    }
     let dense = Dense::new(&mdp);
     for (t, b) in tables.iter().zip(&batched) {
         let single = solver.evaluate_table_policy_horizon(t, 25).unwrap();

@@ -5,10 +5,10 @@ use coordinated_rl::elimination::PlanOptions;
 use coordinated_rl::env::firefighting::{firefighting_basis, firefighting_state_basis};
 use coordinated_rl::env::sysadmin::{sysadmin_basis_coded, sysadmin_state_basis};
 use coordinated_rl::eval::{
-    EvalConfig, PROTOCOL_EPISODE_LENGTH, PROTOCOL_EPISODES_PER_AGENT,
-    collect_protocol_samples_capped, evaluate_with_seed, stream_rng,
+    EvalConfig, PROTOCOL_EPISODE_LENGTH, PROTOCOL_EPISODES_PER_AGENT, evaluate_with_seed,
+    stream_rng,
 };
-use coordinated_rl::learn::lspi::{KRYLOV_MIN_FEATURES, LspiConfig, LspiCorpus, lspi, lspi_corpus};
+use coordinated_rl::learn::lspi::{LspiConfig, lspi_collected};
 use coordinated_rl::learn::policy_gradient::{PolicyGradientConfig, policy_gradient};
 use coordinated_rl::learn::qlearning::{QLearningConfig, coordinated_q_learning};
 use coordinated_rl::mdp::UniformRandomPolicy;
@@ -197,26 +197,20 @@ fn lspi_on<E>(
 where
     E: coordinated_rl::Simulator<State = Vec<usize>> + Sync,
 {
-    // The spec's sample protocol (40·n random episodes of 15 steps); matrix-free with a
-    // streamed corpus where the dense system would be too large, as the Rust example does.
-    let report = if q.num_features() >= KRYLOV_MIN_FEATURES {
-        let n = env.num_agents();
-        let policy = UniformRandomPolicy::new(env.action_counts().to_vec())?;
-        let mut corpus = LspiCorpus::collect(
-            env,
-            &policy,
-            PROTOCOL_EPISODES_PER_AGENT.saturating_mul(n),
-            PROTOCOL_EPISODE_LENGTH,
-            q,
-            config,
-            &mut stream_rng(seed, 0),
-        )?;
-        lspi_corpus(q, &mut corpus, config)?
-    } else {
-        let data =
-            collect_protocol_samples_capped(env, config.memory_cap, &mut stream_rng(seed, 0))?;
-        lspi(q, &data, config)?
-    };
+    // The spec's sample protocol (40·n random episodes of 15 steps), stored as the library's
+    // solver choice wants (streamed into the compact corpus where LSPI goes matrix-free).
+    let n = env.num_agents();
+    let policy = UniformRandomPolicy::new(env.action_counts().to_vec())?;
+    let report = lspi_collected(
+        env,
+        &policy,
+        PROTOCOL_EPISODES_PER_AGENT.saturating_mul(n),
+        PROTOCOL_EPISODE_LENGTH,
+        q,
+        config,
+        &mut stream_rng(seed, 0),
+    )?
+    .report;
     serde_json::to_string(&report).map_err(|e| coordinated_rl::Error::Format {
         what: "LSPI report",
         reason: e.to_string(),

@@ -15,6 +15,9 @@ use crate::error::{Error, Result};
 use crate::mdp::model::{FactoredMdp, check_values};
 use crate::memory::{MemoryCap, MemoryEstimate};
 
+/// Entries of an output row summed block by block in [`contract`] (2 KiB of `f64`).
+const AXPY_BLOCK: usize = 256;
+
 /// Policies [`ExactSolver::evaluate_table_policies_horizon`] evaluates in one pass.
 pub const POLICY_LANES: usize = 8;
 
@@ -630,84 +633,121 @@ impl ExactSolver {
     /// per flat state, e.g. [`ExactSolution::policy`]), from every state: one vector per
     /// policy, equal to [`ExactSolver::evaluate_table_policy_horizon`] of that policy.
     ///
-    /// The policies are evaluated [`POLICY_LANES`] at a time, interleaved, so that one pass of
-    /// the expectation serves all of them; only E[v(x') | x, π(x)] is read, and Q(x, a) is
-    /// never formed. Each lane sums in the order of a single evaluation, so the values are
-    /// bit-identical to it (tested).
+    /// Identical tables are evaluated once. The distinct policies are evaluated
+    /// [`POLICY_LANES`] at a time, interleaved, so that one pass of the expectation serves all
+    /// of them (a last group of fewer policies runs on 4, 2 or 1 lanes instead of repeating
+    /// one); only E[v(x') | x, π(x)] is read, and Q(x, a) is never formed. The groups run in
+    /// parallel on the current rayon pool. Each lane sums in the order of a single
+    /// evaluation, so the values are bit-identical to it whatever the lane count and the
+    /// thread count (tested).
     ///
     /// # Errors
     /// [`Error::InvalidAssignment`] for a table of the wrong length or with an invalid index;
-    /// [`Error::ResourceLimit`] when the interleaved buffers would exceed the memory cap.
+    /// [`Error::ResourceLimit`] when the interleaved buffers of the groups that may run at
+    /// once would exceed the memory cap.
     ///
     /// # Complexity
-    /// Per [`POLICY_LANES`] policies and step: one pass of the expectation's contractions over
-    /// `POLICY_LANES` lanes, and O(|S|·`POLICY_LANES`) for the policies' entries.
+    /// Per [`POLICY_LANES`] distinct policies and step: one pass of the expectation's
+    /// contractions over `POLICY_LANES` lanes, and O(|S|·`POLICY_LANES`) for the policies'
+    /// entries.
     pub fn evaluate_table_policies_horizon(
         &self,
         policies: &[&[usize]],
         horizon: usize,
     ) -> Result<Vec<Vec<f64>>> {
+        use rayon::prelude::*;
         const L: usize = POLICY_LANES;
         for p in policies {
             self.check_table_policy(p)?;
         }
+        // The distinct tables, in order of first appearance, and where each input went.
+        let mut first: std::collections::HashMap<&[usize], usize> =
+            std::collections::HashMap::with_capacity(policies.len());
+        let mut distinct: Vec<&[usize]> = Vec::new();
+        let slot: Vec<usize> = policies
+            .iter()
+            .map(|&p| {
+                *first.entry(p).or_insert_with(|| {
+                    distinct.push(p);
+                    distinct.len() - 1
+                })
+            })
+            .collect();
+        let ns = self.space.num_states() as u128;
+        let groups = distinct.len().div_ceil(L);
+        let concurrent = groups.min(rayon::current_num_threads()).max(1) as u128;
+        let mut need = MemoryEstimate::new("exact evaluation of several policies");
+        need.add_u128::<f64>((self.buffer_len as u128).saturating_mul(2 * L as u128 * concurrent))
+            .add_u128::<f64>(ns.saturating_mul(2 * L as u128 * concurrent))
+            .add_u128::<usize>(ns.saturating_mul(2 * L as u128 * concurrent))
+            .add_u128::<f64>(ns.saturating_mul(distinct.len() as u128));
+        self.config.memory_cap.check(&need)?;
+        let values: Vec<Vec<Vec<f64>>> = distinct
+            .par_chunks(L)
+            .map(|group| match group.len() {
+                1 => self.horizon_lanes::<1>(group, horizon),
+                2 => self.horizon_lanes::<2>(group, horizon),
+                3 | 4 => self.horizon_lanes::<4>(group, horizon),
+                _ => self.horizon_lanes::<L>(group, horizon),
+            })
+            .collect::<Result<_>>()?;
+        let values: Vec<Vec<f64>> = values.into_iter().flatten().collect();
+        Ok(slot.iter().map(|&i| values[i].clone()).collect())
+    }
+
+    /// The horizon values of up to `LANES` policies (checked tables), interleaved in one
+    /// pass; lanes past the last policy repeat it and are dropped.
+    fn horizon_lanes<const LANES: usize>(
+        &self,
+        group: &[&[usize]],
+        horizon: usize,
+    ) -> Result<Vec<Vec<f64>>> {
         let ns = self.space.num_states();
         let na = self.space.num_joint_actions();
-        let mut need = MemoryEstimate::new("exact evaluation of several policies");
-        need.add_u128::<f64>((self.buffer_len as u128).saturating_mul(2 * L as u128))
-            .add_u128::<f64>((ns as u128).saturating_mul(2 * L as u128))
-            .add_u128::<usize>((ns as u128).saturating_mul(2 * L as u128))
-            .add_u128::<f64>((ns as u128).saturating_mul(policies.len() as u128));
-        self.config.memory_cap.check(&need)?;
-        let mut out = Vec::with_capacity(policies.len());
         let mut bufs = [
-            vec![0.0; self.buffer_len * L],
-            vec![0.0; self.buffer_len * L],
+            vec![0.0; self.buffer_len * LANES],
+            vec![0.0; self.buffer_len * LANES],
         ];
         let (mut x, mut act) = (
             vec![0; self.space.state_cards.len()],
             vec![0; self.space.action_counts.len()],
         );
-        for group in policies.chunks(L) {
-            // Per lane and state: where R(x, π(x)) and E[v(x') | x, π(x)] are. Lanes past the
-            // last policy repeat it.
-            let mut reward_at = vec![0usize; ns * L];
-            let mut expect_at = vec![0usize; ns * L];
-            for l in 0..L {
-                let pol = group[l.min(group.len() - 1)];
-                for (i, &a) in pol.iter().enumerate() {
-                    self.space.state_into(i, &mut x)?;
-                    self.space.joint_action_into(a, &mut act)?;
-                    let m = x.len();
-                    let off: usize = x
-                        .iter()
-                        .enumerate()
-                        .map(|(k, &v)| v * self.final_strides[k])
-                        .chain(
-                            act.iter()
-                                .enumerate()
-                                .map(|(j, &v)| v * self.final_strides[m + j]),
-                        )
-                        .sum();
-                    reward_at[i * L + l] = i * na + a;
-                    expect_at[i * L + l] = off * L + l;
-                }
-            }
-            let mut v = vec![0.0; ns * L];
-            let mut next = vec![0.0; ns * L];
-            let g = self.discount;
-            for _ in 0..horizon {
-                let src = self.expectation::<L>(&v, &mut bufs);
-                for ((o, &ra), &ea) in next.iter_mut().zip(&reward_at).zip(&expect_at) {
-                    *o = self.rewards[ra] + g * src[ea];
-                }
-                std::mem::swap(&mut v, &mut next);
-            }
-            for l in 0..group.len() {
-                out.push((0..ns).map(|i| v[i * L + l]).collect());
+        // Per lane and state: where R(x, π(x)) and E[v(x') | x, π(x)] are.
+        let mut reward_at = vec![0usize; ns * LANES];
+        let mut expect_at = vec![0usize; ns * LANES];
+        for l in 0..LANES {
+            let pol = group[l.min(group.len() - 1)];
+            for (i, &a) in pol.iter().enumerate() {
+                self.space.state_into(i, &mut x)?;
+                self.space.joint_action_into(a, &mut act)?;
+                let m = x.len();
+                let off: usize = x
+                    .iter()
+                    .enumerate()
+                    .map(|(k, &v)| v * self.final_strides[k])
+                    .chain(
+                        act.iter()
+                            .enumerate()
+                            .map(|(j, &v)| v * self.final_strides[m + j]),
+                    )
+                    .sum();
+                reward_at[i * LANES + l] = i * na + a;
+                expect_at[i * LANES + l] = off * LANES + l;
             }
         }
-        Ok(out)
+        let mut v = vec![0.0; ns * LANES];
+        let mut next = vec![0.0; ns * LANES];
+        let g = self.discount;
+        for _ in 0..horizon {
+            let src = self.expectation::<LANES>(&v, &mut bufs);
+            for ((o, &ra), &ea) in next.iter_mut().zip(&reward_at).zip(&expect_at) {
+                *o = self.rewards[ra] + g * src[ea];
+            }
+            std::mem::swap(&mut v, &mut next);
+        }
+        Ok((0..group.len())
+            .map(|l| (0..ns).map(|i| v[i * LANES + l]).collect())
+            .collect())
     }
 
     fn workspace(&self) -> ([Vec<f64>; 2], Vec<f64>) {
@@ -1066,24 +1106,43 @@ fn contract<const L: usize>(c: &Contraction, t: &[f64], probs: &[f64], out: &mut
     let (mut ot, mut op) = (0usize, 0usize);
     for chunk in out.chunks_exact_mut(inner_card * L) {
         if ips == 0 {
-            // One CPT row for the whole inner axis: d axpys over it (contiguous when its = 1,
-            // which the compiler vectorises).
+            // One CPT row for the whole inner axis: out = Σ_v p_v · t_v over it, in blocks
+            // small enough to stay in L1 while the d terms are added (each source is read
+            // once, each output written once; the first term writes, 0 + p·x = p·x). Every
+            // entry still sums v = 0, 1, … in order.
             let p = &probs[op..op + d];
-            chunk.fill(0.0);
-            for (v, &pv) in p.iter().enumerate() {
-                let base = ot + v * sv;
-                if its == 1 {
-                    let src = &t[base * L..base * L + chunk.len()];
-                    for (slot, &x) in chunk.iter_mut().zip(src) {
-                        *slot += pv * x;
-                    }
-                } else {
-                    for (j, slot) in chunk.chunks_exact_mut(L).enumerate() {
-                        let src = &t[(base + j * its) * L..(base + j * its + 1) * L];
-                        for (o, &x) in slot.iter_mut().zip(src) {
-                            *o += pv * x;
+            if its == 1 {
+                let len = chunk.len();
+                let mut start = 0;
+                while start < len {
+                    let end = (start + AXPY_BLOCK).min(len);
+                    let block = &mut chunk[start..end];
+                    for (v, &pv) in p.iter().enumerate() {
+                        let base = (ot + v * sv) * L;
+                        let src = &t[base + start..base + end];
+                        if v == 0 {
+                            for (slot, &x) in block.iter_mut().zip(src) {
+                                *slot = pv * x;
+                            }
+                        } else {
+                            for (slot, &x) in block.iter_mut().zip(src) {
+                                *slot += pv * x;
+                            }
                         }
                     }
+                    start = end;
+                }
+            } else {
+                for (j, slot) in chunk.chunks_exact_mut(L).enumerate() {
+                    let bt = ot + j * its;
+                    let mut acc = [0.0; L];
+                    for (v, &pv) in p.iter().enumerate() {
+                        let src = &t[(bt + v * sv) * L..(bt + v * sv + 1) * L];
+                        for (a, &x) in acc.iter_mut().zip(src) {
+                            *a += pv * x;
+                        }
+                    }
+                    slot.copy_from_slice(&acc);
                 }
             }
         } else {

@@ -298,6 +298,49 @@ impl LspiConfig {
         }
     }
 
+    /// The solver [`lspi`] uses for `q` on a corpus of `samples` samples under this config
+    /// (and [`lspi_collected`](super::lspi_collected) stores samples for):
+    /// [`LspiSolver::Dense`] and [`LspiSolver::Krylov`] as named; [`LspiSolver::Auto`] the
+    /// dense solver for a basis with a custom block (the feature tape stores tabulated
+    /// blocks only), else the matrix-free one from [`KRYLOV_MIN_FEATURES`] features or when
+    /// the dense systems would exceed [`memory_cap`](Self::memory_cap), else the dense one.
+    ///
+    /// ```
+    /// use coordinated_rl::basis::{BasisKind, local_basis};
+    /// use coordinated_rl::elimination::PlanOptions;
+    /// use coordinated_rl::env::sysadmin::{SysAdmin, SysAdminParams, Topology};
+    /// use coordinated_rl::learn::lspi::{LspiConfig, LspiMethod, LspiSolver};
+    /// use coordinated_rl::qfunction::LinearQFunction;
+    /// let mdp = SysAdmin::new(Topology::Ring { n: 4 }, SysAdminParams::default())?.to_factored_mdp()?;
+    /// let q = LinearQFunction::new(local_basis(&mdp, BasisKind::Pair)?, &PlanOptions::default())?;
+    /// assert_eq!(LspiConfig::default().method_for(&q, 2_400), LspiMethod::Dense);
+    /// let krylov = LspiConfig { solver: LspiSolver::Krylov, ..LspiConfig::default() };
+    /// assert_eq!(krylov.method_for(&q, 2_400), LspiMethod::Krylov);
+    /// # Ok::<(), coordinated_rl::Error>(())
+    /// ```
+    pub fn method_for(&self, q: &crate::qfunction::LinearQFunction, samples: usize) -> LspiMethod {
+        let tabulated = q.basis().blocks().iter().all(|b| {
+            matches!(
+                b.kind(),
+                crate::basis::BlockKind::Indicator | crate::basis::BlockKind::Tables { .. }
+            )
+        });
+        match self.solver {
+            LspiSolver::Dense => LspiMethod::Dense,
+            LspiSolver::Krylov => LspiMethod::Krylov,
+            _ if !tabulated => LspiMethod::Dense,
+            _ if q.num_features() >= KRYLOV_MIN_FEATURES
+                || self
+                    .memory_cap
+                    .check(&super::dense::dense_estimate(q, samples, self))
+                    .is_err() =>
+            {
+                LspiMethod::Krylov
+            }
+            _ => LspiMethod::Dense,
+        }
+    }
+
     /// Checks every field.
     ///
     /// # Errors

@@ -65,8 +65,9 @@
 //! systems, while the policy still moves, are solved loosely ([`LspiConfig::krylov_forcing`]),
 //! the last ones to [`LspiConfig::krylov_tolerance`]. For corpora too large to hold as vectors,
 //! [`LspiCorpus::collect`] streams samples straight into the tape and [`lspi_corpus`] runs
-//! LSPI on it.
+//! LSPI on it; [`lspi_collected`] collects from a simulator and makes that choice itself.
 
+mod collect;
 mod config;
 mod corpus;
 mod dense;
@@ -81,6 +82,7 @@ use crate::error::{Error, Result};
 use crate::mdp::SampleCorpus;
 use crate::qfunction::LinearQFunction;
 
+pub use collect::{CollectedLspi, lspi_collected};
 pub(crate) use config::bad_field;
 pub use config::{
     DEFAULT_RIDGE_GRID, KRYLOV_MIN_FEATURES, LspiConfig, LspiInitialPolicy, LspiMethod, LspiSolver,
@@ -100,7 +102,8 @@ use dense::{dense_estimate, lspi_dense};
 /// Each iteration evaluates the greedy policy π of the current weights by LSTDQ, solving
 /// (A + λI) w = b with λ as [`Ridge::Relative`]`(config.ridge)`, and stops by
 /// [`LspiConfig::stop_rule`] or after [`LspiConfig::max_iterations`] iterations.
-/// [`LspiConfig::solver`] picks how (the choice is in [`LspiReport::solver`]):
+/// [`LspiConfig::solver`] picks how ([`LspiConfig::method_for`]; the choice is in
+/// [`LspiReport::solver`]):
 ///
 /// - **dense**: A is accumulated once and then updated only for the samples whose greedy next
 ///   action changed, and solved by LU as [`LstdqSystem::solve`] does;
@@ -148,27 +151,12 @@ pub fn lspi(
     if corpus.is_empty() {
         return Err(Error::EmptyCorpus { what: "lspi" });
     }
-    let dense_need = dense_estimate(q, corpus.len(), config);
-    let tabulated = q.basis().blocks().iter().all(|b| {
-        matches!(
-            b.kind(),
-            crate::basis::BlockKind::Indicator | crate::basis::BlockKind::Tables { .. }
-        )
-    });
-    let method = match config.solver {
-        LspiSolver::Dense => LspiMethod::Dense,
-        LspiSolver::Krylov => LspiMethod::Krylov,
-        _ if !tabulated => LspiMethod::Dense,
-        _ if q.num_features() >= KRYLOV_MIN_FEATURES
-            || config.memory_cap.check(&dense_need).is_err() =>
-        {
-            LspiMethod::Krylov
-        }
-        _ => LspiMethod::Dense,
-    };
+    let method = config.method_for(q, corpus.len());
     match method {
         LspiMethod::Dense => {
-            config.memory_cap.check(&dense_need)?;
+            config
+                .memory_cap
+                .check(&dense_estimate(q, corpus.len(), config))?;
             lspi_dense(q, corpus, config)
         }
         LspiMethod::Krylov => {

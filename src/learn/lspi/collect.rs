@@ -1,0 +1,99 @@
+//! LSPI on samples collected from a simulator, stored the way the chosen solver wants them.
+
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+use super::{LspiConfig, LspiCorpus, LspiMethod, LspiReport, lspi, lspi_corpus};
+use crate::error::Result;
+use crate::mdp::{Policy, Simulator, collect_samples_capped};
+use crate::qfunction::LinearQFunction;
+
+/// What [`lspi_collected`] ran: LSPI's report and the number of samples it learned from.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[non_exhaustive]
+pub struct CollectedLspi {
+    /// The run's report ([`LspiReport::solver`] names the solver).
+    pub report: LspiReport,
+    /// Samples collected (fewer than episodes × length when episodes terminate early).
+    pub samples: usize,
+}
+
+/// Collects `episodes` episodes of at most `episode_length` steps of `policy` in `env` (each
+/// from [`Simulator::reset`]) and runs LSPI on them from `q`'s weights, leaving the final
+/// weights in `q`, as [`lspi`] does.
+///
+/// The samples are stored for the solver [`LspiConfig::method_for`] picks: for the
+/// matrix-free one they stream straight into an [`LspiCorpus`] and [`lspi_corpus`] runs on
+/// it (a corpus of state vectors, n² memory in the number of agents, is never held; on a
+/// SysAdmin ring of 1 000 machines it would take about 29 GB); for the dense one they are
+/// collected as a [`SampleCorpus`](crate::mdp::SampleCorpus) within
+/// [`LspiConfig::memory_cap`] and [`lspi`] runs on it. Both hold the same samples from the
+/// same random draws of `rng`, so the storage changes memory and time only; this is the one
+/// place that decision is made (the examples and the Python bindings call it).
+///
+/// # Errors
+/// As [`lspi`] and [`lspi_corpus`], plus the policy's and the simulator's errors;
+/// [`Error::ResourceLimit`](crate::Error::ResourceLimit) before anything is collected when the
+/// chosen storage of `episodes · episode_length` samples exceeds the memory cap.
+///
+/// # Examples
+/// ```
+/// use coordinated_rl::basis::{BasisKind, local_basis};
+/// use coordinated_rl::elimination::PlanOptions;
+/// use coordinated_rl::env::sysadmin::{SysAdmin, SysAdminParams, Topology};
+/// use coordinated_rl::eval::stream_rng;
+/// use coordinated_rl::learn::lspi::{LspiConfig, LspiMethod, lspi_collected};
+/// use coordinated_rl::mdp::UniformRandomPolicy;
+/// use coordinated_rl::qfunction::LinearQFunction;
+/// let mdp = SysAdmin::new(Topology::Ring { n: 4 }, SysAdminParams::default())?.to_factored_mdp()?;
+/// let mut q = LinearQFunction::new(local_basis(&mdp, BasisKind::Single)?, &PlanOptions::default())?;
+/// let random = UniformRandomPolicy::new(vec![2; 4])?;
+/// let config = LspiConfig { discount: mdp.discount(), ..LspiConfig::default() };
+/// let run = lspi_collected(&mdp, &random, 40, 15, &mut q, &config, &mut stream_rng(1, 0))?;
+/// assert_eq!(run.samples, 600);
+/// assert_eq!(run.report.solver, LspiMethod::Dense); // few features: the dense solver
+/// # Ok::<(), coordinated_rl::Error>(())
+/// ```
+pub fn lspi_collected<E, P, R>(
+    env: &E,
+    policy: &P,
+    episodes: usize,
+    episode_length: usize,
+    q: &mut LinearQFunction,
+    config: &LspiConfig,
+    rng: &mut R,
+) -> Result<CollectedLspi>
+where
+    E: Simulator<State = Vec<usize>>,
+    P: Policy<Vec<usize>>,
+    R: Rng + ?Sized,
+{
+    config.validate()?;
+    let planned = episodes.saturating_mul(episode_length);
+    match config.method_for(q, planned) {
+        LspiMethod::Krylov => {
+            let mut corpus =
+                LspiCorpus::collect(env, policy, episodes, episode_length, q, config, rng)?;
+            let report = lspi_corpus(q, &mut corpus, config)?;
+            Ok(CollectedLspi {
+                report,
+                samples: corpus.len(),
+            })
+        }
+        _ => {
+            let data = collect_samples_capped(
+                env,
+                policy,
+                episodes,
+                episode_length,
+                config.memory_cap,
+                rng,
+            )?;
+            let report = lspi(q, &data, config)?;
+            Ok(CollectedLspi {
+                report,
+                samples: data.len(),
+            })
+        }
+    }
+}
