@@ -234,7 +234,7 @@ fn batched_horizon_evaluation_equals_single_evaluations() {
     // Every size of a last group (1, 2, 3 and 4 lanes, a full group), with repeated tables
     // (evaluated once, answered for every input), and on one thread and several: the same
     // bits.
-    for count in [1, 2, 3, 5, POLICY_LANES, POLICY_LANES + 1] {
+    for count in [1, 2, 3, 4, 5, POLICY_LANES, POLICY_LANES + 1] {
         let mut some: Vec<&[usize]> = refs[..count].to_vec();
         some.insert(0, refs[count - 1]);
         some.push(refs[0]);

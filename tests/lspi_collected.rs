@@ -1,7 +1,7 @@
 //! `lspi_collected`, the one place where "stream the samples into the feature tape or hold
 //! them as vectors" is decided: it picks the solver `LspiConfig::method_for` names, and gives
-//! the weights of the hand-written two-step calls (collect, then `lspi` or `lspi_corpus`) bit
-//! for bit, on a model the test builds and on SysAdmin.
+//! the weights of the two-step calls (collect vectors, then `lspi`) bit for bit, streamed or
+//! not, on a model the test builds and on SysAdmin.
 
 mod common;
 
@@ -10,8 +10,7 @@ use coordinated_rl::basis::{BasisKind, local_basis};
 use coordinated_rl::elimination::PlanOptions;
 use coordinated_rl::eval::stream_rng;
 use coordinated_rl::learn::lspi::{
-    KRYLOV_MIN_FEATURES, LspiConfig, LspiCorpus, LspiMethod, LspiSolver, lspi, lspi_collected,
-    lspi_corpus,
+    KRYLOV_MIN_FEATURES, LspiConfig, LspiMethod, LspiSolver, lspi, lspi_collected,
 };
 use coordinated_rl::mdp::{FactoredMdp, UniformRandomPolicy, collect_samples};
 use coordinated_rl::memory::MemoryCap;
@@ -22,7 +21,9 @@ fn fresh(mdp: &FactoredMdp, kind: BasisKind) -> LinearQFunction {
     LinearQFunction::new(local_basis(mdp, kind).unwrap(), &PlanOptions::default()).unwrap()
 }
 
-/// The two-step reference: collect vectors, then the solver the config names.
+/// The two-step reference: collect the samples as vectors, then `lspi` (which makes its own
+/// solver choice from the corpus; on the Krylov path it stores the vectors as a tape, so the
+/// streamed tape of `lspi_collected` is compared with the stored one).
 fn reference(
     mdp: &FactoredMdp,
     kind: BasisKind,
@@ -32,22 +33,8 @@ fn reference(
 ) -> (Vec<f64>, LspiMethod) {
     let policy = UniformRandomPolicy::new(mdp.action_counts().to_vec()).unwrap();
     let mut q = fresh(mdp, kind);
-    let report = if config.method_for(&q, episodes * 15) == LspiMethod::Krylov {
-        let mut corpus = LspiCorpus::collect(
-            mdp,
-            &policy,
-            episodes,
-            15,
-            &q,
-            config,
-            &mut stream_rng(seed, 0),
-        )
-        .unwrap();
-        lspi_corpus(&mut q, &mut corpus, config).unwrap()
-    } else {
-        let data = collect_samples(mdp, &policy, episodes, 15, &mut stream_rng(seed, 0)).unwrap();
-        lspi(&mut q, &data, config).unwrap()
-    };
+    let data = collect_samples(mdp, &policy, episodes, 15, &mut stream_rng(seed, 0)).unwrap();
+    let report = lspi(&mut q, &data, config).unwrap();
     (q.weights().to_vec(), report.solver)
 }
 
@@ -143,4 +130,21 @@ fn auto_streams_above_the_threshold_and_under_a_tight_cap() {
         single.weights(),
         "a refused run leaves the weights"
     );
+    // A discount other than the model's is refused (before collecting).
+    let other = LspiConfig {
+        discount: 0.5,
+        ..LspiConfig::default()
+    };
+    assert!(matches!(
+        lspi_collected(
+            &mdp,
+            &policy,
+            200,
+            15,
+            &mut q,
+            &other,
+            &mut stream_rng(5, 0)
+        ),
+        Err(Error::DiscountMismatch { .. })
+    ));
 }

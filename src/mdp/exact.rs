@@ -635,8 +635,9 @@ impl ExactSolver {
     ///
     /// Identical tables are evaluated once. The distinct policies are evaluated
     /// [`POLICY_LANES`] at a time, interleaved, so that one pass of the expectation serves all
-    /// of them (a last group of fewer policies runs on 4, 2 or 1 lanes instead of repeating
-    /// one); only E[v(x') | x, π(x)] is read, and Q(x, a) is never formed. The groups run in
+    /// of them (a last group of 1, 2 or 3–4 policies runs on 1, 2 or 4 lanes; in a larger
+    /// group, or a group of 3, the extra lanes repeat its last policy); only
+    /// E[v(x') | x, π(x)] is read, and Q(x, a) is never formed. The groups run in
     /// parallel on the current rayon pool. Each lane sums in the order of a single
     /// evaluation, so the values are bit-identical to it whatever the lane count and the
     /// thread count (tested).
@@ -680,7 +681,7 @@ impl ExactSolver {
         need.add_u128::<f64>((self.buffer_len as u128).saturating_mul(2 * L as u128 * concurrent))
             .add_u128::<f64>(ns.saturating_mul(2 * L as u128 * concurrent))
             .add_u128::<usize>(ns.saturating_mul(2 * L as u128 * concurrent))
-            .add_u128::<f64>(ns.saturating_mul(distinct.len() as u128));
+            .add_u128::<f64>(ns.saturating_mul(policies.len() as u128));
         self.config.memory_cap.check(&need)?;
         let values: Vec<Vec<Vec<f64>>> = distinct
             .par_chunks(L)
@@ -691,8 +692,23 @@ impl ExactSolver {
                 _ => self.horizon_lanes::<L>(group, horizon),
             })
             .collect::<Result<_>>()?;
-        let values: Vec<Vec<f64>> = values.into_iter().flatten().collect();
-        Ok(slot.iter().map(|&i| values[i].clone()).collect())
+        // Each distinct result moves to its last input and is copied for the earlier ones.
+        let mut values: Vec<Vec<f64>> = values.into_iter().flatten().collect();
+        let mut last = vec![0usize; values.len()];
+        for (j, &i) in slot.iter().enumerate() {
+            last[i] = j;
+        }
+        Ok(slot
+            .iter()
+            .enumerate()
+            .map(|(j, &i)| {
+                if last[i] == j {
+                    std::mem::take(&mut values[i])
+                } else {
+                    values[i].clone()
+                }
+            })
+            .collect())
     }
 
     /// The horizon values of up to `LANES` policies (checked tables), interleaved in one

@@ -22,19 +22,26 @@ pub struct CollectedLspi {
 /// from [`Simulator::reset`]) and runs LSPI on them from `q`'s weights, leaving the final
 /// weights in `q`, as [`lspi`] does.
 ///
-/// The samples are stored for the solver [`LspiConfig::method_for`] picks: for the
+/// The samples are stored for the solver [`LspiConfig::method_for`] picks for the planned
+/// `episodes · episode_length` samples (when episodes end early, [`lspi`] on the collected
+/// vectors could pick the dense solver where the planned count's dense systems did not fit
+/// the cap; the choice here stays the planned count's): for the
 /// matrix-free one they stream straight into an [`LspiCorpus`] and [`lspi_corpus`] runs on
 /// it (a corpus of state vectors, n² memory in the number of agents, is never held; on a
 /// SysAdmin ring of 1 000 machines it would take about 29 GB); for the dense one they are
 /// collected as a [`SampleCorpus`](crate::mdp::SampleCorpus) within
 /// [`LspiConfig::memory_cap`] and [`lspi`] runs on it. Both hold the same samples from the
-/// same random draws of `rng`, so the storage changes memory and time only; this is the one
-/// place that decision is made (the examples and the Python bindings call it).
+/// same random draws of `rng`, so the storage changes memory and time only (the `sysadmin`
+/// example and the Python bindings call this; `lspi_scaling`, which times the collection
+/// apart, asks [`LspiConfig::method_for`]).
 ///
 /// # Errors
-/// As [`lspi`] and [`lspi_corpus`], plus the policy's and the simulator's errors;
-/// [`Error::ResourceLimit`](crate::Error::ResourceLimit) before anything is collected when the
-/// chosen storage of `episodes · episode_length` samples exceeds the memory cap.
+/// As [`lspi`] and [`lspi_corpus`], plus the policy's and the simulator's errors. Before
+/// anything is collected: [`Error::DiscountMismatch`](crate::Error::DiscountMismatch) when
+/// the config's discount is not the simulator's, and
+/// [`Error::ResourceLimit`](crate::Error::ResourceLimit) when the chosen storage of
+/// `episodes · episode_length` samples, or the dense solver's systems, exceed the memory cap
+/// (or the dense solver's feature limit).
 ///
 /// # Examples
 /// ```
@@ -69,8 +76,17 @@ where
     R: Rng + ?Sized,
 {
     config.validate()?;
+    crate::mdp::check_discount_matches("LspiConfig.discount", config.discount, env.discount())?;
     let planned = episodes.saturating_mul(episode_length);
-    match config.method_for(q, planned) {
+    let method = config.method_for(q, planned);
+    if method == LspiMethod::Dense {
+        // What `lspi` would refuse after the collection, refused before it.
+        super::system::check_dense_features(q.num_features())?;
+        config
+            .memory_cap
+            .check(&super::dense::dense_estimate(q, planned, config))?;
+    }
+    match method {
         LspiMethod::Krylov => {
             let mut corpus =
                 LspiCorpus::collect(env, policy, episodes, episode_length, q, config, rng)?;

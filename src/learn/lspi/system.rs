@@ -54,7 +54,7 @@ pub struct LstdqSystem {
 }
 
 /// Refuses a dense LSTDQ system over more than [`MAX_LSTDQ_FEATURES`] features.
-fn check_dense_features(k: usize) -> Result<()> {
+pub(super) fn check_dense_features(k: usize) -> Result<()> {
     if k > MAX_LSTDQ_FEATURES {
         return Err(Error::ResourceLimit {
             what: "LSTDQ system (features)".into(),
