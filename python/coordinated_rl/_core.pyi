@@ -22,7 +22,15 @@ class CoordinationGraph:
     dtypes are converted to float64; bool, complex, str and object raise TypeError.
     """
 
-    def __init__(self, cards: Sequence[int], scopes: Sequence[Sequence[int]], tables: Tables | None = None) -> None: ...
+    def __init__(
+        self,
+        cards: Sequence[int],
+        scopes: Sequence[Sequence[int]],
+        tables: Tables | None = None,
+        memory_cap_bytes: int | None = None,
+    ) -> None:
+        """The graph; its tables' memory is checked against `memory_cap_bytes` (default
+        4 GiB) before they are allocated (`MemoryError` above it)."""
     @property
     def num_vars(self) -> int: ...
     @property

@@ -12,6 +12,7 @@ use coordinated_rl::elimination::{
     BatchWorkspace, EliminationPlan as RsPlan, OrderHeuristic, PlanOptions, Workspace,
 };
 use coordinated_rl::eval::stream_rng;
+use coordinated_rl::memory::MemoryEstimate;
 use coordinated_rl::{CoordinationGraph as RsGraph, Factor, FactorId, MemoryCap, VarId};
 use numpy::ndarray::Array2;
 use numpy::{
@@ -256,13 +257,18 @@ pub struct CoordinationGraph {
 #[pymethods]
 impl CoordinationGraph {
     #[new]
-    #[pyo3(signature = (cards, scopes, tables=None))]
+    #[pyo3(signature = (cards, scopes, tables=None, memory_cap_bytes=None))]
     fn new(
         py: Python<'_>,
         cards: Vec<usize>,
         scopes: Vec<Vec<usize>>,
         tables: Option<&Bound<'_, PyAny>>,
+        memory_cap_bytes: Option<u64>,
     ) -> PyResult<Self> {
+        let cap = match memory_cap_bytes {
+            Some(b) => MemoryCap::from_bytes(b).py()?,
+            None => MemoryCap::DEFAULT,
+        };
         let mut fcards = Vec::with_capacity(scopes.len());
         let mut sizes = Vec::with_capacity(scopes.len());
         for (k, s) in scopes.iter().enumerate() {
@@ -291,6 +297,12 @@ impl CoordinationGraph {
                 .checked_add(s)
                 .ok_or_else(|| value_error("the tables' total size overflows"))?;
         }
+        // Checked before anything of that size is allocated: the construction's permutation,
+        // the packed values and the factors' copies of them.
+        let mut need = MemoryEstimate::new("coordination graph tables");
+        need.add_u128::<usize>(total as u128)
+            .add_u128::<f64>(2 * total as u128);
+        cap.check(&need).py()?;
         // Declared order = packed order for construction (no plan yet).
         let layout = Layout {
             scopes: scopes.clone(),
@@ -359,7 +371,8 @@ impl CoordinationGraph {
     /// `heuristic`: "min-fill" (default), "min-degree" or "weighted-min-fill"; `order`: a
     /// permutation of the variables overriding the heuristic; `max_entries`: cap on the
     /// combined-table entries (refused before allocating); `memory_cap_bytes`: cap on the
-    /// batched workspaces' predicted memory (default 4 GiB).
+    /// predicted memory of the plan's workspace (checked here, `MemoryError` above it) and of
+    /// the batched workspaces (default 4 GiB).
     #[pyo3(signature = (heuristic="min-fill", order=None, max_entries=None, memory_cap_bytes=None))]
     fn compile(
         &self,
@@ -383,6 +396,17 @@ impl CoordinationGraph {
         };
         let graph = &self.graph;
         let plan = py.detach(|| RsPlan::new(graph, &options)).py()?;
+        // The single workspace, the scratch copy of the tables and the layout's map, checked
+        // before they are allocated.
+        let mut need = plan.workspace_estimate();
+        let cards = graph.cards();
+        let entries: u128 = self
+            .scopes
+            .iter()
+            .map(|s| s.iter().map(|&v| cards[v] as u128).product::<u128>())
+            .sum();
+        need.add_u128::<f64>(entries).add_u128::<usize>(entries);
+        cap.check(&need).py()?;
         let layout = Layout::of_plan(&plan, graph.cards()).py()?;
         let ws = plan.workspace();
         Ok(EliminationPlan {

@@ -245,6 +245,26 @@ class TestBadInputs:
         with pytest.raises(MemoryError):
             small.max_batch(np.zeros((100000, 4)))
 
+    def test_sizes_are_checked_before_allocating(self):
+        # One variable of 2**40 values, or one factor over 34 binary variables: a MemoryError
+        # naming the bytes, not an abort of the interpreter.
+        with pytest.raises(MemoryError, match="coordination graph tables"):
+            CoordinationGraph([2**40], [[0]])
+        with pytest.raises(MemoryError, match="coordination graph tables"):
+            CoordinationGraph([2] * 34, [list(range(34))])
+        with pytest.raises(MemoryError):
+            CoordinationGraph([2, 2], [[0, 1]], memory_cap_bytes=10)
+        assert CoordinationGraph([2, 2], [[0, 1]], memory_cap_bytes=10_000).num_factors == 1
+        # The plan's workspace is checked against the compile cap: a 13 x 13 grid (width 13)
+        # does not fit in 1 000 bytes, and fits in the default.
+        n = 13
+        grid = [[r * n + c, r * n + c + 1] for r in range(n) for c in range(n - 1)]
+        grid += [[r * n + c, (r + 1) * n + c] for r in range(n - 1) for c in range(n)]
+        g = CoordinationGraph([2] * (n * n), grid)
+        with pytest.raises(MemoryError, match="elimination workspace"):
+            g.compile(memory_cap_bytes=1000)
+        assert g.compile().max()[0] == 0.0
+
 
 def test_batched_calls_release_the_gil():
     import threading

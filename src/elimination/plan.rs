@@ -418,6 +418,32 @@ impl EliminationPlan {
         }
     }
 
+    /// The predicted dominant allocations of one [`workspace`](Self::workspace): three arenas
+    /// of every factor and message entry (values, sum pass, dual), the argmax of every message
+    /// entry, and the variables' marginals. For checking a [`MemoryCap`](crate::MemoryCap)
+    /// before making one (the plan itself was bounded by [`PlanOptions::max_entries`]).
+    ///
+    /// ```
+    /// use coordinated_rl::elimination::{EliminationPlan, PlanOptions};
+    /// use coordinated_rl::{CoordinationGraph, Factor, MemoryCap, VarId};
+    /// let f = Factor::new(vec![VarId::new(0), VarId::new(1)], vec![2, 3], vec![0.0; 6])?;
+    /// let g = CoordinationGraph::new(vec![2, 3], vec![f])?;
+    /// let plan = EliminationPlan::new(&g, &PlanOptions::default())?;
+    /// assert!(plan.workspace_estimate().bytes() >= 3 * 6 * 8);
+    /// assert!(MemoryCap::from_bytes(16)?.check(&plan.workspace_estimate()).is_err());
+    /// # Ok::<(), coordinated_rl::Error>(())
+    /// ```
+    pub fn workspace_estimate(&self) -> crate::memory::MemoryEstimate {
+        let arena = self.arena_len as u128;
+        let msgs = (self.arena_len - self.input_len) as u128;
+        let marginals = *self.var_offsets.last().unwrap_or(&0) as u128;
+        let mut need = crate::memory::MemoryEstimate::new("elimination workspace");
+        need.add_u128::<f64>(arena.saturating_mul(3))
+            .add_u128::<usize>(msgs)
+            .add_u128::<f64>(marginals);
+        need
+    }
+
     /// A workspace for this plan, holding a copy of the graph's factor values.
     pub fn workspace(&self) -> Workspace {
         let msgs = self.arena_len - self.input_len;
