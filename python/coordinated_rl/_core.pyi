@@ -87,7 +87,8 @@ class EliminationPlan:
     def marginals(
         self, beta: float = 1.0, tables: Tables | None = None
     ) -> tuple[float, list[FloatArray], list[FloatArray]]:
-        """(ln Z, per-variable marginals, per-factor marginals shaped like the declared scope)."""
+        """(ln Z, per-variable marginals, per-factor marginals shaped like the declared scope);
+        ValueError for an infeasible model (every assignment -inf), as ``sample``."""
     def sample(
         self, beta: float = 1.0, seed: int = 0, num_samples: int = 1, tables: Tables | None = None
     ) -> IntArray:
@@ -101,7 +102,7 @@ class EliminationPlan:
         self, tables: Tables, beta: float = 1.0
     ) -> tuple[FloatArray, list[FloatArray], list[FloatArray]]:
         """(ln Z (B,), per-variable marginals (B, cards[v]), per-factor marginals (B, *cards of
-        the factor, declared scope order))."""
+        the factor, declared scope order)); ValueError naming the first infeasible instance."""
     def sample_batch(self, tables: Tables, beta: float = 1.0, seed: int = 0) -> IntArray:
         """One draw per instance, (B, num_vars); instance b from stream (seed, b)."""
 

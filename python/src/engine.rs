@@ -666,7 +666,8 @@ impl EliminationPlan {
 
     /// ln Z and the marginals of p(x) ∝ exp(β Σ_k f_k(x)): returns
     /// `(ln_z, var_marginals, factor_marginals)`, `var_marginals[v]` of shape `(cards[v],)` and
-    /// `factor_marginals[k]` shaped like factor k's declared scope.
+    /// `factor_marginals[k]` shaped like factor k's declared scope. `ValueError` when every
+    /// assignment has −∞ log-potential (no distribution), as `sample` raises.
     #[pyo3(signature = (beta=1.0, tables=None))]
     fn marginals<'py>(
         &mut self,
@@ -680,6 +681,10 @@ impl EliminationPlan {
         let (plan, ws, layout) = (&self.plan, &mut self.ws, &self.layout);
         let (ln_z, vars, facs) = py.detach(|| -> PyResult<_> {
             let ln_z = plan.marginals(ws, beta).py()?;
+            if ln_z == f64::NEG_INFINITY {
+                // The engine's marginals are NaN there; `sample` raises the same error.
+                return Err(coordinated_rl::Error::Infeasible).py();
+            }
             let vars: Vec<Vec<f64>> = (0..layout.cards.len())
                 .map(|v| ws.var_marginal(VarId::new(v)).to_vec())
                 .collect();
@@ -843,7 +848,8 @@ impl EliminationPlan {
 
     /// Batched marginals: `(ln_z (B,), var_marginals, factor_marginals)`, `var_marginals[v]`
     /// of shape `(B, cards[v])` and `factor_marginals[k]` of shape `(B, *cards of factor k)`
-    /// in its declared scope order; identical to B single calls.
+    /// in its declared scope order; identical to B single calls (`ValueError` naming the first
+    /// infeasible instance).
     #[pyo3(signature = (tables, beta=1.0))]
     fn marginals_batch<'py>(
         &mut self,
@@ -896,6 +902,12 @@ impl EliminationPlan {
             }
             Ok((ln_z, vars, facs))
         })?;
+        if let Some(i) = ln_z.iter().position(|&z| z == f64::NEG_INFINITY) {
+            return Err(value_error(format!(
+                "instance {i}: {} (its marginals are undefined)",
+                coordinated_rl::Error::Infeasible
+            )));
+        }
         let vars = vars
             .into_iter()
             .enumerate()

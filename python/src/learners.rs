@@ -177,7 +177,7 @@ fn fresh_q(env: &Env, kind: BasisKind, one_hot: bool) -> coordinated_rl::Result<
         Env::FireFighting(e) => {
             let mdp = e.to_factored_mdp()?;
             if one_hot {
-                local_basis_coded(&mdp, BasisKind::Single, IndicatorCoding::OneHot)?
+                local_basis_coded(&mdp, kind, IndicatorCoding::OneHot)?
             } else {
                 firefighting_basis(e, &mdp, kind)?
             }

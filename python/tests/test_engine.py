@@ -91,6 +91,21 @@ def test_neg_inf_entries_are_constraints():
     assert np.all(plan.sample(seed=1, num_samples=20) == 0)
 
 
+def test_infeasible_models_raise_in_marginals_as_in_sample():
+    dead = [np.full((2, 2), -np.inf)]
+    plan = compiled([2, 2], [[0, 1]], dead)
+    assert plan.ln_partition() == -np.inf
+    with pytest.raises(ValueError, match="infeasible"):
+        plan.sample(seed=1)
+    with pytest.raises(ValueError, match="infeasible"):
+        plan.marginals()
+    ok = np.zeros((2, 2))
+    with pytest.raises(ValueError, match="instance 1: the model is infeasible"):
+        plan.marginals_batch([np.stack([ok, dead[0], ok])])
+    ln_z, _, facs = plan.marginals_batch([np.stack([ok, ok])])
+    assert np.allclose(ln_z, np.log(4.0)) and np.allclose(facs[0], 0.25)
+
+
 @pytest.mark.parametrize("case", range(8))
 def test_batched_equals_looped(case):
     rng = np.random.default_rng(100 + case)

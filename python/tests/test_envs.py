@@ -106,3 +106,44 @@ def test_bad_arguments_raise():
         env.step({"machine_0": 0})
     with pytest.raises(ValueError):
         env.step({a: 5 for a in env.agents})
+
+
+def test_parameters_are_checked_numbers():
+    with pytest.raises(TypeError, match="topology"):
+        sysadmin_v0.parallel_env(topology=None, n=3)
+    for bad in (float("nan"), float("inf"), np.float64("-inf")):
+        with pytest.raises(ValueError, match="p_fail_base must be finite"):
+            sysadmin_v0.parallel_env(topology="star", n=3, p_fail_base=bad)
+    for bad in ("0.1", True, None, [0.1]):
+        with pytest.raises(TypeError, match="p_fail_base must be a number"):
+            sysadmin_v0.parallel_env(topology="star", n=3, p_fail_base=bad)
+    with pytest.raises(TypeError, match="fire_levels must be a number"):
+        firefighting_v0.parallel_env(n=3, fire_levels="3")
+    # numpy scalars (and 0-d arrays) are numbers: the same parameters as Python's.
+    a = sysadmin_v0.parallel_env(topology="star", n=3, p_fail_base=np.float32(0.25), discount=np.array(0.9))
+    b = sysadmin_v0.parallel_env(topology="star", n=3, p_fail_base=float(np.float32(0.25)), discount=0.9)
+    assert a.params == b.params
+    assert a.params["p_fail_base"] == 0.25 and a.params["discount"] == 0.9
+    assert firefighting_v0.parallel_env(n=3, fire_levels=np.int64(4)).params["fire_levels"] == 4
+
+
+def test_actions_are_strict_integers():
+    env = sysadmin_v0.parallel_env(topology="ring", n=3)
+    env.reset(seed=1)
+    for bad in (0.5, 1.7, 1.0, "1", True, np.bool_(True), np.float64(1.0), None, [1]):
+        with pytest.raises(TypeError, match="machine_0"):
+            env.step({"machine_0": bad, "machine_1": 0, "machine_2": 0})
+    with pytest.raises(ValueError, match="unknown agents"):
+        env.step({"machine_0": 0, "machine_1": 0, "machine_2": 0, "machine_9": 1})
+    # Python ints, numpy integer scalars and 0-d integer arrays are actions; the same step as
+    # with plain ints from the same seed.
+    a = sysadmin_v0.parallel_env(topology="ring", n=3)
+    b = sysadmin_v0.parallel_env(topology="ring", n=3)
+    a.reset(seed=4)
+    b.reset(seed=4)
+    got = a.step({"machine_0": np.int64(1), "machine_1": np.uint8(0), "machine_2": np.array(1)})
+    want = b.step({"machine_0": 1, "machine_1": 0, "machine_2": 1})
+    for x, y in zip(got[:2], want[:2]):
+        assert x.keys() == y.keys()
+        for k in x:
+            assert np.array_equal(x[k], y[k])

@@ -56,6 +56,14 @@ def test_learners_beat_random_on_firefighting(learner):
     assert learn.evaluate(env, result.q, seed=2).mean > random_policy_value(env) + 0.2
 
 
+def test_q_learning_on_firefighting_uses_the_basis_asked_for():
+    env = firefighting_v0.parallel_env(n=3)
+    single = learn.q_learning(env, basis="single", seed=1, episodes_per_agent=2)
+    pair = learn.q_learning(env, basis="pair", seed=1, episodes_per_agent=2)
+    # The pair basis adds the DBN-coupled pairs' indicators (it was silently the single one).
+    assert pair.q.weights.size > single.q.weights.size
+
+
 def test_learners_are_reproducible_and_take_rust_config_fields():
     env = star(3)
     a = learn.lspi(env, seed=5)

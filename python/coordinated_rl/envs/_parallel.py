@@ -4,6 +4,7 @@ simulator :class:`coordinated_rl._core.Simulator`."""
 from __future__ import annotations
 
 import json
+import math
 from typing import Any
 
 import numpy as np
@@ -13,6 +14,42 @@ from pettingzoo import ParallelEnv
 from coordinated_rl._core import Simulator
 
 OBSERVATIONS = ("local", "global")
+
+
+def params_json(params: dict[str, Any], what: str) -> str | None:
+    """Keyword parameters of an environment as JSON for the Rust side (``None`` when there are
+    none): each a number — a Python or numpy integer or float, or a 0-d array of one, not a
+    bool — and finite, so that a bad value is named here instead of failing in the JSON
+    encoder or parser."""
+    if not params:
+        return None
+    out: dict[str, int | float] = {}
+    for key, value in params.items():
+        if isinstance(value, np.ndarray) and value.shape == ():
+            value = value[()]
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+            raise TypeError(f"{what} parameter {key} must be a number, got {value!r} ({type(value).__name__})")
+        if isinstance(value, (int, np.integer)):
+            out[key] = int(value)
+        else:
+            number = float(value)
+            if not math.isfinite(number):
+                raise ValueError(f"{what} parameter {key} must be finite, got {number}")
+            out[key] = number
+    return json.dumps(out)
+
+
+def _action(agent: str, value: Any) -> int:
+    """An action as a Python int: an ``int`` or a numpy integer scalar (or 0-d integer array),
+    never a bool, a float or a string (which ``int()`` would truncate or parse); the range is
+    checked by the simulator."""
+    if type(value) is int:
+        return value
+    if isinstance(value, np.ndarray) and value.shape == ():
+        value = value[()]
+    if isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_)):
+        return int(value)
+    raise TypeError(f"the action of {agent} must be an integer, got {value!r} ({type(value).__name__})")
 
 
 class CoordinatedParallelEnv(ParallelEnv):
@@ -102,7 +139,10 @@ class CoordinatedParallelEnv(ParallelEnv):
         missing = [a for a in self.agents if a not in actions]
         if missing:
             raise ValueError(f"actions missing for agents {missing[:5]}{'...' if len(missing) > 5 else ''}")
-        joint = [int(actions[a]) for a in self.possible_agents]
+        if len(actions) != len(self.agents):
+            unknown = [a for a in actions if a not in self.agent_name_mapping]
+            raise ValueError(f"actions for unknown agents {unknown[:5]}{'...' if len(unknown) > 5 else ''}")
+        joint = [_action(a, actions[a]) for a in self.possible_agents]
         state, rewards = self.sim.step(joint)
         self._state = np.asarray(state, dtype=np.int64)
         self._steps += 1

@@ -6,10 +6,8 @@
 
 from __future__ import annotations
 
-import json
-
 from coordinated_rl._core import Simulator
-from coordinated_rl.envs._parallel import CoordinatedParallelEnv
+from coordinated_rl.envs._parallel import CoordinatedParallelEnv, params_json
 
 
 class FireFightingEnv(CoordinatedParallelEnv):
@@ -24,7 +22,7 @@ def parallel_env(
     **params: float,
 ) -> FireFightingEnv:
     """A FireFightingGraph ``ParallelEnv`` (agents ``firefighter_0`` … ``firefighter_{n-1}``)."""
-    sim = Simulator.firefighting(n, json.dumps(params) if params else None)
+    sim = Simulator.firefighting(n, params_json(params, "FireFightingGraph"))
     return FireFightingEnv(sim, "firefighter", "firefighting_v0", max_cycles, observation, render_mode)
 
 

@@ -10,10 +10,8 @@ for ring-of-rings, ``parents`` for custom), and the parameters ``p_fail_base``,
 
 from __future__ import annotations
 
-import json
-
 from coordinated_rl._core import Simulator
-from coordinated_rl.envs._parallel import CoordinatedParallelEnv
+from coordinated_rl.envs._parallel import CoordinatedParallelEnv, params_json
 
 
 class SysAdminEnv(CoordinatedParallelEnv):
@@ -31,9 +29,11 @@ def parallel_env(
     **params: float,
 ) -> SysAdminEnv:
     """A SysAdmin ``ParallelEnv`` (agents ``machine_0`` … ``machine_{n-1}``)."""
+    if not isinstance(topology, str):
+        raise TypeError(f"topology must be a string, got {topology!r}")
     if topology.replace("_", "-") == "ring-of-rings" and rings is None:
         raise ValueError('topology "ring-of-rings" needs rings')
-    sim = Simulator.sysadmin(topology, n, rings, parents, json.dumps(params) if params else None)
+    sim = Simulator.sysadmin(topology, n, rings, parents, params_json(params, "SysAdmin"))
     return SysAdminEnv(sim, "machine", "sysadmin_v0", max_cycles, observation, render_mode)
 
 
