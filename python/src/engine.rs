@@ -298,10 +298,13 @@ impl CoordinationGraph {
                 .ok_or_else(|| value_error("the tables' total size overflows"))?;
         }
         // Checked before anything of that size is allocated: the construction's permutation,
-        // the packed values and the factors' copies of them.
+        // the packed values, the factors' copies of them, and the sorted copy a factor whose
+        // scope is not sorted makes of its table.
+        let largest = sizes.iter().copied().max().unwrap_or(0);
         let mut need = MemoryEstimate::new("coordination graph tables");
         need.add_u128::<usize>(total as u128)
-            .add_u128::<f64>(2 * total as u128);
+            .add_u128::<f64>(2 * total as u128)
+            .add::<f64>(largest);
         cap.check(&need).py()?;
         // Declared order = packed order for construction (no plan yet).
         let layout = Layout {
@@ -396,8 +399,9 @@ impl CoordinationGraph {
         };
         let graph = &self.graph;
         let plan = py.detach(|| RsPlan::new(graph, &options)).py()?;
-        // The single workspace, the scratch copy of the tables and the layout's map, checked
-        // before they are allocated.
+        // The single workspace (with the buffers its passes allocate later), the scratch copy
+        // of the tables and the layout's map, checked before they are allocated (the plan's own
+        // index maps were bounded by `max_entries`).
         let mut need = plan.workspace_estimate();
         let cards = graph.cards();
         let entries: u128 = self

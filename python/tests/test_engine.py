@@ -270,14 +270,17 @@ class TestBadInputs:
         with pytest.raises(MemoryError):
             CoordinationGraph([2, 2], [[0, 1]], memory_cap_bytes=10)
         assert CoordinationGraph([2, 2], [[0, 1]], memory_cap_bytes=10_000).num_factors == 1
-        # The plan's workspace is checked against the compile cap: a 13 x 13 grid (width 13)
-        # does not fit in 1 000 bytes, and fits in the default.
+        # The plan's workspace is checked against the compile cap: with 100 000 bytes a chain
+        # of 169 binary variables compiles, a 13 x 13 grid of them (induced width 13) does not;
+        # the grid fits in the default cap.
         n = 13
+        chain = CoordinationGraph([2] * (n * n), [[i, i + 1] for i in range(n * n - 1)])
+        assert chain.compile(memory_cap_bytes=100_000).max()[0] == 0.0
         grid = [[r * n + c, r * n + c + 1] for r in range(n) for c in range(n - 1)]
         grid += [[r * n + c, (r + 1) * n + c] for r in range(n - 1) for c in range(n)]
         g = CoordinationGraph([2] * (n * n), grid)
         with pytest.raises(MemoryError, match="elimination workspace"):
-            g.compile(memory_cap_bytes=1000)
+            g.compile(memory_cap_bytes=100_000)
         assert g.compile().max()[0] == 0.0
 
 

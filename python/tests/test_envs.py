@@ -133,6 +133,11 @@ def test_actions_are_strict_integers():
     for bad in (0.5, 1.7, 1.0, "1", True, np.bool_(True), np.float64(1.0), None, [1]):
         with pytest.raises(TypeError, match="machine_0"):
             env.step({"machine_0": bad, "machine_1": 0, "machine_2": 0})
+    with pytest.raises(TypeError, match="machine_1"):
+        env.step({"machine_0": 0, "machine_1": np.array(True), "machine_2": 0})
+    for bad in (2, -1, np.int64(7), 2**70):
+        with pytest.raises(ValueError, match="machine_2 must lie in 0..1"):
+            env.step({"machine_0": 0, "machine_1": 0, "machine_2": bad})
     with pytest.raises(ValueError, match="unknown agents"):
         env.step({"machine_0": 0, "machine_1": 0, "machine_2": 0, "machine_9": 1})
     # Python ints, numpy integer scalars and 0-d integer arrays are actions; the same step as
@@ -141,7 +146,13 @@ def test_actions_are_strict_integers():
     b = sysadmin_v0.parallel_env(topology="ring", n=3)
     a.reset(seed=4)
     b.reset(seed=4)
-    got = a.step({"machine_0": np.int64(1), "machine_1": np.uint8(0), "machine_2": np.array(1)})
+    import enum
+
+    class Act(enum.IntEnum):
+        NOOP = 0
+        REBOOT = 1
+
+    got = a.step({"machine_0": np.int64(1), "machine_1": Act.NOOP, "machine_2": np.array(1)})
     want = b.step({"machine_0": 1, "machine_1": 0, "machine_2": 1})
     for x, y in zip(got[:2], want[:2]):
         assert x.keys() == y.keys()

@@ -418,10 +418,13 @@ impl EliminationPlan {
         }
     }
 
-    /// The predicted dominant allocations of one [`workspace`](Self::workspace): three arenas
-    /// of every factor and message entry (values, sum pass, dual), the argmax of every message
-    /// entry, and the variables' marginals. For checking a [`MemoryCap`](crate::MemoryCap)
-    /// before making one (the plan itself was bounded by [`PlanOptions::max_entries`]).
+    /// The predicted dominant allocations of one [`workspace`](Self::workspace), including the
+    /// buffers its passes allocate later: three arenas of every factor and message entry
+    /// (values, sum pass, dual), the argmax of every message entry, the variables' marginals,
+    /// the exponents of the largest hub message, and the clique table the log-space marginal
+    /// pass fills (the largest message times its variable's cardinality). For checking a
+    /// [`MemoryCap`](crate::MemoryCap) before making one (the plan itself was bounded by
+    /// [`PlanOptions::max_entries`]).
     ///
     /// ```
     /// use coordinated_rl::elimination::{EliminationPlan, PlanOptions};
@@ -437,10 +440,19 @@ impl EliminationPlan {
         let arena = self.arena_len as u128;
         let msgs = (self.arena_len - self.input_len) as u128;
         let marginals = *self.var_offsets.last().unwrap_or(&0) as u128;
+        let hub = self
+            .steps
+            .iter()
+            .filter(|s| s.num_inputs > super::sum_product::HUB_INPUTS)
+            .map(|s| s.msg_len)
+            .max()
+            .unwrap_or(0);
         let mut need = crate::memory::MemoryEstimate::new("elimination workspace");
         need.add_u128::<f64>(arena.saturating_mul(3))
-            .add_u128::<usize>(msgs)
-            .add_u128::<f64>(marginals);
+            .add_u128::<u32>(msgs)
+            .add_u128::<f64>(marginals)
+            .add::<i64>(hub)
+            .add::<f64>(self.max_clique);
         need
     }
 

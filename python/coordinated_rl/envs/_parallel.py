@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import operator
 from typing import Any
 
 import numpy as np
@@ -39,17 +40,23 @@ def params_json(params: dict[str, Any], what: str) -> str | None:
     return json.dumps(out)
 
 
-def _action(agent: str, value: Any) -> int:
-    """An action as a Python int: an ``int`` or a numpy integer scalar (or 0-d integer array),
-    never a bool, a float or a string (which ``int()`` would truncate or parse); the range is
-    checked by the simulator."""
-    if type(value) is int:
+def _action(agent: str, value: Any, count: int) -> int:
+    """An action of ``Discrete(count)`` as a Python int: anything with ``__index__`` (int and
+    its subclasses, numpy integer scalars and 0-d integer arrays, other libraries' integer
+    scalars), never a bool, a float or a string (which ``int()`` would truncate or parse)."""
+    if type(value) is int and 0 <= value < count:
         return value
-    if isinstance(value, np.ndarray) and value.shape == ():
-        value = value[()]
-    if isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_)):
-        return int(value)
-    raise TypeError(f"the action of {agent} must be an integer, got {value!r} ({type(value).__name__})")
+    if isinstance(value, (bool, np.bool_)) or (isinstance(value, np.ndarray) and value.dtype == np.bool_):
+        raise TypeError(f"the action of {agent} must be an integer, got {value!r} ({type(value).__name__})")
+    try:
+        action = operator.index(value)
+    except TypeError:
+        raise TypeError(
+            f"the action of {agent} must be an integer, got {value!r} ({type(value).__name__})"
+        ) from None
+    if not 0 <= action < count:
+        raise ValueError(f"the action of {agent} must lie in 0..{count - 1}, got {action}")
+    return action
 
 
 class CoordinatedParallelEnv(ParallelEnv):
@@ -94,6 +101,7 @@ class CoordinatedParallelEnv(ParallelEnv):
         self._cards = np.asarray(sim.state_cards, dtype=np.int64)
         self._local = [np.asarray(v, dtype=np.int64) for v in sim.local_state_vars]
         counts = sim.action_counts
+        self._counts = list(counts)
         self._action_spaces = {a: spaces.Discrete(counts[i]) for i, a in enumerate(self.possible_agents)}
         if observation == "local":
             self._observation_spaces = {
@@ -140,9 +148,10 @@ class CoordinatedParallelEnv(ParallelEnv):
         if missing:
             raise ValueError(f"actions missing for agents {missing[:5]}{'...' if len(missing) > 5 else ''}")
         if len(actions) != len(self.agents):
-            unknown = [a for a in actions if a not in self.agent_name_mapping]
+            live = set(self.agents)
+            unknown = [a for a in actions if a not in live]
             raise ValueError(f"actions for unknown agents {unknown[:5]}{'...' if len(unknown) > 5 else ''}")
-        joint = [_action(a, actions[a]) for a in self.possible_agents]
+        joint = [_action(a, actions[a], self._counts[i]) for i, a in enumerate(self.possible_agents)]
         state, rewards = self.sim.step(joint)
         self._state = np.asarray(state, dtype=np.int64)
         self._steps += 1
