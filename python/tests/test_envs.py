@@ -127,6 +127,19 @@ def test_parameters_are_checked_numbers():
     assert firefighting_v0.parallel_env(n=3, fire_levels=np.int64(4)).params["fire_levels"] == 4
 
 
+def test_sizes_are_checked_before_building():
+    # Refused by the check that runs before the simulator is built (it answered after more
+    # than 60 s before; 10^6 agents took 1.5 GB).
+    with pytest.raises(MemoryError, match="10000000 agents: its per-agent names and spaces"):
+        firefighting_v0.parallel_env(n=10**7)
+    with pytest.raises(MemoryError, match="memory_cap"):
+        firefighting_v0.parallel_env(n=100, memory_cap=50_000)
+    assert len(firefighting_v0.parallel_env(n=100, memory_cap=200_000).possible_agents) == 100
+    for bad in (3.0, "3", True):
+        with pytest.raises(TypeError, match="number of agents"):
+            firefighting_v0.parallel_env(n=bad)
+
+
 def test_actions_are_strict_integers():
     env = sysadmin_v0.parallel_env(topology="ring", n=3)
     env.reset(seed=1)

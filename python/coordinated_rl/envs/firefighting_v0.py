@@ -7,7 +7,7 @@
 from __future__ import annotations
 
 from coordinated_rl._core import Simulator
-from coordinated_rl.envs._parallel import CoordinatedParallelEnv, params_json
+from coordinated_rl.envs._parallel import CoordinatedParallelEnv, check_agents, params_json
 
 
 class FireFightingEnv(CoordinatedParallelEnv):
@@ -22,6 +22,7 @@ def parallel_env(
     **params: float,
 ) -> FireFightingEnv:
     """A FireFightingGraph ``ParallelEnv`` (agents ``firefighter_0`` … ``firefighter_{n-1}``)."""
+    check_agents(n, params, "FireFightingGraph")
     sim = Simulator.firefighting(n, params_json(params, "FireFightingGraph"))
     return FireFightingEnv(sim, "firefighter", "firefighting_v0", max_cycles, observation, render_mode)
 
