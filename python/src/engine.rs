@@ -403,11 +403,10 @@ impl CoordinationGraph {
         // of the tables and the layout's map, checked before they are allocated (the plan's own
         // index maps were bounded by `max_entries`).
         let mut need = plan.workspace_estimate();
-        let cards = graph.cards();
-        let entries: u128 = self
-            .scopes
+        let entries: u128 = graph
+            .factors()
             .iter()
-            .map(|s| s.iter().map(|&v| cards[v] as u128).product::<u128>())
+            .map(|f| f.num_entries() as u128)
             .sum();
         need.add_u128::<f64>(entries).add_u128::<usize>(entries);
         cap.check(&need).py()?;

@@ -1121,45 +1121,31 @@ fn contract<const L: usize>(c: &Contraction, t: &[f64], probs: &[f64], out: &mut
     let mut idx = vec![0usize; r - 1];
     let (mut ot, mut op) = (0usize, 0usize);
     for chunk in out.chunks_exact_mut(inner_card * L) {
-        if ips == 0 {
-            // One CPT row for the whole inner axis: out = Σ_v p_v · t_v over it, in blocks
-            // small enough to stay in L1 while the d terms are added (each source is read
-            // once, each output written once; the first term writes, 0 + p·x = p·x). Every
-            // entry still sums v = 0, 1, … in order.
+        if ips == 0 && its == 1 {
+            // One CPT row for the whole contiguous inner axis: out = Σ_v p_v · t_v over it, in
+            // blocks small enough to stay in L1 while the d terms are added (each source is
+            // read once, each output written once; the first term writes, 0 + p·x = p·x).
+            // Every entry still sums v = 0, 1, … in order, as the per-entry loop below does.
             let p = &probs[op..op + d];
-            if its == 1 {
-                let len = chunk.len();
-                let mut start = 0;
-                while start < len {
-                    let end = (start + AXPY_BLOCK).min(len);
-                    let block = &mut chunk[start..end];
-                    for (v, &pv) in p.iter().enumerate() {
-                        let base = (ot + v * sv) * L;
-                        let src = &t[base + start..base + end];
-                        if v == 0 {
-                            for (slot, &x) in block.iter_mut().zip(src) {
-                                *slot = pv * x;
-                            }
-                        } else {
-                            for (slot, &x) in block.iter_mut().zip(src) {
-                                *slot += pv * x;
-                            }
+            let len = chunk.len();
+            let mut start = 0;
+            while start < len {
+                let end = (start + AXPY_BLOCK).min(len);
+                let block = &mut chunk[start..end];
+                for (v, &pv) in p.iter().enumerate() {
+                    let base = (ot + v * sv) * L;
+                    let src = &t[base + start..base + end];
+                    if v == 0 {
+                        for (slot, &x) in block.iter_mut().zip(src) {
+                            *slot = pv * x;
+                        }
+                    } else {
+                        for (slot, &x) in block.iter_mut().zip(src) {
+                            *slot += pv * x;
                         }
                     }
-                    start = end;
                 }
-            } else {
-                for (j, slot) in chunk.chunks_exact_mut(L).enumerate() {
-                    let bt = ot + j * its;
-                    let mut acc = [0.0; L];
-                    for (v, &pv) in p.iter().enumerate() {
-                        let src = &t[(bt + v * sv) * L..(bt + v * sv + 1) * L];
-                        for (a, &x) in acc.iter_mut().zip(src) {
-                            *a += pv * x;
-                        }
-                    }
-                    slot.copy_from_slice(&acc);
-                }
+                start = end;
             }
         } else {
             for (j, slot) in chunk.chunks_exact_mut(L).enumerate() {

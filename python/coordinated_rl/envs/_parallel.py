@@ -26,8 +26,8 @@ DEFAULT_MEMORY_CAP = 4 * 2**30
 
 def check_agents(n: Any, params: dict[str, Any], what: str) -> None:
     """Refuses, before the simulator or any per-agent object is built, a number of agents
-    that is not a positive integer (``TypeError`` / ``ValueError``) or whose names and spaces
-    would exceed the memory cap (``memory_cap`` of the parameters, else 4 GiB):
+    that is not an integer (``TypeError``; the simulator refuses zero) or whose names and
+    spaces would exceed the memory cap (``memory_cap`` of the parameters, else 4 GiB):
     ``MemoryError`` naming the bytes."""
     if isinstance(n, (bool, np.bool_)) or not isinstance(n, (int, np.integer)):
         raise TypeError(f"{what}: the number of agents must be an integer, got {n!r}")
