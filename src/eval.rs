@@ -270,7 +270,7 @@ where
 /// ```
 /// use coordinated_rl::env::sysadmin::{SysAdmin, SysAdminParams, Topology};
 /// use coordinated_rl::eval::collect_protocol_samples;
-/// use rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
+/// use coordinated_rl::rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
 /// let env = SysAdmin::new(Topology::Star { n: 5 }, SysAdminParams::default())?;
 /// let corpus = collect_protocol_samples(&env, &mut Xoshiro256PlusPlus::seed_from_u64(3))?;
 /// assert_eq!(corpus.len(), 600 * 5);

@@ -10,9 +10,8 @@
 //! exponential only in the induced width of the graph and linear in the number of agents.
 //!
 //! ```
-//! use coordinated_rl::{CoordinationGraph, Factor, VarId};
-//! use coordinated_rl::elimination::{EliminationPlan, PlanOptions};
-//! use rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
+//! use coordinated_rl::{CoordinationGraph, EliminationPlan, Factor, PlanOptions, VarId};
+//! use coordinated_rl::rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
 //!
 //! // A ring of 100 agents with 2 actions each: neighbours score 1 when they agree.
 //! let n = 100;
@@ -77,6 +76,9 @@
 //! makes streams of its own (parallel tasks, batched instances, LSPI's uniform first policy),
 //! it derives them from a seed the caller gives, in one place: [`rng`].
 #![warn(missing_docs)]
+// Standard-library items newer than the `rust-version` of Cargo.toml are errors under CI's
+// `-D warnings` (the lint is on by default; stated here because the MSRV depends on it).
+#![warn(clippy::incompatible_msrv)]
 
 pub mod basis;
 pub mod elimination;
@@ -94,6 +96,7 @@ pub mod nalgebra;
 pub mod planning;
 pub mod qfunction;
 pub mod rng;
+pub mod simd;
 pub mod uai;
 
 /// The random-number crate whose traits every stochastic call takes (`rand::Rng`,
@@ -101,6 +104,7 @@ pub mod uai;
 pub use rand;
 
 // The engine.
+pub use elimination::{BatchWorkspace, EliminationPlan, PlanOptions, Workspace};
 pub use error::{Error, Result};
 pub use factor::{Factor, MaxOut, VarId};
 pub use graph::{CoordinationGraph, FactorId};
@@ -116,7 +120,10 @@ pub use mdp::{
 pub use basis::{Basis, BasisKind, IndicatorCoding, local_basis, local_basis_coded};
 pub use eval::{EvalConfig, EvalResult, evaluate, evaluate_with_seed};
 pub use learn::baselines::{DistributedConfig, DistributedScheme, train_distributed};
-pub use learn::lspi::{LspiConfig, LspiCorpus, LspiReport, LspiSolver, LstdqSystem, lspi};
+pub use learn::lspi::{
+    LspiConfig, LspiCorpus, LspiReport, LspiSolver, LspiStop, LspiStopRule, LstdqSystem, lspi,
+    lspi_collected,
+};
 pub use learn::policy_gradient::{PolicyGradientConfig, policy_gradient};
 pub use learn::qlearning::{QLearningConfig, coordinated_q_learning};
 pub use memory::MemoryCap;

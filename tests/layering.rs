@@ -1,11 +1,45 @@
-//! The generic layers never import an environment: `env/*` is an application of the library.
+//! The crate's layers import only the layers below them.
 //!
-//! Reads the source tree and fails on any `env::` path (or `env/` module reference) outside
-//! `src/env/`, so a generic module that reaches for SysAdmin is caught at test time.
+//! Every top-level module has a rank; a module may use its own items and those of modules of
+//! lower rank, never a sibling of its rank or a higher one. So the engine never reaches into
+//! models, learners never into planners, and no generic layer into `env` (an application of
+//! the library). A name re-exported at the crate root (`crate::SysAdmin`) counts as the module
+//! it comes from, so the root's re-exports are no way around the rule. Test modules
+//! (`#[cfg(test)] mod …`) are exempt: they are not part of the library and may compare against
+//! a higher layer's reference implementation.
+//!
+//! The test reads the source tree: every `crate::…` path in code (comments and doc examples
+//! are user code and skipped), grouped imports `crate::{a, b::c}` included.
 
-use std::path::Path;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
 
-fn rust_files(dir: &Path, out: &mut Vec<std::path::PathBuf>) {
+/// The rank of every top-level module (lower ranks are more basic).
+const RANKS: &[(&str, u32)] = &[
+    ("error", 0),
+    ("simd", 0),
+    ("rng", 1),
+    ("memory", 1),
+    ("linalg", 1),
+    ("factor", 2),
+    ("graph", 3),
+    ("elimination", 4),
+    ("uai", 4),
+    ("mdp", 5),
+    ("eval", 6),
+    ("basis", 6),
+    ("qfunction", 7),
+    ("learn", 8),
+    ("planning", 8),
+    ("env", 9),
+    ("nalgebra", 9),
+];
+
+fn rank(module: &str) -> Option<u32> {
+    RANKS.iter().find(|(m, _)| *m == module).map(|&(_, r)| r)
+}
+
+fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
     for entry in std::fs::read_dir(dir).unwrap() {
         let path = entry.unwrap().path();
         if path.is_dir() {
@@ -16,36 +50,243 @@ fn rust_files(dir: &Path, out: &mut Vec<std::path::PathBuf>) {
     }
 }
 
+/// The file's code lines (1-based line number, text) without comments and without test
+/// modules: a `#[cfg(test)]` followed by `mod …` skips the rest of the file (test modules come
+/// last in this crate; the test checks that nothing but the module's own lines follow).
+fn code_lines(text: &str) -> Vec<(usize, String)> {
+    let lines: Vec<&str> = text.lines().collect();
+    let mut out = Vec::new();
+    let mut i = 0;
+    while i < lines.len() {
+        let t = lines[i].trim_start();
+        if t.starts_with("#[cfg(test)]") {
+            let next = lines[i + 1..].iter().find(|l| !l.trim().is_empty());
+            if next.is_some_and(|l| l.trim_start().starts_with("mod ")) {
+                break;
+            }
+        }
+        if !t.starts_with("//") {
+            let code = match t.find("//") {
+                // A trailing comment (not inside a string: this crate has no "//" literals in
+                // code lines that import).
+                Some(p) if !t[..p].contains('"') => &t[..p],
+                _ => t,
+            };
+            out.push((i + 1, code.to_string()));
+        }
+        i += 1;
+    }
+    out
+}
+
+/// The first path segment of every item named in a grouped import's body `a, b::c, d::{e}`.
+fn group_heads(body: &str) -> Vec<String> {
+    let mut heads = Vec::new();
+    let (mut depth, mut start) = (0, 0);
+    let bytes = body.as_bytes();
+    for (i, &c) in bytes.iter().enumerate() {
+        match c {
+            b'{' => depth += 1,
+            b'}' => depth -= 1,
+            b',' if depth == 0 => {
+                heads.push(body[start..i].to_string());
+                start = i + 1;
+            }
+            _ => {}
+        }
+    }
+    heads.push(body[start..].to_string());
+    heads
+        .iter()
+        .map(|h| {
+            h.trim()
+                .split("::")
+                .next()
+                .unwrap()
+                .split_whitespace()
+                .next()
+                .unwrap_or("")
+                .to_string()
+        })
+        .filter(|h| !h.is_empty())
+        .collect()
+}
+
+/// Every name the crate root re-exports (`pub use module::…`), with its module.
+fn root_reexports(lib: &str) -> BTreeMap<String, String> {
+    let mut out = BTreeMap::new();
+    let code: String = code_lines(lib)
+        .into_iter()
+        .map(|(_, l)| l)
+        .collect::<Vec<_>>()
+        .join(" ");
+    for stmt in code.split(';') {
+        let Some(rest) = stmt.trim().strip_prefix("pub use ") else {
+            continue;
+        };
+        let module = rest.split("::").next().unwrap().trim().to_string();
+        if rank(&module).is_none() {
+            continue; // an external crate (rand)
+        }
+        let names: Vec<String> = match rest.find('{') {
+            Some(p) => rest[p + 1..rest.rfind('}').unwrap()]
+                .split(',')
+                .map(|n| n.trim().rsplit("::").next().unwrap().to_string())
+                .filter(|n| !n.is_empty())
+                .collect(),
+            None => vec![rest.rsplit("::").next().unwrap().trim().to_string()],
+        };
+        for n in names {
+            out.insert(n, module.clone());
+        }
+    }
+    out
+}
+
+/// The modules a file's code names through `crate::` (directly or through a root re-export),
+/// with the line of each use.
+fn imports(text: &str, root: &BTreeMap<String, String>) -> Vec<(usize, String)> {
+    let lines = code_lines(text);
+    let joined: String = lines
+        .iter()
+        .map(|(_, l)| l.as_str())
+        .collect::<Vec<_>>()
+        .join("\n");
+    let line_of = |offset: usize| lines[joined[..offset].matches('\n').count()].0;
+    let resolve = |name: &str| -> Option<String> {
+        if rank(name).is_some() {
+            Some(name.to_string())
+        } else {
+            root.get(name).cloned()
+        }
+    };
+    let mut out = Vec::new();
+    let mut from = 0;
+    while let Some(p) = joined[from..].find("crate::") {
+        let at = from + p;
+        from = at + "crate::".len();
+        // Not a longer identifier ending in "crate" (e.g. `other_crate::`).
+        if at > 0 {
+            let before = joined.as_bytes()[at - 1];
+            if before.is_ascii_alphanumeric() || before == b'_' {
+                continue;
+            }
+        }
+        let rest = &joined[from..];
+        if let Some(body) = rest.strip_prefix('{') {
+            let mut depth = 1;
+            let end = body
+                .char_indices()
+                .find(|&(_, c)| {
+                    if c == '{' {
+                        depth += 1;
+                    } else if c == '}' {
+                        depth -= 1;
+                    }
+                    depth == 0
+                })
+                .map(|(i, _)| i)
+                .expect("unclosed crate::{ group");
+            for h in group_heads(&body[..end]) {
+                if let Some(m) = resolve(&h) {
+                    out.push((line_of(at), m));
+                }
+            }
+        } else {
+            let name: String = rest
+                .chars()
+                .take_while(|c| c.is_ascii_alphanumeric() || *c == '_')
+                .collect();
+            if let Some(m) = resolve(&name) {
+                out.push((line_of(at), m));
+            }
+        }
+    }
+    out
+}
+
 #[test]
-fn generic_modules_do_not_import_env() {
+fn every_layer_imports_only_lower_layers() {
     let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
     let mut files = Vec::new();
     rust_files(&src, &mut files);
     assert!(files.len() > 20, "source tree not found at {src:?}");
+    let lib = std::fs::read_to_string(src.join("lib.rs")).unwrap();
+    let root = root_reexports(&lib);
+    // The parser sees the root's re-exports, the environments' among them.
+    assert_eq!(root.get("SysAdmin").map(String::as_str), Some("env"));
+    assert_eq!(
+        root.get("EliminationPlan").map(String::as_str),
+        Some("elimination")
+    );
+    assert_eq!(root.get("Error").map(String::as_str), Some("error"));
     let mut offenders = Vec::new();
+    let mut modules_seen = std::collections::BTreeSet::new();
     for f in &files {
         let rel = f.strip_prefix(&src).unwrap();
-        if rel.starts_with("env") || rel == Path::new("lib.rs") {
+        if rel == Path::new("lib.rs") {
             continue;
         }
+        let module = rel
+            .components()
+            .next()
+            .unwrap()
+            .as_os_str()
+            .to_string_lossy()
+            .trim_end_matches(".rs")
+            .to_string();
+        let Some(own) = rank(&module) else {
+            offenders.push(format!("{}: module `{module}` has no rank", rel.display()));
+            continue;
+        };
+        modules_seen.insert(module.clone());
         let text = std::fs::read_to_string(f).unwrap();
-        for (i, line) in text.lines().enumerate() {
-            // Doc comments may show SysAdmin in examples (doctests are user code); code may not.
-            let code = line.trim_start();
-            if code.starts_with("//") {
-                continue;
-            }
-            if code.contains("crate::env")
-                || code.contains("super::env")
-                || code.contains("sysadmin::")
-            {
-                offenders.push(format!("{}:{}: {}", rel.display(), i + 1, line.trim()));
+        for (line, used) in imports(&text, &root) {
+            let r = rank(&used).unwrap();
+            if used != module && r >= own {
+                offenders.push(format!(
+                    "{}:{line}: `{module}` (rank {own}) uses `{used}` (rank {r})",
+                    rel.display()
+                ));
             }
         }
     }
+    // Every ranked module exists (a renamed module must be re-ranked, not silently skipped).
+    for (m, _) in RANKS {
+        assert!(
+            modules_seen.contains(*m),
+            "no source for ranked module `{m}`"
+        );
+    }
     assert!(
         offenders.is_empty(),
-        "generic modules import env:\n{}",
+        "layering violations:\n{}",
         offenders.join("\n")
     );
+}
+
+/// The parser finds what the rule needs: direct paths, grouped and nested imports, root
+/// re-exports, macro paths; and skips comments, doc examples and test modules.
+#[test]
+fn the_parser_finds_every_kind_of_import() {
+    let lib = "pub mod env;\npub use env::sysadmin::{SysAdmin, Topology};\n\
+               pub use graph::CoordinationGraph;\npub use rand;\n";
+    let root = root_reexports(lib);
+    assert_eq!(root.get("SysAdmin").map(String::as_str), Some("env"));
+    assert_eq!(root.get("Topology").map(String::as_str), Some("env"));
+    assert_eq!(
+        root.get("CoordinationGraph").map(String::as_str),
+        Some("graph")
+    );
+    assert!(!root.contains_key("rand"));
+    let text = "use crate::error::Result;\n\
+                use crate::{\n    SysAdmin,\n    learn::{lspi, qlearning},\n};\n\
+                // use crate::planning::FactoredLp;\n\
+                /// [`crate::env`] in a doc comment\n\
+                fn f() { $crate::simd::avx2(); let x = other_crate::y; }\n\
+                #[cfg(test)]\nmod tests {\n    use crate::eval::evaluate;\n}\n";
+    let found: Vec<String> = imports(text, &root).into_iter().map(|(_, m)| m).collect();
+    assert_eq!(found, ["error", "env", "learn", "simd"]);
+    let lines: Vec<usize> = imports(text, &root).into_iter().map(|(l, _)| l).collect();
+    assert_eq!(lines, [1, 2, 2, 8]);
 }

@@ -57,7 +57,7 @@ impl Topology {
                 // Attach each agent to an existing edge's endpoints (or one agent): a 2-tree.
                 let mut e: Vec<(usize, usize)> = Vec::new();
                 for i in 1..n {
-                    if e.is_empty() || rng.next_u32() % 3 == 0 {
+                    if e.is_empty() || rng.next_u32().is_multiple_of(3) {
                         e.push(((rng.next_u64() % i as u64) as usize, i));
                     } else {
                         let (a, b) = e[(rng.next_u64() % e.len() as u64) as usize];

@@ -1,20 +1,31 @@
 """Type stubs of the Rust extension module ``coordinated_rl._core``."""
 
 from os import PathLike
-from typing import Sequence, Union
+from typing import Sequence, Union, final
 
 import numpy as np
 import numpy.typing as npt
 
+__all__ = [
+    "CoordinationGraph",
+    "EliminationPlan",
+    "Simulator",
+    "QFunction",
+    "evaluate",
+    "train",
+    "__version__",
+]
+
 __version__: str
 
 # A factor table: an array shaped like the scope's cardinalities (or flat), declared scope order.
-Table = npt.ArrayLike
+_Table = npt.ArrayLike
 # Every factor's table: one per factor, or one packed array (factor after factor).
-Tables = Union[Sequence[Table], npt.ArrayLike]
-IntArray = npt.NDArray[np.int64]
-FloatArray = npt.NDArray[np.float64]
+_Tables = Union[Sequence[_Table], npt.ArrayLike]
+_IntArray = npt.NDArray[np.int64]
+_FloatArray = npt.NDArray[np.float64]
 
+@final
 class CoordinationGraph:
     """Variables with cardinalities and factors over scopes; the objective is their sum.
 
@@ -22,13 +33,13 @@ class CoordinationGraph:
     dtypes are converted to float64; bool, complex, str and object raise TypeError.
     """
 
-    def __init__(
-        self,
+    def __new__(
+        cls,
         cards: Sequence[int],
         scopes: Sequence[Sequence[int]],
-        tables: Tables | None = None,
+        tables: _Tables | None = None,
         memory_cap_bytes: int | None = None,
-    ) -> None:
+    ) -> CoordinationGraph:
         """The graph; its tables' memory is checked against `memory_cap_bytes` (default
         4 GiB) before they are allocated (`MemoryError` above it)."""
     @property
@@ -51,6 +62,7 @@ class CoordinationGraph:
         """Compiles the elimination plan once (heuristic "min-fill", "min-degree" or
         "weighted-min-fill", or an explicit order)."""
 
+@final
 class EliminationPlan:
     """A compiled plan with its workspaces. Single queries use the tables set by
     ``set_tables`` (or passed as ``tables=``); batched queries take tables with a leading batch
@@ -76,36 +88,37 @@ class EliminationPlan:
     def scopes(self) -> list[list[int]]: ...
     @property
     def cards(self) -> list[int]: ...
-    def set_tables(self, tables: Tables) -> None:
+    def set_tables(self, tables: _Tables) -> None:
         """Refills the single-instance tables; on error the previous values are kept."""
-    def tables(self) -> FloatArray:
+    def tables(self) -> _FloatArray:
         """The current single-instance tables, packed, declared order."""
-    def max(self, tables: Tables | None = None) -> tuple[float, IntArray]:
+    def max(self, tables: _Tables | None = None) -> tuple[float, _IntArray]:
         """(max_x Σ_k f_k(x), a maximising assignment)."""
-    def ln_partition(self, beta: float = 1.0, tables: Tables | None = None) -> float:
+    def ln_partition(self, beta: float = 1.0, tables: _Tables | None = None) -> float:
         """ln Σ_x exp(β Σ_k f_k(x))."""
     def marginals(
-        self, beta: float = 1.0, tables: Tables | None = None
-    ) -> tuple[float, list[FloatArray], list[FloatArray]]:
+        self, beta: float = 1.0, tables: _Tables | None = None
+    ) -> tuple[float, list[_FloatArray], list[_FloatArray]]:
         """(ln Z, per-variable marginals, per-factor marginals shaped like the declared scope);
         ValueError for an infeasible model (every assignment -inf), as ``sample``."""
     def sample(
-        self, beta: float = 1.0, seed: int = 0, num_samples: int = 1, tables: Tables | None = None
-    ) -> IntArray:
+        self, beta: float = 1.0, seed: int = 0, num_samples: int = 1, tables: _Tables | None = None
+    ) -> _IntArray:
         """Exact draws from p(x) ∝ exp(β Σ_k f_k(x)), shape (num_samples, num_vars)."""
-    def max_batch(self, tables: Tables) -> tuple[FloatArray, IntArray]:
+    def max_batch(self, tables: _Tables) -> tuple[_FloatArray, _IntArray]:
         """(maxima (B,), assignments (B, num_vars)); tables shaped (B, *cards) / (B, entries)
         per factor, or packed (B, total_entries)."""
-    def ln_partition_batch(self, tables: Tables, beta: float = 1.0) -> FloatArray:
+    def ln_partition_batch(self, tables: _Tables, beta: float = 1.0) -> _FloatArray:
         """ln Z per instance, (B,)."""
     def marginals_batch(
-        self, tables: Tables, beta: float = 1.0
-    ) -> tuple[FloatArray, list[FloatArray], list[FloatArray]]:
+        self, tables: _Tables, beta: float = 1.0
+    ) -> tuple[_FloatArray, list[_FloatArray], list[_FloatArray]]:
         """(ln Z (B,), per-variable marginals (B, cards[v]), per-factor marginals (B, *cards of
         the factor, declared scope order)); ValueError naming the first infeasible instance."""
-    def sample_batch(self, tables: Tables, beta: float = 1.0, seed: int = 0) -> IntArray:
+    def sample_batch(self, tables: _Tables, beta: float = 1.0, seed: int = 0) -> _IntArray:
         """One draw per instance, (B, num_vars); instance b from stream (seed, b)."""
 
+@final
 class Simulator:
     """A Rust simulator (SysAdmin or FireFightingGraph) with its random stream and state."""
 
@@ -149,19 +162,20 @@ class Simulator:
     def reset(self, seed: int | None = None) -> list[int]: ...
     def step(self, actions: Sequence[int]) -> tuple[list[int], list[float]]: ...
 
+@final
 class QFunction:
     """A linear factored Q-function; JSON files in the Rust crate's format."""
 
     @property
     def num_features(self) -> int: ...
     @property
-    def weights(self) -> FloatArray: ...
+    def weights(self) -> _FloatArray: ...
     def set_weights(self, weights: Sequence[float]) -> None: ...
     @property
     def induced_width(self) -> int: ...
-    def greedy(self, state: npt.ArrayLike) -> tuple[IntArray, float]:
+    def greedy(self, state: npt.ArrayLike) -> tuple[_IntArray, float]:
         """(argmax_a Q(state, a), its value)."""
-    def softmax_sample(self, state: npt.ArrayLike, beta: float, seed: int) -> IntArray:
+    def softmax_sample(self, state: npt.ArrayLike, beta: float, seed: int) -> _IntArray:
         """A joint action from π(a|x) ∝ exp(β Q(x, a)), reproducible from seed."""
     def value(self, state: npt.ArrayLike, action: npt.ArrayLike) -> float: ...
     def ln_partition(self, state: npt.ArrayLike, beta: float) -> float: ...

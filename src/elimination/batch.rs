@@ -35,6 +35,7 @@ use crate::error::{Error, Result};
 use crate::factor::VarId;
 use crate::graph::FactorId;
 use crate::memory::{MemoryCap, MemoryEstimate};
+use crate::simd::avx2_method;
 
 /// Instances per SIMD row: the batch is processed in chunks of this many instances, each chunk a
 /// whole pass whose working set is that of [`LANES`] single queries (so it stays in cache).
@@ -162,7 +163,7 @@ impl EliminationPlan {
         let var_len = *self.var_offsets.last().unwrap_or(&0);
         let padded = (batch as u128).div_ceil(LANES as u128) * LANES as u128;
         let chunks = batch.div_ceil(LANES);
-        let mut need = MemoryEstimate::new("batched elimination workspace (bytes)");
+        let mut need = MemoryEstimate::new("batched elimination workspace");
         need.add_u128::<f64>(3 * padded * self.arena_len as u128)
             .add_u128::<u32>(padded * msgs)
             .add_u128::<i32>(padded * self.steps.len() as u128)
@@ -595,23 +596,16 @@ impl EliminationPlan {
         }
     }
 
-    /// The linear-space backward pass of `downward_linear` (sum_product.rs) over one chunk, in
-    /// rows of [`LANES`]: the same operations in the same order per lane (a row whose δ is 0
-    /// adds exact zeros where the single pass skips). Lanes that failed or are infeasible are
-    /// overwritten by their single-instance results afterwards.
-    fn marginal_lanes(&self, sc: &mut Scratch, ch: &mut Chunk<'_>) {
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU supports AVX2 (checked just above).
-            return unsafe { self.marginal_lanes_avx2(sc, ch) };
-        }
-        self.marginal_lanes_any(sc, ch)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    fn marginal_lanes_avx2(&self, sc: &mut Scratch, ch: &mut Chunk<'_>) {
-        self.marginal_lanes_any(sc, ch)
+    avx2_method! {
+        /// The linear-space backward pass of `downward_linear` (sum_product.rs) over one chunk,
+        /// in rows of [`LANES`]: the same operations in the same order per lane (a row whose δ
+        /// is 0 adds exact zeros where the single pass skips). Lanes that failed or are
+        /// infeasible are overwritten by their single-instance results afterwards.
+        fn marginal_lanes / marginal_lanes_avx2 => marginal_lanes_any(
+            &self,
+            sc: &mut Scratch,
+            ch: &mut Chunk<'_>,
+        )
     }
 
     #[inline(always)]
@@ -734,33 +728,16 @@ impl EliminationPlan {
         }
     }
 
-    /// The forward max pass over one chunk of [`LANES`] interleaved instances, in 256-bit lanes
-    /// where the CPU has them (the same IEEE operations, so the same bits).
-    fn max_chunk(
-        &self,
-        arena: &mut [f64],
-        argmax: &mut [u32],
-        counters: &mut [usize],
-        bases: &mut [usize],
-    ) {
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU supports AVX2 (checked just above).
-            return unsafe { self.max_chunk_avx2(arena, argmax, counters, bases) };
-        }
-        self.max_chunk_any(arena, argmax, counters, bases)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    fn max_chunk_avx2(
-        &self,
-        arena: &mut [f64],
-        argmax: &mut [u32],
-        counters: &mut [usize],
-        bases: &mut [usize],
-    ) {
-        self.max_chunk_any(arena, argmax, counters, bases)
+    avx2_method! {
+        /// The forward max pass over one chunk of [`LANES`] interleaved instances, in 256-bit
+        /// lanes where the CPU has them (the same IEEE operations, so the same bits).
+        fn max_chunk / max_chunk_avx2 => max_chunk_any(
+            &self,
+            arena: &mut [f64],
+            argmax: &mut [u32],
+            counters: &mut [usize],
+            bases: &mut [usize],
+        )
     }
 
     #[inline(always)]
@@ -802,40 +779,19 @@ impl EliminationPlan {
         }
     }
 
-    /// The linear-space forward sum pass over one chunk: per lane ln Z (−∞ when a factor forbids
-    /// everything) and whether the lane underflowed (then its ln Z is meaningless and the lane
-    /// needs the log-space pass).
-    fn sum_chunk(
-        &self,
-        beta: f64,
-        arena: &[f64],
-        sum_arena: &mut [f64],
-        scale_exp: &mut [i32],
-        counters: &mut [usize],
-        bases: &mut [usize],
-    ) -> ([f64; LANES], [bool; LANES]) {
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU supports AVX2 (checked just above).
-            return unsafe {
-                self.sum_chunk_avx2(beta, arena, sum_arena, scale_exp, counters, bases)
-            };
-        }
-        self.sum_chunk_any(beta, arena, sum_arena, scale_exp, counters, bases)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    fn sum_chunk_avx2(
-        &self,
-        beta: f64,
-        arena: &[f64],
-        sum_arena: &mut [f64],
-        scale_exp: &mut [i32],
-        counters: &mut [usize],
-        bases: &mut [usize],
-    ) -> ([f64; LANES], [bool; LANES]) {
-        self.sum_chunk_any(beta, arena, sum_arena, scale_exp, counters, bases)
+    avx2_method! {
+        /// The linear-space forward sum pass over one chunk: per lane ln Z (−∞ when a factor forbids
+        /// everything) and whether the lane underflowed (then its ln Z is meaningless and the lane
+        /// needs the log-space pass).
+        fn sum_chunk / sum_chunk_avx2 => sum_chunk_any(
+            &self,
+            beta: f64,
+            arena: &[f64],
+            sum_arena: &mut [f64],
+            scale_exp: &mut [i32],
+            counters: &mut [usize],
+            bases: &mut [usize],
+        ) -> ([f64; LANES], [bool; LANES])
     }
 
     #[inline(always)]

@@ -239,7 +239,7 @@ impl MaxPlus {
             .unwrap_or(0);
         let table_entries: usize = graph.factors().iter().map(|f| f.num_entries()).sum();
         let card_sum: usize = cards.iter().sum();
-        let mut need = MemoryEstimate::new("max-plus messages and beliefs (bytes)");
+        let mut need = MemoryEstimate::new("max-plus messages and beliefs");
         need.add_u128::<f64>(edge_entries)
             .add::<f64>(table_entries)
             .add::<f64>(card_sum)

@@ -49,7 +49,7 @@ impl EliminationPlan {
     /// ```
     /// use coordinated_rl::{CoordinationGraph, Factor, VarId};
     /// use coordinated_rl::elimination::{EliminationPlan, PlanOptions};
-    /// use rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
+    /// use coordinated_rl::rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
     /// let f = Factor::new(vec![VarId::new(0)], vec![2], vec![0.0, f64::NEG_INFINITY])?;
     /// let graph = CoordinationGraph::new(vec![2], vec![f])?;
     /// let plan = EliminationPlan::new(&graph, &PlanOptions::default())?;

@@ -36,6 +36,7 @@ use super::exp::exp_nonpos;
 use super::kernel::{StepView, at, at_mut, sweep};
 use super::plan::{EliminationPlan, Input, Step, SumState, Workspace};
 use crate::error::{Error, Result};
+use crate::simd::avx2_method;
 
 /// A raw linear-space message entry below this switches the pass to log space: far enough above
 /// the smallest normal `f64` (≈ 2.2e-308) that every term lost to underflow is negligible.
@@ -208,22 +209,15 @@ impl EliminationPlan {
         }
     }
 
-    /// Linear-space forward pass; `None` when some message entry falls below the guard. Runs
-    /// in 256-bit lanes where the CPU has them (the same IEEE operations, no fused multiply-add,
-    /// so the same bits either way).
-    fn upward_linear(&self, ws: &mut Workspace, beta: f64) -> Option<f64> {
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU supports AVX2 (checked just above).
-            return unsafe { self.upward_linear_avx2(ws, beta) };
-        }
-        self.upward_linear_any(ws, beta)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    fn upward_linear_avx2(&self, ws: &mut Workspace, beta: f64) -> Option<f64> {
-        self.upward_linear_any(ws, beta)
+    avx2_method! {
+        /// Linear-space forward pass; `None` when some message entry falls below the guard. Runs
+        /// in 256-bit lanes where the CPU has them (the same IEEE operations, no fused multiply-add,
+        /// so the same bits either way).
+        fn upward_linear / upward_linear_avx2 => upward_linear_any(
+            &self,
+            ws: &mut Workspace,
+            beta: f64,
+        ) -> Option<f64>
     }
 
     #[inline(always)]
@@ -393,27 +387,16 @@ impl EliminationPlan {
         normalize_sum(&mut var_marginals[vo..vo + s.card]);
     }
 
-    /// Linear-space backward pass, division-free. Beliefs are kept in probability units: the
-    /// message sent down to step i is δ_i(s) = P(S_i = s) / raw_i(s), where raw_i = 2^e_i · m̃_i
-    /// is step i's unscaled upward message. For every clique entry the pass forms the belief
-    /// δ · Π inputs and adds it to each *factor* input's marginal and to the variable's; to each
-    /// *message* input it adds δ times all the other inputs (prefix × suffix products over the
-    /// messages), which summed is δ_i · 2^e_i. Step i multiplies its δ by 2^-e_i as it reads it,
-    /// so no step needs a finishing loop. Runs in 256-bit lanes where the CPU has them (the same
-    /// IEEE operations).
-    fn downward_linear(&self, ws: &mut Workspace) {
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU supports AVX2 (checked just above).
-            return unsafe { self.downward_linear_avx2(ws) };
-        }
-        self.downward_linear_any(ws)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    fn downward_linear_avx2(&self, ws: &mut Workspace) {
-        self.downward_linear_any(ws)
+    avx2_method! {
+        /// Linear-space backward pass, division-free. Beliefs are kept in probability units: the
+        /// message sent down to step i is δ_i(s) = P(S_i = s) / raw_i(s), where raw_i = 2^e_i · m̃_i
+        /// is step i's unscaled upward message. For every clique entry the pass forms the belief
+        /// δ · Π inputs and adds it to each *factor* input's marginal and to the variable's; to each
+        /// *message* input it adds δ times all the other inputs (prefix × suffix products over the
+        /// messages), which summed is δ_i · 2^e_i. Step i multiplies its δ by 2^-e_i as it reads it,
+        /// so no step needs a finishing loop. Runs in 256-bit lanes where the CPU has them (the same
+        /// IEEE operations).
+        fn downward_linear / downward_linear_avx2 => downward_linear_any(&self, ws: &mut Workspace)
     }
 
     #[inline(always)]
@@ -567,8 +550,8 @@ impl EliminationPlan {
 #[inline(always)]
 fn exp_all(xs: &mut [f64]) {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") {
-        // SAFETY: the CPU supports AVX-512F (checked just above).
+    if crate::simd::avx512f() {
+        // SAFETY: `avx512f()` is true only where the CPU supports AVX-512F.
         return unsafe { exp_all_avx512(xs) };
     }
     for x in xs {

@@ -486,7 +486,7 @@ pub struct DistributedReport<V> {
 /// use coordinated_rl::learn::baselines::{DistributedConfig, DistributedScheme, train_distributed};
 /// use coordinated_rl::mdp::UniformRandomPolicy;
 /// use coordinated_rl::Simulator;
-/// use rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
+/// use coordinated_rl::rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
 /// let env = SysAdmin::new(Topology::Star { n: 3 }, SysAdminParams::default())?;
 /// let mut rng = Xoshiro256PlusPlus::seed_from_u64(5);
 /// let config = DistributedConfig::default();

@@ -335,11 +335,11 @@ where
     }
     let offset: f64 = run.offsets.iter().sum();
     run.report.reward_offset = offset;
-    if offset != 0.0 {
-        if let Some(c) = q.constant_feature() {
-            q.weights_mut()[c] += offset / (1.0 - config.discount);
-            run.report.offset_in_constant = true;
-        }
+    if offset != 0.0
+        && let Some(c) = q.constant_feature()
+    {
+        q.weights_mut()[c] += offset / (1.0 - config.discount);
+        run.report.offset_in_constant = true;
     }
     result.map(|()| run.report)
 }
@@ -479,7 +479,7 @@ impl Run {
                 learner: LEARNER,
                 at: format!("step {} (episode {episode})", self.report.steps),
                 quantity: format!(
-                    "Q(x, a) (above {} × max |r − r̄| / (1 − γ) = {bound:e})",
+                    "Q(x, a) (above {} × max |r − mean r| / (1 − γ) = {bound:e})",
                     config.divergence_factor
                 ),
                 value,

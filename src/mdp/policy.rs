@@ -18,7 +18,7 @@ use crate::error::{Error, Result};
 /// ```
 /// use coordinated_rl::mdp::{Policy, UniformRandomPolicy};
 /// use coordinated_rl::env::sysadmin::SysAdminPolicy;
-/// use rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
+/// use coordinated_rl::rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
 /// let policies: Vec<Box<dyn Policy<Vec<usize>> + Send + Sync>> = vec![
 ///     Box::new(UniformRandomPolicy::new(vec![2, 2])?),
 ///     Box::new(SysAdminPolicy::RebootWhenDead),
@@ -137,7 +137,7 @@ impl UniformRandomPolicy {
     /// # Examples
     /// ```
     /// use coordinated_rl::mdp::{Policy, UniformRandomPolicy};
-    /// use rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
+    /// use coordinated_rl::rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
     /// let pi = UniformRandomPolicy::new(vec![2, 3])?;
     /// let mut a = [0; 2];
     /// pi.act(&(), &mut a, &mut Xoshiro256PlusPlus::seed_from_u64(1))?;

@@ -189,7 +189,7 @@ impl<'a, S> IntoIterator for &'a SampleCorpus<S> {
 /// ```
 /// use coordinated_rl::env::sysadmin::{SysAdmin, SysAdminParams, Topology};
 /// use coordinated_rl::mdp::{UniformRandomPolicy, Simulator, collect_samples};
-/// use rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
+/// use coordinated_rl::rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
 /// let env = SysAdmin::new(Topology::Ring { n: 4 }, SysAdminParams::default())?;
 /// let pi = UniformRandomPolicy::new(env.action_counts().to_vec())?;
 /// let mut rng = Xoshiro256PlusPlus::seed_from_u64(0);

@@ -186,7 +186,7 @@ pub(crate) fn sample_row<R: Rng + ?Sized>(row: &[f64], rng: &mut R) -> usize {
 /// # Examples
 /// ```
 /// use coordinated_rl::mdp::{FactoredMdpBuilder, Simulator};
-/// use rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
+/// use coordinated_rl::rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
 /// let mut b = FactoredMdpBuilder::new(0.9);
 /// let lamp = b.add_state_var("lamp", 2);
 /// let me = b.add_agent("me", 2);

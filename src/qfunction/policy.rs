@@ -23,7 +23,7 @@ use crate::mdp::{Policy, check_same_action_counts};
 /// use coordinated_rl::elimination::PlanOptions;
 /// use coordinated_rl::mdp::Policy;
 /// use coordinated_rl::qfunction::{GreedyPolicy, LinearQFunction};
-/// use rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
+/// use coordinated_rl::rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
 /// let ring6 = SysAdmin::new(Topology::Ring { n: 6 }, SysAdminParams::default())?;
 /// let q = LinearQFunction::new(local_basis(&ring6.to_factored_mdp()?, BasisKind::Single)?, &PlanOptions::default())?;
 /// let pi = GreedyPolicy::new(&q); // borrows q

@@ -209,7 +209,7 @@ impl<'a> Parser<'a> {
         if tokens == 0 {
             return Ok(Vec::new());
         }
-        if tokens % 2 == 0 {
+        if tokens.is_multiple_of(2) {
             // Only the old form `samples n v1 x1 ...` has an even number of tokens.
             let (samples, tok) = self.integer("the number of evidence samples")?;
             if samples != 1 {

@@ -104,10 +104,11 @@ fn format_potential(log_value: f64) -> String {
         x = f64::MAX;
     }
     for digits in 0..17 {
-        if let Ok(y) = format!("{x:.digits$e}").parse::<f64>() {
-            if y.is_finite() && y.ln() == log_value {
-                return shortest(y);
-            }
+        if let Ok(y) = format!("{x:.digits$e}").parse::<f64>()
+            && y.is_finite()
+            && y.ln() == log_value
+        {
+            return shortest(y);
         }
     }
     shortest(x)

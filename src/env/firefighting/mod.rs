@@ -108,7 +108,7 @@ fn threshold(p: f64) -> u64 {
 /// ```
 /// use coordinated_rl::env::firefighting::{FireFightingGraph, FireFightingParams, FireFightingPolicy};
 /// use coordinated_rl::mdp::{Policy, Simulator};
-/// use rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
+/// use coordinated_rl::rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
 /// let env = FireFightingGraph::new(4, FireFightingParams::default())?;
 /// let mut rng = Xoshiro256PlusPlus::seed_from_u64(42);
 /// let mut x = env.reset(&mut rng);

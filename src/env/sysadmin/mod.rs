@@ -52,7 +52,7 @@ const MAX_CPT_ENTRIES: usize = 1 << 24;
 /// ```
 /// use coordinated_rl::env::sysadmin::{SysAdmin, SysAdminParams, SysAdminPolicy, Topology};
 /// use coordinated_rl::mdp::{Policy, Simulator};
-/// use rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
+/// use coordinated_rl::rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
 /// let env = SysAdmin::new(Topology::Star { n: 4 }, SysAdminParams::default())?;
 /// let mut rng = Xoshiro256PlusPlus::seed_from_u64(42);
 /// let mut x = env.reset(&mut rng);

@@ -196,7 +196,7 @@ impl LstdqSystem {
     /// use coordinated_rl::learn::lspi::{lspi, LspiConfig, LspiStopRule, LstdqSystem, Ridge};
     /// use coordinated_rl::mdp::{collect_samples, FactoredMdpBuilder, UniformRandomPolicy};
     /// use coordinated_rl::qfunction::LinearQFunction;
-    /// use rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
+    /// use coordinated_rl::rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
     ///
     /// let (n, gamma) = (4, 0.9);
     /// let mut b = FactoredMdpBuilder::new(gamma);

@@ -639,7 +639,7 @@ impl<I: Idx> Tape<I> {
     pub(super) fn push(&mut self, state: &[usize], action: &[usize], reward: f64, terminal: bool) {
         let g = self.layout.num_slots();
         let s = self.len();
-        if s % self.block == 0 {
+        if s.is_multiple_of(self.block) {
             let len = self.cur.len() + self.block * g;
             self.cur.resize(len, I::default());
             self.next.resize(len, I::default());
