@@ -7,6 +7,9 @@ import numpy as np
 import numpy.typing as npt
 
 __all__ = [
+    "_restore_plan",
+    "_restore_simulator",
+    "_restore_qfunction",
     "CoordinationGraph",
     "EliminationPlan",
     "Simulator",
@@ -68,8 +71,10 @@ class EliminationPlan:
     ``set_tables`` (or passed as ``tables=``); batched queries take tables with a leading batch
     axis B and do not touch them. Every query releases the GIL while it computes: do not modify
     an input array from another thread during a call, and use one plan per thread (a plan in use
-    raises RuntimeError when called concurrently). Errors raise ValueError (MemoryError when a
-    workspace would exceed the memory cap) with the Rust message."""
+    raises RuntimeError when called concurrently; ``copy.deepcopy(plan)`` gives another). Errors
+    raise ValueError (MemoryError when a workspace would exceed the memory cap) with the Rust
+    message. Picklable: the structure, the current tables, the order and the caps travel, and
+    unpickling recompiles with that order (the same plan)."""
 
     @property
     def num_vars(self) -> int: ...
@@ -120,7 +125,10 @@ class EliminationPlan:
 
 @final
 class Simulator:
-    """A Rust simulator (SysAdmin or FireFightingGraph) with its random stream and state."""
+    """A Rust simulator (SysAdmin, FireFightingGraph or a factored MDP) with its random stream
+    and state. Picklable (``copy.deepcopy``, ``pickle``, ``multiprocessing``): a copy carries the
+    environment's parameters, the generator's state and the current state, and continues exactly
+    as the original would. One call at a time (RuntimeError from another thread meanwhile)."""
 
     @staticmethod
     def sysadmin(
@@ -161,10 +169,14 @@ class Simulator:
     def state(self) -> list[int]: ...
     def reset(self, seed: int | None = None) -> list[int]: ...
     def step(self, actions: Sequence[int]) -> tuple[list[int], list[float]]: ...
+    def step_arrays(self, actions: npt.NDArray[np.int64]) -> tuple[_IntArray, _FloatArray]:
+        """``step`` for arrays: an int64 action per agent in, the new state (int64) and the
+        rewards (float64) out; an out-of-range action raises ValueError naming the agent."""
 
 @final
 class QFunction:
-    """A linear factored Q-function; JSON files in the Rust crate's format."""
+    """A linear factored Q-function; JSON files in the Rust crate's format. Picklable (through
+    that JSON: structure and weights)."""
 
     @property
     def num_features(self) -> int: ...
@@ -186,6 +198,22 @@ class QFunction:
         """Writes the JSON file atomically."""
     @staticmethod
     def load(path: str | PathLike[str]) -> QFunction: ...
+
+def _restore_plan(
+    cards: Sequence[int],
+    scopes: Sequence[Sequence[int]],
+    tables: npt.ArrayLike,
+    order: Sequence[int],
+    max_entries: int,
+    memory_cap_bytes: int,
+) -> EliminationPlan:
+    """Unpickling of an :class:`EliminationPlan` (what its ``__reduce__`` returns)."""
+
+def _restore_simulator(json: str) -> Simulator:
+    """Unpickling of a :class:`Simulator`."""
+
+def _restore_qfunction(json: str) -> QFunction:
+    """Unpickling of a :class:`QFunction`."""
 
 def train(
     sim: Simulator, learner: str, basis: str = "pair", seed: int = 0, config_json: str | None = None

@@ -17,12 +17,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import pathlib
 import subprocess
 import sys
 import time
 
 import numpy as np
+
+import _pycheck
 
 from coordinated_rl import CoordinationGraph
 
@@ -46,15 +47,7 @@ def main() -> int:
     if min(args.n, args.batch, args.rounds, args.reps) < 1 or args.n < 3:
         print("error: --n must be >= 3 and --batch, --rounds, --reps >= 1", file=sys.stderr)
         return 2
-    rust_bin = args.rust_bin
-    if rust_bin is None:
-        repo = pathlib.Path(__file__).resolve().parents[2]
-        subprocess.run(["cargo", "build", "--release", "-q", "-p", "coordinated-rl-pycheck"], cwd=repo, check=True)
-        meta = json.loads(
-            subprocess.run(["cargo", "metadata", "--format-version", "1", "--no-deps"], cwd=repo, check=True,
-                           capture_output=True, text=True).stdout
-        )
-        rust_bin = str(pathlib.Path(meta["target_directory"]) / "release" / "crl-pycheck")
+    rust_bin = _pycheck.rust_bin(args.rust_bin)
 
     n, batch = args.n, args.batch
     plan = CoordinationGraph([2] * n, [[k, (k + 1) % n] for k in range(n)]).compile()

@@ -22,7 +22,7 @@ use pyo3::prelude::*;
 use pyo3::types::{PyList, PyTuple};
 
 use crate::arrays::f64_array;
-use crate::errors::{IntoPyResult, value_error};
+use crate::errors::{IntoPyResult, exclusive, shared, value_error};
 
 /// The layout facts every refill needs, precomputed once per plan.
 #[derive(Clone, Debug)]
@@ -420,6 +420,7 @@ impl CoordinationGraph {
             batch: None,
             layout,
             cap,
+            max_entries: options.max_entries,
         })
     }
 
@@ -446,6 +447,8 @@ pub struct EliminationPlan {
     layout: Layout,
     scratch: Vec<f64>,
     cap: MemoryCap,
+    /// The compile's cap on combined-table entries (kept for pickling).
+    max_entries: u64,
 }
 
 impl EliminationPlan {
@@ -574,77 +577,103 @@ fn sample_looped(
 impl EliminationPlan {
     /// Number of variables.
     #[getter]
-    fn num_vars(&self) -> usize {
-        self.plan.num_vars()
+    fn num_vars(slf: &Bound<'_, Self>) -> PyResult<usize> {
+        let guard = shared(slf)?;
+        let this = &*guard;
+        Ok(this.plan.num_vars())
     }
 
     /// Number of factors.
     #[getter]
-    fn num_factors(&self) -> usize {
-        self.plan.num_factors()
+    fn num_factors(slf: &Bound<'_, Self>) -> PyResult<usize> {
+        let guard = shared(slf)?;
+        let this = &*guard;
+        Ok(this.plan.num_factors())
     }
 
     /// Induced width of the elimination order.
     #[getter]
-    fn induced_width(&self) -> usize {
-        self.plan.induced_width()
+    fn induced_width(slf: &Bound<'_, Self>) -> PyResult<usize> {
+        let guard = shared(slf)?;
+        let this = &*guard;
+        Ok(this.plan.induced_width())
     }
 
     /// The elimination order (variable indices).
     #[getter]
-    fn order(&self) -> Vec<usize> {
-        self.plan.order().vars().iter().map(|v| v.index()).collect()
+    fn order(slf: &Bound<'_, Self>) -> PyResult<Vec<usize>> {
+        let guard = shared(slf)?;
+        let this = &*guard;
+        Ok(this.plan.order().vars().iter().map(|v| v.index()).collect())
     }
 
     /// Number of table entries of all factors together (the length of a packed table array).
     #[getter]
-    fn total_entries(&self) -> usize {
-        self.layout.total
+    fn total_entries(slf: &Bound<'_, Self>) -> PyResult<usize> {
+        let guard = shared(slf)?;
+        let this = &*guard;
+        Ok(this.layout.total)
     }
 
     /// Offset of every factor's table in the packed layout.
     #[getter]
-    fn factor_offsets(&self) -> Vec<usize> {
-        self.layout.offsets.clone()
+    fn factor_offsets(slf: &Bound<'_, Self>) -> PyResult<Vec<usize>> {
+        let guard = shared(slf)?;
+        let this = &*guard;
+        Ok(this.layout.offsets.clone())
     }
 
     /// Every factor's scope, in declared order.
     #[getter]
-    fn scopes(&self) -> Vec<Vec<usize>> {
-        self.layout.scopes.clone()
+    fn scopes(slf: &Bound<'_, Self>) -> PyResult<Vec<Vec<usize>>> {
+        let guard = shared(slf)?;
+        let this = &*guard;
+        Ok(this.layout.scopes.clone())
     }
 
     /// Cardinality of every variable.
     #[getter]
-    fn cards(&self) -> Vec<usize> {
-        self.layout.cards.clone()
+    fn cards(slf: &Bound<'_, Self>) -> PyResult<Vec<usize>> {
+        let guard = shared(slf)?;
+        let this = &*guard;
+        Ok(this.layout.cards.clone())
     }
 
     /// Refills the single-instance tables (declared scope order; a list of per-factor arrays
     /// or one packed array). On error the previous values are kept.
-    fn set_tables(&mut self, py: Python<'_>, tables: &Bound<'_, PyAny>) -> PyResult<()> {
-        self.refill_single(py, tables)
+    fn set_tables(
+        slf: &Bound<'_, Self>,
+        py: Python<'_>,
+        tables: &Bound<'_, PyAny>,
+    ) -> PyResult<()> {
+        let mut guard = exclusive(slf)?;
+        let this = &mut *guard;
+        this.refill_single(py, tables)
     }
 
     /// The current single-instance tables, packed (declared scope order, factor after factor).
-    fn tables<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
-        let stored = self.ws.sorted_factor_tables();
-        let packed: Vec<f64> = self.layout.perm.iter().map(|&j| stored[j]).collect();
-        packed.into_pyarray(py)
+    fn tables<'py>(slf: &Bound<'py, Self>, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let guard = shared(slf)?;
+        let this = &*guard;
+        let stored = this.ws.sorted_factor_tables();
+        let packed: Vec<f64> = this.layout.perm.iter().map(|&j| stored[j]).collect();
+        Ok(packed.into_pyarray(py))
     }
 
     /// max_x Σ_k f_k(x) and a maximising assignment (int64 array); refills first when
     /// `tables` is given.
     #[pyo3(signature = (tables=None))]
     fn max<'py>(
-        &mut self,
+        slf: &Bound<'py, Self>,
         py: Python<'py>,
         tables: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<(f64, Bound<'py, PyArray1<i64>>)> {
+        let mut guard = exclusive(slf)?;
+        let this = &mut *guard;
         if let Some(t) = tables {
-            self.refill_single(py, t)?;
+            this.refill_single(py, t)?;
         }
-        let (plan, ws) = (&self.plan, &mut self.ws);
+        let (plan, ws) = (&this.plan, &mut this.ws);
         let (value, x) = py.detach(|| -> PyResult<(f64, Vec<i64>)> {
             let value = plan.max(ws).py()?;
             Ok((value, ws.assignment().iter().map(|&a| a as i64).collect()))
@@ -655,15 +684,17 @@ impl EliminationPlan {
     /// ln Z = ln Σ_x exp(β Σ_k f_k(x)) (β = `beta` > 0); refills first when `tables` is given.
     #[pyo3(signature = (beta=1.0, tables=None))]
     fn ln_partition(
-        &mut self,
+        slf: &Bound<'_, Self>,
         py: Python<'_>,
         beta: f64,
         tables: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<f64> {
+        let mut guard = exclusive(slf)?;
+        let this = &mut *guard;
         if let Some(t) = tables {
-            self.refill_single(py, t)?;
+            this.refill_single(py, t)?;
         }
-        let (plan, ws) = (&self.plan, &mut self.ws);
+        let (plan, ws) = (&this.plan, &mut this.ws);
         py.detach(|| plan.ln_partition(ws, beta)).py()
     }
 
@@ -673,15 +704,17 @@ impl EliminationPlan {
     /// assignment has −∞ log-potential (no distribution), as `sample` raises.
     #[pyo3(signature = (beta=1.0, tables=None))]
     fn marginals<'py>(
-        &mut self,
+        slf: &Bound<'py, Self>,
         py: Python<'py>,
         beta: f64,
         tables: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<MarginalsOut<'py>> {
+        let mut guard = exclusive(slf)?;
+        let this = &mut *guard;
         if let Some(t) = tables {
-            self.refill_single(py, t)?;
+            this.refill_single(py, t)?;
         }
-        let (plan, ws, layout) = (&self.plan, &mut self.ws, &self.layout);
+        let (plan, ws, layout) = (&this.plan, &mut this.ws, &this.layout);
         let (ln_z, vars, facs) = py.detach(|| -> PyResult<_> {
             let ln_z = plan.marginals(ws, beta).py()?;
             if ln_z == f64::NEG_INFINITY {
@@ -705,7 +738,7 @@ impl EliminationPlan {
             .enumerate()
             .map(|(k, f)| {
                 f.into_pyarray(py)
-                    .reshape(self.layout.fcards[k].clone())
+                    .reshape(this.layout.fcards[k].clone())
                     .map(Bound::into_any)
             })
             .collect::<PyResult<Vec<_>>>()?;
@@ -716,21 +749,23 @@ impl EliminationPlan {
     /// reproducible from `seed` (one generator, `stream_rng(seed, 0)`, for all draws).
     #[pyo3(signature = (beta=1.0, seed=0, num_samples=1, tables=None))]
     fn sample<'py>(
-        &mut self,
+        slf: &Bound<'py, Self>,
         py: Python<'py>,
         beta: f64,
         seed: u64,
         num_samples: usize,
         tables: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<Bound<'py, PyArray2<i64>>> {
+        let mut guard = exclusive(slf)?;
+        let this = &mut *guard;
         if let Some(t) = tables {
-            self.refill_single(py, t)?;
+            this.refill_single(py, t)?;
         }
-        let n = self.layout.cards.len();
-        self.cap
+        let n = this.layout.cards.len();
+        this.cap
             .check_elements::<i64>("samples", num_samples as u128 * n as u128)
             .py()?;
-        let (plan, ws) = (&self.plan, &mut self.ws);
+        let (plan, ws) = (&this.plan, &mut this.ws);
         let flat = py.detach(|| -> PyResult<Vec<i64>> {
             let mut rng = stream_rng(seed, 0);
             let mut out = Vec::with_capacity(num_samples * n);
@@ -750,22 +785,24 @@ impl EliminationPlan {
     /// `(values (B,), assignments (B, num_vars))`, identical to B single calls. Does not touch
     /// the single-instance tables.
     fn max_batch<'py>(
-        &mut self,
+        slf: &Bound<'py, Self>,
         py: Python<'py>,
         tables: &Bound<'py, PyAny>,
     ) -> PyResult<MaxBatchOut<'py>> {
-        let parsed = Parsed::parse(py, tables, &self.layout, true)?;
+        let mut guard = exclusive(slf)?;
+        let this = &mut *guard;
+        let parsed = Parsed::parse(py, tables, &this.layout, true)?;
         let b = parsed.batch_size()?;
         let view = parsed.view()?;
-        let n = self.layout.cards.len();
-        if self.without_messages() {
+        let n = this.layout.cards.len();
+        if this.without_messages() {
             // Nothing to eliminate jointly: single passes (the batch workspace needs messages).
             let Self {
                 plan,
                 loop_ws,
                 layout,
                 ..
-            } = self;
+            } = this;
             let ws = loop_ws.get_or_insert_with(|| plan.workspace());
             let (values, assign) = py.detach(|| -> PyResult<(Vec<f64>, Vec<i64>)> {
                 let (mut values, mut assign) = (Vec::with_capacity(b), Vec::with_capacity(b * n));
@@ -788,7 +825,7 @@ impl EliminationPlan {
             scratch,
             cap,
             ..
-        } = self;
+        } = this;
         let (values, assign) = py.detach(|| -> PyResult<(Vec<f64>, Vec<i64>)> {
             let bws = Self::filled_batch(plan, batch, b, *cap, &view, layout, scratch)?;
             let values = plan.max_batch(bws).py()?.to_vec();
@@ -808,21 +845,23 @@ impl EliminationPlan {
     /// B single calls.
     #[pyo3(signature = (tables, beta=1.0))]
     fn ln_partition_batch<'py>(
-        &mut self,
+        slf: &Bound<'py, Self>,
         py: Python<'py>,
         tables: &Bound<'py, PyAny>,
         beta: f64,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let parsed = Parsed::parse(py, tables, &self.layout, true)?;
+        let mut guard = exclusive(slf)?;
+        let this = &mut *guard;
+        let parsed = Parsed::parse(py, tables, &this.layout, true)?;
         let b = parsed.batch_size()?;
         let view = parsed.view()?;
-        if self.without_messages() {
+        if this.without_messages() {
             let Self {
                 plan,
                 loop_ws,
                 layout,
                 ..
-            } = self;
+            } = this;
             let ws = loop_ws.get_or_insert_with(|| plan.workspace());
             let values = py.detach(|| -> PyResult<Vec<f64>> {
                 let mut values = Vec::with_capacity(b);
@@ -841,7 +880,7 @@ impl EliminationPlan {
             scratch,
             cap,
             ..
-        } = self;
+        } = this;
         let values = py.detach(|| -> PyResult<Vec<f64>> {
             let bws = Self::filled_batch(plan, batch, b, *cap, &view, layout, scratch)?;
             Ok(plan.ln_partition_batch(bws, beta).py()?.to_vec())
@@ -855,19 +894,21 @@ impl EliminationPlan {
     /// infeasible instance).
     #[pyo3(signature = (tables, beta=1.0))]
     fn marginals_batch<'py>(
-        &mut self,
+        slf: &Bound<'py, Self>,
         py: Python<'py>,
         tables: &Bound<'py, PyAny>,
         beta: f64,
     ) -> PyResult<MarginalsBatchOut<'py>> {
-        let parsed = Parsed::parse(py, tables, &self.layout, true)?;
+        let mut guard = exclusive(slf)?;
+        let this = &mut *guard;
+        let parsed = Parsed::parse(py, tables, &this.layout, true)?;
         let b = parsed.batch_size()?;
         let view = parsed.view()?;
-        let per_instance: u128 = self.layout.cards.iter().map(|&c| c as u128).sum::<u128>() + 1;
-        self.cap
+        let per_instance: u128 = this.layout.cards.iter().map(|&c| c as u128).sum::<u128>() + 1;
+        this.cap
             .check_elements::<f64>("batched marginals", per_instance * b as u128)
             .py()?;
-        let single = self.without_messages();
+        let single = this.without_messages();
         let Self {
             plan,
             loop_ws,
@@ -876,7 +917,7 @@ impl EliminationPlan {
             scratch,
             cap,
             ..
-        } = self;
+        } = this;
         let (ln_z, vars, facs) = py.detach(|| -> PyResult<_> {
             let mut ln_z = vec![0.0; b];
             let mut vars: Vec<Vec<f64>> = layout.cards.iter().map(|&c| vec![0.0; b * c]).collect();
@@ -915,7 +956,7 @@ impl EliminationPlan {
             .into_iter()
             .enumerate()
             .map(|(v, m)| {
-                Array2::from_shape_vec((b, self.layout.cards[v]), m)
+                Array2::from_shape_vec((b, this.layout.cards[v]), m)
                     .map(|a| a.into_pyarray(py))
                     .map_err(|e| value_error(e.to_string()))
             })
@@ -925,7 +966,7 @@ impl EliminationPlan {
             .enumerate()
             .map(|(k, f)| {
                 let mut shape = vec![b];
-                shape.extend(self.layout.fcards[k].iter().copied());
+                shape.extend(this.layout.fcards[k].iter().copied());
                 f.into_pyarray(py).reshape(shape).map(Bound::into_any)
             })
             .collect::<PyResult<Vec<_>>>()?;
@@ -936,20 +977,22 @@ impl EliminationPlan {
     /// from `stream_rng(seed, b)`, so instance 0 equals `sample(beta, seed)` on its tables.
     #[pyo3(signature = (tables, beta=1.0, seed=0))]
     fn sample_batch<'py>(
-        &mut self,
+        slf: &Bound<'py, Self>,
         py: Python<'py>,
         tables: &Bound<'py, PyAny>,
         beta: f64,
         seed: u64,
     ) -> PyResult<Bound<'py, PyArray2<i64>>> {
-        let parsed = Parsed::parse(py, tables, &self.layout, true)?;
+        let mut guard = exclusive(slf)?;
+        let this = &mut *guard;
+        let parsed = Parsed::parse(py, tables, &this.layout, true)?;
         let b = parsed.batch_size()?;
         let view = parsed.view()?;
-        let n = self.layout.cards.len();
-        self.cap
+        let n = this.layout.cards.len();
+        this.cap
             .check_elements::<i64>("batched samples", n as u128 * b as u128)
             .py()?;
-        let single = self.without_messages();
+        let single = this.without_messages();
         let Self {
             plan,
             loop_ws,
@@ -958,7 +1001,7 @@ impl EliminationPlan {
             scratch,
             cap,
             ..
-        } = self;
+        } = this;
         let flat = py.detach(|| -> PyResult<Vec<i64>> {
             let mut out = vec![0i64; b * n];
             if single {
@@ -978,12 +1021,76 @@ impl EliminationPlan {
         Self::assignments_array(py, b, n, flat)
     }
 
-    fn __repr__(&self) -> String {
-        format!(
-            "EliminationPlan(num_vars={}, num_factors={}, induced_width={})",
-            self.plan.num_vars(),
-            self.plan.num_factors(),
-            self.plan.induced_width()
-        )
+    /// Pickling (and `copy.deepcopy`): the graph's structure, the current single-instance
+    /// tables, the elimination order, the entry cap and the memory cap; unpickling recompiles
+    /// with that order (the same plan) through the checked constructors. Batch workspaces are
+    /// not carried (the next batched call builds them).
+    #[allow(clippy::type_complexity)]
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+        py: Python<'py>,
+    ) -> PyResult<(
+        Bound<'py, PyAny>,
+        (
+            Vec<usize>,
+            Vec<Vec<usize>>,
+            Bound<'py, PyArray1<f64>>,
+            Vec<usize>,
+            u64,
+            u64,
+        ),
+    )> {
+        let guard = shared(slf)?;
+        let this = &*guard;
+        let stored = this.ws.sorted_factor_tables();
+        let packed: Vec<f64> = this.layout.perm.iter().map(|&j| stored[j]).collect();
+        let order = this.plan.order().vars().iter().map(|v| v.index()).collect();
+        let restore = py
+            .import("coordinated_rl._core")?
+            .getattr("_restore_plan")?;
+        Ok((
+            restore,
+            (
+                this.layout.cards.clone(),
+                this.layout.scopes.clone(),
+                packed.into_pyarray(py),
+                order,
+                this.max_entries,
+                this.cap.bytes(),
+            ),
+        ))
     }
+
+    fn __repr__(slf: &Bound<'_, Self>) -> PyResult<String> {
+        let guard = shared(slf)?;
+        let this = &*guard;
+        Ok(format!(
+            "EliminationPlan(num_vars={}, num_factors={}, induced_width={})",
+            this.plan.num_vars(),
+            this.plan.num_factors(),
+            this.plan.induced_width()
+        ))
+    }
+}
+
+/// Rebuilds a pickled [`EliminationPlan`] (the inverse of its `__reduce__`) through the checked
+/// graph constructor and `compile` with the saved order and caps.
+#[pyfunction]
+pub fn _restore_plan(
+    py: Python<'_>,
+    cards: Vec<usize>,
+    scopes: Vec<Vec<usize>>,
+    tables: &Bound<'_, PyAny>,
+    order: Vec<usize>,
+    max_entries: u64,
+    memory_cap_bytes: u64,
+) -> PyResult<EliminationPlan> {
+    let graph = CoordinationGraph::new(py, cards, scopes, Some(tables), Some(memory_cap_bytes))?;
+    graph.compile(
+        py,
+        "min-fill",
+        Some(order),
+        Some(max_entries),
+        Some(memory_cap_bytes),
+    )
 }

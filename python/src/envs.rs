@@ -6,12 +6,13 @@ use coordinated_rl::env::sysadmin::{SysAdmin, SysAdminParams, Topology};
 use coordinated_rl::eval::stream_rng;
 use coordinated_rl::mdp::{AgentId, FactoredMdp, FactoredMdpBuilder, Simulator as _, StateVar};
 use coordinated_rl::rand::rngs::Xoshiro256PlusPlus;
+use numpy::{PyArray1, PyReadonlyArray1, PyUntypedArrayMethods};
 use pyo3::prelude::*;
-use serde::Serialize;
 use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
 
 use crate::arrays::f64_array;
-use crate::errors::{IntoPyResult, value_error};
+use crate::errors::{IntoPyResult, exclusive, shared, value_error};
 
 /// A built-in environment.
 #[derive(Clone, Debug)]
@@ -29,6 +30,15 @@ impl Env {
             Env::SysAdmin(e) => e.discount(),
             Env::FireFighting(e) => e.discount(),
             Env::Factored(e) => e.discount(),
+        }
+    }
+
+    /// Number of actions of every agent.
+    pub(crate) fn action_counts(&self) -> &[usize] {
+        match self {
+            Env::SysAdmin(e) => e.action_counts(),
+            Env::FireFighting(e) => e.action_counts(),
+            Env::Factored(e) => e.action_counts(),
         }
     }
 }
@@ -112,6 +122,60 @@ pub(crate) fn topology(
     })
 }
 
+/// What a pickled [`Simulator`] carries: the environment's constructor arguments, the
+/// generator's state and the current state (`__reduce__` / `_restore_simulator`).
+#[derive(Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+enum EnvSpec {
+    SysAdmin {
+        topology: Topology,
+        params: SysAdminParams,
+    },
+    FireFighting {
+        n: usize,
+        params: FireFightingParams,
+    },
+    Factored(Box<FactoredMdp>),
+}
+
+#[derive(Serialize, Deserialize)]
+struct SimulatorState {
+    env: EnvSpec,
+    rng: Xoshiro256PlusPlus,
+    state: Vec<usize>,
+}
+
+/// Rebuilds a pickled [`Simulator`] (the inverse of its `__reduce__`): the environment from its
+/// checked constructor, then the generator and the state.
+#[pyfunction]
+pub fn _restore_simulator(json: &str) -> PyResult<Simulator> {
+    let saved: SimulatorState =
+        serde_json::from_str(json).map_err(|e| value_error(format!("a pickled Simulator: {e}")))?;
+    let env = match saved.env {
+        EnvSpec::SysAdmin { topology, params } => {
+            Env::SysAdmin(SysAdmin::new(topology, params).py()?)
+        }
+        EnvSpec::FireFighting { n, params } => {
+            Env::FireFighting(FireFightingGraph::new(n, params).py()?)
+        }
+        EnvSpec::Factored(mdp) => Env::Factored(*mdp),
+    };
+    let mut sim = Simulator::from_env(env);
+    if saved.state.len() != sim.state.len() {
+        return Err(value_error(format!(
+            "a pickled Simulator: its state has {} values, the environment {}",
+            saved.state.len(),
+            sim.state.len()
+        )));
+    }
+    sim.rng = saved.rng;
+    sim.state = saved.state;
+    Ok(sim)
+}
+
+/// `(state (S,) int64, rewards (n,) float64)` of `Simulator.step_arrays`.
+type StepArrays<'py> = (Bound<'py, PyArray1<i64>>, Bound<'py, PyArray1<f64>>);
+
 /// A Rust simulator with its random stream and current state.
 ///
 /// Build it with `Simulator.sysadmin(...)` or `Simulator.firefighting(...)`; `reset(seed)` and
@@ -123,6 +187,8 @@ pub struct Simulator {
     state: Vec<usize>,
     next: Vec<usize>,
     rewards: Vec<f64>,
+    /// The joint action of `step_arrays`, converted from int64 (reused).
+    actions: Vec<usize>,
 }
 
 impl Simulator {
@@ -138,9 +204,53 @@ impl Simulator {
             state: Vec::new(),
             next: Vec::new(),
             rewards: vec![0.0; n],
+            actions: Vec::with_capacity(n),
         };
-        sim.reset(Some(0));
+        sim.reset_state(Some(0));
         sim
+    }
+
+    /// "sysadmin", "firefighting" or "factored".
+    fn kind_name(&self) -> &'static str {
+        match self.env {
+            Env::SysAdmin(_) => "sysadmin",
+            Env::FireFighting(_) => "firefighting",
+            Env::Factored(_) => "factored",
+        }
+    }
+
+    /// One transition under `actions` (checked by the simulator): the state moves on and
+    /// `rewards` holds the step's rewards.
+    fn advance(&mut self, actions: &[usize]) -> PyResult<()> {
+        let Simulator {
+            env,
+            rng,
+            state,
+            next,
+            rewards,
+            ..
+        } = self;
+        match env {
+            Env::SysAdmin(e) => e.step_into(state, actions, next, rewards, rng),
+            Env::FireFighting(e) => e.step_into(state, actions, next, rewards, rng),
+            Env::Factored(e) => e.step_into(state, actions, next, rewards, rng),
+        }
+        .py()?;
+        std::mem::swap(state, next);
+        Ok(())
+    }
+
+    /// Reseeds the stream from `seed` when given and draws the initial state.
+    fn reset_state(&mut self, seed: Option<u64>) -> Vec<usize> {
+        if let Some(s) = seed {
+            self.rng = stream_rng(s, 0);
+        }
+        self.state = match &self.env {
+            Env::SysAdmin(e) => e.reset(&mut self.rng),
+            Env::FireFighting(e) => e.reset(&mut self.rng),
+            Env::Factored(e) => e.reset(&mut self.rng),
+        };
+        self.state.clone()
     }
 }
 
@@ -236,48 +346,48 @@ impl Simulator {
 
     /// "sysadmin", "firefighting" or "factored".
     #[getter]
-    fn kind(&self) -> &'static str {
-        match self.env {
-            Env::SysAdmin(_) => "sysadmin",
-            Env::FireFighting(_) => "firefighting",
-            Env::Factored(_) => "factored",
-        }
+    fn kind(slf: &Bound<'_, Self>) -> PyResult<&'static str> {
+        Ok(shared(slf)?.kind_name())
     }
 
     /// Number of agents.
     #[getter]
-    fn num_agents(&self) -> usize {
-        self.rewards.len()
+    fn num_agents(slf: &Bound<'_, Self>) -> PyResult<usize> {
+        let guard = shared(slf)?;
+        let this = &*guard;
+        Ok(this.rewards.len())
     }
 
     /// Number of actions of every agent.
     #[getter]
-    fn action_counts(&self) -> Vec<usize> {
-        match &self.env {
-            Env::SysAdmin(e) => e.action_counts().to_vec(),
-            Env::FireFighting(e) => e.action_counts().to_vec(),
-            Env::Factored(e) => e.action_counts().to_vec(),
-        }
+    fn action_counts(slf: &Bound<'_, Self>) -> PyResult<Vec<usize>> {
+        let guard = shared(slf)?;
+        let this = &*guard;
+        Ok(this.env.action_counts().to_vec())
     }
 
     /// Number of values of every state variable (SysAdmin: status and load of each machine,
     /// interleaved; FireFightingGraph: the n + 1 house levels).
     #[getter]
-    fn state_cards(&self) -> Vec<usize> {
-        match &self.env {
+    fn state_cards(slf: &Bound<'_, Self>) -> PyResult<Vec<usize>> {
+        let guard = shared(slf)?;
+        let this = &*guard;
+        Ok(match &this.env {
             Env::SysAdmin(e) => vec![3; 2 * e.num_machines()],
             Env::FireFighting(e) => vec![e.params().fire_levels; e.num_houses()],
             Env::Factored(e) => e.state_cards().to_vec(),
-        }
+        })
     }
 
     /// Indices into the state of agent i's local variables (SysAdmin: its status and load;
     /// FireFightingGraph: its two houses; a factored MDP: the variables whose transitions read
     /// the agent's action).
     #[getter]
-    fn local_state_vars(&self) -> Vec<Vec<usize>> {
-        let n = self.rewards.len();
-        match &self.env {
+    fn local_state_vars(slf: &Bound<'_, Self>) -> PyResult<Vec<Vec<usize>>> {
+        let guard = shared(slf)?;
+        let this = &*guard;
+        let n = this.rewards.len();
+        Ok(match &this.env {
             Env::SysAdmin(_) => (0..n).map(|i| vec![2 * i, 2 * i + 1]).collect(),
             Env::FireFighting(_) => (0..n).map(|i| vec![i, i + 1]).collect(),
             Env::Factored(e) => (0..n)
@@ -288,19 +398,23 @@ impl Simulator {
                         .collect()
                 })
                 .collect(),
-        }
+        })
     }
 
     /// The discount factor γ.
     #[getter]
-    fn discount(&self) -> f64 {
-        self.env.discount()
+    fn discount(slf: &Bound<'_, Self>) -> PyResult<f64> {
+        let guard = shared(slf)?;
+        let this = &*guard;
+        Ok(this.env.discount())
     }
 
     /// The parameters as a JSON object (the Rust field names).
     #[getter]
-    fn params_json(&self) -> PyResult<String> {
-        match &self.env {
+    fn params_json(slf: &Bound<'_, Self>) -> PyResult<String> {
+        let guard = shared(slf)?;
+        let this = &*guard;
+        match &this.env {
             Env::SysAdmin(e) => serde_json::to_string(e.params()),
             Env::FireFighting(e) => serde_json::to_string(e.params()),
             Env::Factored(e) => {
@@ -312,50 +426,123 @@ impl Simulator {
 
     /// The current state.
     #[getter]
-    fn state(&self) -> Vec<usize> {
-        self.state.clone()
+    fn state(slf: &Bound<'_, Self>) -> PyResult<Vec<usize>> {
+        let guard = shared(slf)?;
+        let this = &*guard;
+        Ok(this.state.clone())
     }
 
     /// Starts an episode: reseeds the stream from `seed` (`stream_rng(seed, 0)`) when given,
     /// draws the initial state and returns it.
     #[pyo3(signature = (seed=None))]
-    fn reset(&mut self, seed: Option<u64>) -> Vec<usize> {
-        if let Some(s) = seed {
-            self.rng = stream_rng(s, 0);
-        }
-        self.state = match &self.env {
-            Env::SysAdmin(e) => e.reset(&mut self.rng),
-            Env::FireFighting(e) => e.reset(&mut self.rng),
-            Env::Factored(e) => e.reset(&mut self.rng),
-        };
-        self.state.clone()
+    fn reset(slf: &Bound<'_, Self>, seed: Option<u64>) -> PyResult<Vec<usize>> {
+        Ok(exclusive(slf)?.reset_state(seed))
     }
 
     /// One transition under the joint action `actions` (one per agent): returns the new state
     /// and every agent's reward.
-    fn step(&mut self, actions: Vec<usize>) -> PyResult<(Vec<usize>, Vec<f64>)> {
-        let Simulator {
-            env,
-            rng,
-            state,
-            next,
-            rewards,
-        } = self;
-        match env {
-            Env::SysAdmin(e) => e.step_into(state, &actions, next, rewards, rng),
-            Env::FireFighting(e) => e.step_into(state, &actions, next, rewards, rng),
-            Env::Factored(e) => e.step_into(state, &actions, next, rewards, rng),
-        }
-        .py()?;
-        std::mem::swap(state, next);
-        Ok((state.clone(), rewards.clone()))
+    fn step(slf: &Bound<'_, Self>, actions: Vec<usize>) -> PyResult<(Vec<usize>, Vec<f64>)> {
+        let mut guard = exclusive(slf)?;
+        let this = &mut *guard;
+        this.advance(&actions)?;
+        Ok((this.state.clone(), this.rewards.clone()))
     }
 
-    fn __repr__(&self) -> String {
-        format!(
+    /// `step` for arrays: `actions` an int64 array of one action per agent; returns the new
+    /// state (int64) and every agent's reward (float64) as numpy arrays, without Python lists.
+    /// An action outside its agent's range is a `ValueError` naming the agent.
+    fn step_arrays<'py>(
+        slf: &Bound<'py, Self>,
+        py: Python<'py>,
+        actions: PyReadonlyArray1<'py, i64>,
+    ) -> PyResult<StepArrays<'py>> {
+        let mut guard = exclusive(slf)?;
+        let this = &mut *guard;
+        let n = this.rewards.len();
+        if actions.len() != n {
+            return Err(value_error(format!(
+                "actions: expected one per agent ({n}), got {}",
+                actions.len()
+            )));
+        }
+        let Simulator {
+            env,
+            actions: joint,
+            ..
+        } = &mut *this;
+        let counts = env.action_counts();
+        // A strided view (a column of a larger array) is copied once.
+        let copied;
+        let given = match actions.as_slice() {
+            Ok(s) => s,
+            Err(_) => {
+                copied = actions.as_array().to_vec();
+                &copied[..]
+            }
+        };
+        // A negative action wraps to a huge usize and fails the same comparison; the loops
+        // vectorise, and the error path finds the first bad agent.
+        joint.clear();
+        joint.extend(given.iter().map(|&a| a as usize));
+        if !joint.iter().zip(counts).all(|(a, c)| a < c) {
+            let i = joint
+                .iter()
+                .zip(counts)
+                .position(|(a, c)| a >= c)
+                .unwrap_or(0);
+            return Err(value_error(format!(
+                "the action of agent {i} must lie in 0..{}, got {}",
+                counts[i] - 1,
+                given[i]
+            )));
+        }
+        let joint = std::mem::take(joint);
+        let stepped = this.advance(&joint);
+        this.actions = joint;
+        stepped?;
+        let state = &this.state;
+        let out = PyArray1::from_iter(py, state.iter().map(|&v| v as i64));
+        Ok((out, PyArray1::from_slice(py, &this.rewards)))
+    }
+
+    /// Pickling (and `copy.deepcopy`): the environment's parameters, the generator's state and
+    /// the current state, so that a copy continues exactly as the original would.
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+        py: Python<'py>,
+    ) -> PyResult<(Bound<'py, PyAny>, (String,))> {
+        let guard = shared(slf)?;
+        let this = &*guard;
+        let env = match &this.env {
+            Env::SysAdmin(e) => EnvSpec::SysAdmin {
+                topology: e.topology().clone(),
+                params: e.params().clone(),
+            },
+            Env::FireFighting(e) => EnvSpec::FireFighting {
+                n: e.num_agents(),
+                params: e.params().clone(),
+            },
+            Env::Factored(e) => EnvSpec::Factored(Box::new(e.clone())),
+        };
+        let saved = SimulatorState {
+            env,
+            rng: this.rng.clone(),
+            state: this.state.clone(),
+        };
+        let json = serde_json::to_string(&saved).map_err(|e| value_error(e.to_string()))?;
+        let restore = py
+            .import("coordinated_rl._core")?
+            .getattr("_restore_simulator")?;
+        Ok((restore, (json,)))
+    }
+
+    fn __repr__(slf: &Bound<'_, Self>) -> PyResult<String> {
+        let guard = shared(slf)?;
+        let this = &*guard;
+        Ok(format!(
             "Simulator(kind={:?}, num_agents={})",
-            self.kind(),
-            self.rewards.len()
-        )
+            this.kind_name(),
+            this.rewards.len()
+        ))
     }
 }

@@ -29,3 +29,30 @@ impl<T> IntoPyResult<T> for coordinated_rl::Result<T> {
         self.map_err(to_py)
     }
 }
+
+/// Borrows a Python object's Rust data mutably for one call, or raises a `RuntimeError` that
+/// says what happened: another thread is inside a call on the same object (queries release
+/// the GIL while they compute, so a second thread can reach the object meanwhile). PyO3's own
+/// message was a bare "Already borrowed".
+pub fn exclusive<'py, T>(slf: &pyo3::Bound<'py, T>) -> pyo3::PyResult<pyo3::PyRefMut<'py, T>>
+where
+    T: pyo3::PyClass<Frozen = pyo3::pyclass::boolean_struct::False>,
+{
+    slf.try_borrow_mut().map_err(|_| busy::<T>())
+}
+
+/// [`exclusive`] for a call that only reads the object.
+pub fn shared<'py, T: pyo3::PyClass>(
+    slf: &pyo3::Bound<'py, T>,
+) -> pyo3::PyResult<pyo3::PyRef<'py, T>> {
+    slf.try_borrow().map_err(|_| busy::<T>())
+}
+
+fn busy<T: pyo3::PyClass>() -> PyErr {
+    let name = T::NAME;
+    pyo3::exceptions::PyRuntimeError::new_err(format!(
+        "this {name} is in use by another thread (a call on it is still running): one call at \
+         a time per object; give each thread its own {name} (e.g. \
+         CoordinationGraph.compile() per thread) or guard it with a threading.Lock"
+    ))
+}

@@ -19,7 +19,7 @@ use pyo3::prelude::*;
 
 use crate::arrays::usize_vec;
 use crate::envs::{Env, Simulator, config_with_discount};
-use crate::errors::{IntoPyResult, value_error};
+use crate::errors::{IntoPyResult, exclusive, shared, value_error};
 
 /// A linear factored Q-function Q(x, a) = Σ_j w_j φ_j(x, a): greedy joint actions and softmax
 /// samples by variable elimination, JSON files in the Rust crate's format.
@@ -40,35 +40,48 @@ impl QFunction {
 impl QFunction {
     /// Number of features (weights).
     #[getter]
-    fn num_features(&self) -> usize {
-        self.q.num_features()
+    fn num_features(slf: &Bound<'_, Self>) -> PyResult<usize> {
+        let guard = shared(slf)?;
+        let this = &*guard;
+        Ok(this.q.num_features())
     }
 
     /// The weights.
     #[getter]
-    fn weights<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
-        self.q.weights().to_vec().into_pyarray(py)
+    fn weights<'py>(
+        slf: &Bound<'py, Self>,
+        py: Python<'py>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let guard = shared(slf)?;
+        let this = &*guard;
+        Ok(this.q.weights().to_vec().into_pyarray(py))
     }
 
     /// Replaces the weights (one per feature, finite).
-    fn set_weights(&mut self, weights: Vec<f64>) -> PyResult<()> {
-        self.q.set_weights(&weights).py()
+    fn set_weights(slf: &Bound<'_, Self>, weights: Vec<f64>) -> PyResult<()> {
+        let mut guard = exclusive(slf)?;
+        let this = &mut *guard;
+        this.q.set_weights(&weights).py()
     }
 
     /// Induced width of the coordination graph of the Q-function's action scopes.
     #[getter]
-    fn induced_width(&self) -> usize {
-        self.q.induced_width()
+    fn induced_width(slf: &Bound<'_, Self>) -> PyResult<usize> {
+        let guard = shared(slf)?;
+        let this = &*guard;
+        Ok(this.q.induced_width())
     }
 
     /// The greedy joint action argmax_a Q(state, a) (int64 array) and its value.
     fn greedy<'py>(
-        &mut self,
+        slf: &Bound<'py, Self>,
         py: Python<'py>,
         state: &Bound<'py, PyAny>,
     ) -> PyResult<(Bound<'py, PyArray1<i64>>, f64)> {
+        let mut guard = exclusive(slf)?;
+        let this = &mut *guard;
         let x = usize_vec(state, "state")?;
-        let (q, ws) = (&self.q, &mut self.ws);
+        let (q, ws) = (&this.q, &mut this.ws);
         let (a, v) = py.detach(|| -> PyResult<(Vec<i64>, f64)> {
             let v = q.greedy(ws, &x).py()?;
             Ok((ws.action().iter().map(|&a| a as i64).collect(), v))
@@ -80,14 +93,16 @@ impl QFunction {
     /// exactly, reproducible from `seed` (`stream_rng(seed, 0)`).
     #[pyo3(signature = (state, beta, seed))]
     fn softmax_sample<'py>(
-        &mut self,
+        slf: &Bound<'py, Self>,
         py: Python<'py>,
         state: &Bound<'py, PyAny>,
         beta: f64,
         seed: u64,
     ) -> PyResult<Bound<'py, PyArray1<i64>>> {
+        let mut guard = exclusive(slf)?;
+        let this = &mut *guard;
         let x = usize_vec(state, "state")?;
-        let (q, ws) = (&self.q, &mut self.ws);
+        let (q, ws) = (&this.q, &mut this.ws);
         let a = py.detach(|| -> PyResult<Vec<i64>> {
             let mut rng = stream_rng(seed, 0);
             let a = q.sample_action(ws, &x, beta, &mut rng).py()?;
@@ -97,21 +112,31 @@ impl QFunction {
     }
 
     /// Q(state, action).
-    fn value(&self, state: &Bound<'_, PyAny>, action: &Bound<'_, PyAny>) -> PyResult<f64> {
+    fn value(
+        slf: &Bound<'_, Self>,
+        state: &Bound<'_, PyAny>,
+        action: &Bound<'_, PyAny>,
+    ) -> PyResult<f64> {
+        let guard = shared(slf)?;
+        let this = &*guard;
         let x = usize_vec(state, "state")?;
         let a = usize_vec(action, "action")?;
-        self.q.value(&x, &a).py()
+        this.q.value(&x, &a).py()
     }
 
     /// ln Σ_a exp(β Q(state, a)).
-    fn ln_partition(&mut self, state: &Bound<'_, PyAny>, beta: f64) -> PyResult<f64> {
+    fn ln_partition(slf: &Bound<'_, Self>, state: &Bound<'_, PyAny>, beta: f64) -> PyResult<f64> {
+        let mut guard = exclusive(slf)?;
+        let this = &mut *guard;
         let x = usize_vec(state, "state")?;
-        self.q.ln_partition(&mut self.ws, &x, beta).py()
+        this.q.ln_partition(&mut this.ws, &x, beta).py()
     }
 
     /// The file contents (the Rust crate's JSON format: structure, weights, format version).
-    fn to_json(&self) -> PyResult<String> {
-        self.q.to_json().py()
+    fn to_json(slf: &Bound<'_, Self>) -> PyResult<String> {
+        let guard = shared(slf)?;
+        let this = &*guard;
+        this.q.to_json().py()
     }
 
     /// Reads a Q-function from JSON (as written by `to_json`, `save`, or the Rust crate).
@@ -122,9 +147,24 @@ impl QFunction {
         ))
     }
 
+    /// Pickling (and `copy.deepcopy`): the Q-function's JSON (structure and weights), rebuilt
+    /// by `from_json` on unpickling.
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+        py: Python<'py>,
+    ) -> PyResult<(Bound<'py, PyAny>, (String,))> {
+        let json = shared(slf)?.q.to_json().py()?;
+        let restore = py
+            .import("coordinated_rl._core")?
+            .getattr("_restore_qfunction")?;
+        Ok((restore, (json,)))
+    }
+
     /// Writes the JSON file atomically (a temporary file next to `path`, then a rename).
-    fn save(&self, path: std::path::PathBuf) -> PyResult<()> {
-        let json = self.q.to_json().py()?;
+    fn save(slf: &Bound<'_, Self>, path: std::path::PathBuf) -> PyResult<()> {
+        let guard = shared(slf)?;
+        let this = &*guard;
+        let json = this.q.to_json().py()?;
         let mut tmp = path.clone().into_os_string();
         tmp.push(".tmp");
         std::fs::write(&tmp, json)?;
@@ -139,12 +179,14 @@ impl QFunction {
         Self::from_json(&json)
     }
 
-    fn __repr__(&self) -> String {
-        format!(
+    fn __repr__(slf: &Bound<'_, Self>) -> PyResult<String> {
+        let guard = shared(slf)?;
+        let this = &*guard;
+        Ok(format!(
             "QFunction(num_features={}, induced_width={})",
-            self.q.num_features(),
-            self.q.induced_width()
-        )
+            this.q.num_features(),
+            this.q.induced_width()
+        ))
     }
 }
 
@@ -334,4 +376,12 @@ pub fn evaluate(
         let r = with_env!(&env, e => evaluate_with_seed(e, &policy, &config, seed)).py()?;
         report_json(&r)
     })
+}
+
+/// Rebuilds a pickled [`QFunction`] (the inverse of its `__reduce__`).
+#[pyfunction]
+pub fn _restore_qfunction(json: &str) -> PyResult<QFunction> {
+    Ok(QFunction::new(
+        LinearQFunction::from_json(json, &PlanOptions::default()).py()?,
+    ))
 }

@@ -15,11 +15,11 @@ use pyo3::prelude::*;
 #[pymodule]
 mod _core {
     #[pymodule_export]
-    use super::engine::{CoordinationGraph, EliminationPlan};
+    use super::engine::{_restore_plan, CoordinationGraph, EliminationPlan};
     #[pymodule_export]
-    use super::envs::Simulator;
+    use super::envs::{_restore_simulator, Simulator};
     #[pymodule_export]
-    use super::learners::{QFunction, evaluate, train};
+    use super::learners::{_restore_qfunction, QFunction, evaluate, train};
 
     use super::*;
 

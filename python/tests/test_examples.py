@@ -33,3 +33,12 @@ def test_bench_ring_max_batch_smoke():
 def test_bad_flags_exit_2():
     p = subprocess.run([sys.executable, str(EXAMPLES / "train_lspi_star.py"), "--n", "1"], capture_output=True, text=True)
     assert p.returncode == 2 and p.stderr.startswith("error:")
+
+
+def test_bench_env_step_smoke():
+    # Small sizes: the script checks that the array, dict and former dict steps walk the same
+    # trajectory, and reports every side's time.
+    r = run("bench_env_step.py", "--rust-bin", pycheck_binary(), "--n", "20", "--steps", "30",
+            "--rounds", "1", "--reps", "1")
+    assert set(r["seconds_per_step"]) == {"rust", "array", "dict", "dict_before"}
+    assert all(v > 0 for v in r["seconds_per_step"].values())

@@ -82,6 +82,57 @@ def _action(agent: str, value: Any, count: int) -> int:
     return action
 
 
+#: Python's int and every numpy integer scalar type (not bool, not np.bool_).
+_INT_TYPES = frozenset([int] + [t for t in set(np.sctypeDict.values()) if isinstance(t, type) and issubclass(t, np.integer)])
+
+
+def _joint_action(values: list[Any], agents: list[str], counts: list[int], counts_array: np.ndarray) -> np.ndarray:
+    """The joint action as an int64 array: one vectorised check when every value is a Python
+    int or a numpy integer scalar (the common case), else :func:`_action` agent by agent (which
+    accepts anything with ``__index__`` and names the first bad agent)."""
+    if set(map(type, values)) <= _INT_TYPES:
+        try:
+            joint = np.asarray(values, dtype=np.int64)
+        except OverflowError:  # beyond int64: out of range anyway, named below
+            joint = None
+        if joint is not None and not ((joint < 0) | (joint >= counts_array)).any():
+            return joint
+    return np.asarray([_action(a, v, counts[i]) for i, (a, v) in enumerate(zip(agents, values))], dtype=np.int64)
+
+
+def _observation_index(local: list[np.ndarray], num_vars: int, observation: str) -> Any:
+    """How :func:`_observe` gathers every agent's observation from the state: ``("global", n)``,
+    ``("reshape", n, w)`` when agent i's variables are ``w·i … w·i + w − 1`` (SysAdmin), else
+    ``("gather", index)`` with an ``(n, w_max)`` index array (padded rows point at an extra -1)."""
+    n = len(local)
+    if observation == "global":
+        return ("global", n)
+    widths = {len(v) for v in local}
+    if len(widths) == 1:
+        w = widths.pop()
+        index = np.asarray(local, dtype=np.int64).reshape(n, w)
+        if w > 0 and n * w == num_vars and np.array_equal(index.ravel(), np.arange(num_vars)):
+            return ("reshape", n, w)
+        return ("gather", index, False)
+    w = max(widths)
+    index = np.full((n, w), num_vars, dtype=np.int64)
+    for i, v in enumerate(local):
+        index[i, : len(v)] = v
+    return ("gather", index, True)
+
+
+def _observe(state: np.ndarray, how: Any) -> np.ndarray:
+    """Every agent's observation from ``state`` (a new array; see :func:`_observation_index`)."""
+    if how[0] == "reshape":
+        return state.reshape(how[1], how[2]).copy()
+    if how[0] == "global":
+        return np.tile(state, (how[1], 1))
+    _, index, padded = how
+    if padded:
+        return np.append(state, -1)[index]
+    return state[index]
+
+
 class CoordinatedParallelEnv(ParallelEnv):
     """A fully observable cooperative environment backed by a Rust simulator.
 
@@ -137,6 +188,17 @@ class CoordinatedParallelEnv(ParallelEnv):
         self.state_space = spaces.MultiDiscrete(self._cards)
         self._state = np.asarray(sim.state, dtype=np.int64)
         self._steps = 0
+        self._obs_index = _observation_index(self._local, len(self._cards), observation)
+        self._counts_array = np.asarray(counts, dtype=np.int64)
+        self._no_terms = np.zeros(n, dtype=bool)
+        self._no_truncs = np.zeros(n, dtype=bool)
+        self._all_truncs = np.ones(n, dtype=bool)
+        self._no_terms.flags.writeable = False
+        self._no_truncs.flags.writeable = False
+        self._all_truncs.flags.writeable = False
+        self._action_shape = (n,)
+        self._false_by_agent = dict.fromkeys(self.possible_agents, False)
+        self._true_by_agent = dict.fromkeys(self.possible_agents, True)
 
     # PettingZoo's API: spaces per agent (the same objects on every call).
     def observation_space(self, agent: str) -> spaces.Space:
@@ -150,18 +212,30 @@ class CoordinatedParallelEnv(ParallelEnv):
         """The simulator's parameters (the Rust field names)."""
         return json.loads(self.sim.params_json)
 
+    def observations_array(self) -> np.ndarray:
+        """Every agent's observation as one int64 array, agents in ``possible_agents`` order:
+        ``(n, w)`` local observations (``w`` the agents' number of local variables; a model whose
+        agents have different numbers pads each row with -1 after its own), or ``(n, S)`` copies
+        of the state with ``observation="global"``. A new array on every call."""
+        return _observe(self._state, self._obs_index)
+
     def _observations(self) -> dict[str, np.ndarray]:
-        if self.observation_kind == "global":
-            return {a: self._state.copy() for a in self.agents}
-        return {a: self._state[self._local[self.agent_name_mapping[a]]] for a in self.agents}
+        # One gather for all agents, then a row (a view of that new array) per agent; padded
+        # rows cut to the agent's own variables (its observation space).
+        rows = self.observations_array()
+        if self._obs_index[0] == "gather" and self._obs_index[2]:
+            return {a: rows[i, : len(self._local[i])] for i, a in enumerate(self.agents)}
+        return dict(zip(self.agents, rows))
 
     def reset(self, seed: int | None = None, options: dict | None = None):
         """Starts an episode; ``seed`` reseeds the simulator's stream (reproducible)."""
         if seed is not None and (not isinstance(seed, (int, np.integer)) or seed < 0):
             raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
         self._state = np.asarray(self.sim.reset(None if seed is None else int(seed)), dtype=np.int64)
+        self._state.flags.writeable = False
         self.agents = list(self.possible_agents)
         self._steps = 0
+        self._rewards = np.zeros(len(self.possible_agents))
         return self._observations(), {a: {} for a in self.agents}
 
     def step(self, actions: dict[str, Any]):
@@ -169,27 +243,73 @@ class CoordinatedParallelEnv(ParallelEnv):
         ``(observations, rewards, terminations, truncations, infos)``."""
         if not self.agents:
             raise RuntimeError("step() called on a finished episode: call reset() first")
-        missing = [a for a in self.agents if a not in actions]
-        if missing:
-            raise ValueError(f"actions missing for agents {missing[:5]}{'...' if len(missing) > 5 else ''}")
+        try:
+            values = [actions[a] for a in self.possible_agents]
+        except KeyError:
+            missing = [a for a in self.agents if a not in actions]
+            raise ValueError(f"actions missing for agents {missing[:5]}{'...' if len(missing) > 5 else ''}") from None
         if len(actions) != len(self.agents):
             live = set(self.agents)
             unknown = [a for a in actions if a not in live]
             raise ValueError(f"actions for unknown agents {unknown[:5]}{'...' if len(unknown) > 5 else ''}")
-        joint = [_action(a, actions[a], self._counts[i]) for i, a in enumerate(self.possible_agents)]
-        state, rewards = self.sim.step(joint)
-        self._state = np.asarray(state, dtype=np.int64)
-        self._steps += 1
+        joint = _joint_action(values, self.possible_agents, self._counts, self._counts_array)
+        self._advance(joint)
         truncated = self._steps >= self.max_cycles
         agents = self.agents
         obs = self._observations()
-        rew = {a: float(rewards[self.agent_name_mapping[a]]) for a in agents}
-        terms = {a: False for a in agents}
-        truncs = {a: truncated for a in agents}
+        rew = dict(zip(agents, self._rewards.tolist()))
+        # Copies of prebuilt dicts (a few µs) instead of building 2 × n entries.
+        terms = self._false_by_agent.copy()
+        truncs = (self._true_by_agent if truncated else self._false_by_agent).copy()
         infos: dict[str, dict] = {a: {} for a in agents}
         if truncated:
             self.agents = []
         return obs, rew, terms, truncs, infos
+
+    def _advance(self, joint: np.ndarray) -> None:
+        state, self._rewards = self.sim.step_arrays(joint)
+        # Read-only: `step_array` hands out views of it; `state()` and the dict API copy.
+        state.flags.writeable = False
+        self._state = state
+        self._steps += 1
+
+    def step_array(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """One joint step without per-agent dictionaries: ``actions`` is an integer array (or
+        sequence) of one action per agent in ``possible_agents`` order; returns
+        ``(observations, rewards, terminations, truncations)``: the observations as
+        :meth:`observations_array` gives them, ``(n,)`` float64 rewards and ``(n,)`` bool flags
+        (read-only). The same transition as :meth:`step` with the same actions."""
+        if not self.agents:
+            raise RuntimeError("step_array() called on a finished episode: call reset() first")
+        joint = np.asarray(actions)
+        if joint.dtype != np.int64:
+            if joint.dtype.kind not in "iu":
+                raise TypeError(f"actions must be an integer array, got dtype {joint.dtype}")
+            joint = joint.astype(np.int64)
+        if joint.shape != self._action_shape:
+            raise ValueError(f"actions must have shape {self._action_shape}, got {joint.shape}")
+        # The simulator checks the ranges (a ValueError naming the agent). `_advance`, inlined.
+        state, self._rewards = self.sim.step_arrays(joint)
+        state.flags.writeable = False
+        self._state = state
+        self._steps += 1
+        truncated = self._steps >= self.max_cycles
+        if truncated:
+            self.agents = []
+        how = self._obs_index
+        if how[0] == "reshape":
+            obs = state.reshape(how[1], how[2])
+        elif how[0] == "global":
+            obs = np.broadcast_to(state, (how[1], state.shape[0]))
+        else:
+            obs = _observe(state, how)
+            obs.flags.writeable = False
+        return obs, self._rewards, self._no_terms, self._all_truncs if truncated else self._no_truncs
+
+    def reset_array(self, seed: int | None = None) -> np.ndarray:
+        """:meth:`reset`, returning :meth:`observations_array`."""
+        self.reset(seed)
+        return self.observations_array()
 
     def state(self) -> np.ndarray:
         """The whole state (for centralised training)."""

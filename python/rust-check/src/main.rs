@@ -5,6 +5,7 @@
 //! crl-pycheck ring-max-batch N B REPS   # times the batched max on an N-agent ring (JSON line)
 //! crl-pycheck qfile-write PATH          # writes a SysAdmin star-4 Q-function file (JSON)
 //! crl-pycheck qfile-greedy PATH         # loads a Q-function file, prints greedy actions (JSON)
+//! crl-pycheck sim-step N STEPS REPS     # times SysAdmin ring-N steps under random actions (JSON)
 //! ```
 //!
 //! `ring-max-batch` runs the same call the Python `EliminationPlan.max_batch` makes with a
@@ -148,6 +149,44 @@ fn qfile_greedy(path: &str) -> Res<()> {
     Ok(())
 }
 
+/// The joint actions of the step measurement: action of agent i at step t, as the Python
+/// measurement computes it.
+fn step_action(t: usize, i: usize) -> usize {
+    (t * 7919 + i * 104_729) % 1000 / 500
+}
+
+/// Times `SysAdmin::step_into` on a ring of `n` machines, `steps` steps per rep (from the
+/// initial state, seed 0), and prints the median and minimum seconds per step over `reps`.
+fn sim_step(n: usize, steps: usize, reps: usize) -> Res<()> {
+    use coordinated_rl::Simulator as _;
+    use coordinated_rl::rng::stream_rng;
+    let env = SysAdmin::new(Topology::Ring { n }, SysAdminParams::default())?;
+    let actions: Vec<Vec<usize>> = (0..steps)
+        .map(|t| (0..n).map(|i| step_action(t, i)).collect())
+        .collect();
+    let mut rewards = vec![0.0; n];
+    let mut times = Vec::with_capacity(reps);
+    for _ in 0..reps {
+        let mut rng = stream_rng(0, 0);
+        let mut state = env.reset(&mut rng);
+        let mut next = state.clone();
+        let start = Instant::now();
+        for a in &actions {
+            env.step_into(&state, a, &mut next, &mut rewards, &mut rng)?;
+            std::mem::swap(&mut state, &mut next);
+        }
+        times.push(start.elapsed().as_secs_f64() / steps as f64);
+        std::hint::black_box(&state);
+    }
+    times.sort_by(f64::total_cmp);
+    println!(
+        "{}",
+        serde_json::json!({"n": n, "steps": steps, "reps": reps,
+                           "median_s": times[reps / 2], "min_s": times[0]})
+    );
+    Ok(())
+}
+
 /// Rust-side companions of the Python bindings' tests and measurements.
 #[derive(Debug, Parser)]
 #[command(version, about)]
@@ -177,6 +216,15 @@ enum Command {
         /// The file to read.
         path: String,
     },
+    /// Times SysAdmin ring-N simulator steps under fixed pseudo-random actions (one JSON line).
+    SimStep {
+        /// Number of machines (>= 3).
+        n: usize,
+        /// Steps per rep (>= 1).
+        steps: usize,
+        /// Timed reps (>= 1); the median and minimum seconds per step are reported.
+        reps: usize,
+    },
 }
 
 fn run(args: Args) -> Res<()> {
@@ -195,6 +243,12 @@ fn run(args: Args) -> Res<()> {
             Ok(())
         }
         Command::QfileGreedy { path } => qfile_greedy(&path),
+        Command::SimStep { n, steps, reps } => {
+            if n < 3 || steps == 0 || reps == 0 {
+                return Err("N must be >= 3, STEPS and REPS >= 1".into());
+            }
+            sim_step(n, steps, reps)
+        }
     }
 }
 
