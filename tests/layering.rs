@@ -8,8 +8,10 @@
 //! (`#[cfg(test)] mod …`) are exempt: they are not part of the library and may compare against
 //! a higher layer's reference implementation.
 //!
-//! The test reads the source tree: every `crate::…` path in code (comments and doc examples
-//! are user code and skipped), grouped imports `crate::{a, b::c}` included.
+//! The test reads the source tree: every `crate::…` path in code and every `super::` chain that
+//! climbs to the crate root (comments and doc examples are user code and skipped), grouped
+//! imports `crate::{a, b::c}` included. Not followed: aliases (`use crate::{self as c}`), which
+//! this crate does not use.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -51,8 +53,9 @@ fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
 }
 
 /// The file's code lines (1-based line number, text) without comments and without test
-/// modules: a `#[cfg(test)]` followed by `mod …` skips the rest of the file (test modules come
-/// last in this crate; the test checks that nothing but the module's own lines follow).
+/// modules: a `#[cfg(test)]` followed by `mod name {` skips that module, up to its matching
+/// closing brace (counted over the code, outside comments; string literals in this crate's
+/// test modules do not hold unbalanced braces).
 fn code_lines(text: &str) -> Vec<(usize, String)> {
     let lines: Vec<&str> = text.lines().collect();
     let mut out = Vec::new();
@@ -60,23 +63,41 @@ fn code_lines(text: &str) -> Vec<(usize, String)> {
     while i < lines.len() {
         let t = lines[i].trim_start();
         if t.starts_with("#[cfg(test)]") {
-            let next = lines[i + 1..].iter().find(|l| !l.trim().is_empty());
-            if next.is_some_and(|l| l.trim_start().starts_with("mod ")) {
-                break;
+            let next = (i + 1..lines.len()).find(|&j| !lines[j].trim().is_empty());
+            if let Some(j) = next
+                && lines[j].trim_start().starts_with("mod ")
+                && lines[j].contains('{')
+            {
+                // Skip to the line where the module's braces balance.
+                let mut depth = 0i64;
+                let mut k = j;
+                while k < lines.len() {
+                    let code = strip_comment(lines[k].trim_start());
+                    depth += code.matches('{').count() as i64 - code.matches('}').count() as i64;
+                    if depth <= 0 && k > j || (depth == 0 && k == j && code.contains('}')) {
+                        break;
+                    }
+                    k += 1;
+                }
+                i = k + 1;
+                continue;
             }
         }
         if !t.starts_with("//") {
-            let code = match t.find("//") {
-                // A trailing comment (not inside a string: this crate has no "//" literals in
-                // code lines that import).
-                Some(p) if !t[..p].contains('"') => &t[..p],
-                _ => t,
-            };
-            out.push((i + 1, code.to_string()));
+            out.push((i + 1, strip_comment(t).to_string()));
         }
         i += 1;
     }
     out
+}
+
+/// `t` without a trailing `//` comment (not inside a string: this crate has no "//" literals in
+/// code lines that import).
+fn strip_comment(t: &str) -> &str {
+    match t.find("//") {
+        Some(p) if !t[..p].contains('"') => &t[..p],
+        _ => t,
+    }
 }
 
 /// The first path segment of every item named in a grouped import's body `a, b::c, d::{e}`.
@@ -143,9 +164,24 @@ fn root_reexports(lib: &str) -> BTreeMap<String, String> {
     out
 }
 
-/// The modules a file's code names through `crate::` (directly or through a root re-export),
-/// with the line of each use.
-fn imports(text: &str, root: &BTreeMap<String, String>) -> Vec<(usize, String)> {
+/// The module path of a source file (`src/a/b.rs` and `src/a/b/mod.rs` are `["a", "b"]`).
+fn module_path(rel: &Path) -> Vec<String> {
+    let mut parts: Vec<String> = rel
+        .components()
+        .map(|c| c.as_os_str().to_string_lossy().into_owned())
+        .collect();
+    let last = parts.pop().unwrap_or_default();
+    let stem = last.trim_end_matches(".rs");
+    if stem != "mod" && stem != "lib" {
+        parts.push(stem.to_string());
+    }
+    parts
+}
+
+/// The modules a file's code names through `crate::` or a chain of `super::` that reaches the
+/// crate root (directly or through a root re-export), with the line of each use. `path` is the
+/// file's module path ([`module_path`]).
+fn imports(text: &str, path: &[String], root: &BTreeMap<String, String>) -> Vec<(usize, String)> {
     let lines = code_lines(text);
     let joined: String = lines
         .iter()
@@ -160,22 +196,61 @@ fn imports(text: &str, root: &BTreeMap<String, String>) -> Vec<(usize, String)> 
             root.get(name).cloned()
         }
     };
+    let bytes = joined.as_bytes();
+    let is_ident = |b: u8| b.is_ascii_alphanumeric() || b == b'_';
     let mut out = Vec::new();
-    let mut from = 0;
-    while let Some(p) = joined[from..].find("crate::") {
-        let at = from + p;
-        from = at + "crate::".len();
-        // Not a longer identifier ending in "crate" (e.g. `other_crate::`).
-        if at > 0 {
-            let before = joined.as_bytes()[at - 1];
-            if before.is_ascii_alphanumeric() || before == b'_' {
-                continue;
-            }
+    let mut at = 0;
+    while at < joined.len() {
+        // A path start: `crate::` or `super::` not preceded by an identifier character.
+        let rest = &bytes[at..];
+        let (is_crate, is_super) = (rest.starts_with(b"crate"), rest.starts_with(b"super"));
+        if !(is_crate || is_super) || (at > 0 && is_ident(bytes[at - 1])) {
+            at += 1;
+            continue;
         }
-        let rest = &joined[from..];
-        if let Some(body) = rest.strip_prefix('{') {
+        let start = at;
+        let mut pos = at + 5;
+        let skip_ws = |mut p: usize| {
+            while p < bytes.len() && bytes[p].is_ascii_whitespace() {
+                p += 1;
+            }
+            p
+        };
+        // The path's prefix: `crate` or `super` (repeated), each followed by `::`.
+        let mut supers = usize::from(is_super);
+        let mut ok = joined[skip_ws(pos)..].starts_with("::");
+        if ok {
+            pos = skip_ws(pos) + 2;
+        }
+        while ok && is_super && joined[skip_ws(pos)..].starts_with("super") {
+            let q = skip_ws(pos) + 5;
+            if q < bytes.len() && is_ident(bytes[q]) {
+                break;
+            }
+            if !joined[skip_ws(q)..].starts_with("::") {
+                ok = false;
+                break;
+            }
+            supers += 1;
+            pos = skip_ws(q) + 2;
+        }
+        at = pos.max(start + 1);
+        if !ok {
+            continue;
+        }
+        // Where the prefix points: the crate root, or a module inside `path[0]` (the file's
+        // own top-level module, which the rule allows).
+        if is_super && supers < path.len() {
+            continue;
+        }
+        if is_super && supers > path.len() {
+            continue; // above the crate root: not valid Rust, nothing to check
+        }
+        let p = skip_ws(pos);
+        let body = &joined[p..];
+        if let Some(group) = body.strip_prefix('{') {
             let mut depth = 1;
-            let end = body
+            let end = group
                 .char_indices()
                 .find(|&(_, c)| {
                     if c == '{' {
@@ -187,18 +262,18 @@ fn imports(text: &str, root: &BTreeMap<String, String>) -> Vec<(usize, String)> 
                 })
                 .map(|(i, _)| i)
                 .expect("unclosed crate::{ group");
-            for h in group_heads(&body[..end]) {
+            for h in group_heads(&group[..end]) {
                 if let Some(m) = resolve(&h) {
-                    out.push((line_of(at), m));
+                    out.push((line_of(start), m));
                 }
             }
         } else {
-            let name: String = rest
+            let name: String = body
                 .chars()
                 .take_while(|c| c.is_ascii_alphanumeric() || *c == '_')
                 .collect();
             if let Some(m) = resolve(&name) {
-                out.push((line_of(at), m));
+                out.push((line_of(start), m));
             }
         }
     }
@@ -241,7 +316,7 @@ fn every_layer_imports_only_lower_layers() {
         };
         modules_seen.insert(module.clone());
         let text = std::fs::read_to_string(f).unwrap();
-        for (line, used) in imports(&text, &root) {
+        for (line, used) in imports(&text, &module_path(rel), &root) {
             let r = rank(&used).unwrap();
             if used != module && r >= own {
                 offenders.push(format!(
@@ -284,9 +359,36 @@ fn the_parser_finds_every_kind_of_import() {
                 // use crate::planning::FactoredLp;\n\
                 /// [`crate::env`] in a doc comment\n\
                 fn f() { $crate::simd::avx2(); let x = other_crate::y; }\n\
-                #[cfg(test)]\nmod tests {\n    use crate::eval::evaluate;\n}\n";
-    let found: Vec<String> = imports(text, &root).into_iter().map(|(_, m)| m).collect();
-    assert_eq!(found, ["error", "env", "learn", "simd"]);
-    let lines: Vec<usize> = imports(text, &root).into_iter().map(|(l, _)| l).collect();
-    assert_eq!(lines, [1, 2, 2, 8]);
+                #[cfg(test)]\nmod tests {\n    use crate::eval::evaluate;\n}\n\
+                use super::super::planning::FactoredLp;\n\
+                use super::plan::Step;\n\
+                let y = crate::\n    uai::read;\n";
+    let path = ["elimination".to_string(), "batch".to_string()];
+    let found: Vec<(usize, String)> = imports(text, &path, &root);
+    let modules: Vec<&str> = found.iter().map(|(_, m)| m.as_str()).collect();
+    // `super::plan` stays inside `elimination`; `super::super::planning` reaches the root.
+    assert_eq!(
+        modules,
+        ["error", "env", "learn", "simd", "planning", "uai"]
+    );
+    let lines: Vec<usize> = found.iter().map(|&(l, _)| l).collect();
+    assert_eq!(lines, [1, 2, 2, 8, 13, 15]);
+    // In a top-level file `super::` is the crate root.
+    let top = imports("use super::env::SysAdmin;\n", &["graph".to_string()], &root);
+    assert_eq!(top, [(1, "env".to_string())]);
+    // Code after a test module is still read.
+    let after = imports(
+        "#[cfg(test)]\nmod helpers {}\nuse crate::env::SysAdmin;\n",
+        &["factor".to_string()],
+        &root,
+    );
+    assert_eq!(after, [(3, "env".to_string())]);
+    assert_eq!(
+        module_path(Path::new("elimination/mod.rs")),
+        ["elimination"]
+    );
+    assert_eq!(
+        module_path(Path::new("learn/lspi/dense.rs")),
+        ["learn", "lspi", "dense"]
+    );
 }

@@ -83,7 +83,8 @@ def main() -> int:
     a = actions_matrix(steps, n)
     dicts = [dict(zip(env.possible_agents, row.tolist())) for row in a]
 
-    # The four sides run the same trajectory: check it once.
+    # The four sides run the same trajectory: checked here for the three Python sides, and by
+    # the final state's sum for the Rust one.
     env.reset(seed=0)
     for t in range(steps):
         env.step_array(a[t])
@@ -115,7 +116,11 @@ def main() -> int:
     for _ in range(args.rounds):
         out = subprocess.run([rust_bin, "sim-step", str(n), str(steps), str(args.reps)], check=True,
                              capture_output=True, text=True)
-        rounds["rust"].append(json.loads(out.stdout)["median_s"])
+        rust = json.loads(out.stdout)
+        if rust["final_state_sum"] != int(final_array.sum()):
+            print("error: the Rust and Python trajectories disagree", file=sys.stderr)
+            return 1
+        rounds["rust"].append(rust["median_s"])
         rounds["array"].append(time_side(env, run_array, steps, args.reps))
         rounds["dict"].append(time_side(env, run_dict, steps, args.reps))
         rounds["dict_before"].append(time_side(env, run_before, steps, args.reps))

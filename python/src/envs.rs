@@ -33,6 +33,15 @@ impl Env {
         }
     }
 
+    /// Number of values of every state variable.
+    pub(crate) fn state_cards(&self) -> Vec<usize> {
+        match self {
+            Env::SysAdmin(e) => vec![3; 2 * e.num_machines()],
+            Env::FireFighting(e) => vec![e.params().fire_levels; e.num_houses()],
+            Env::Factored(e) => e.state_cards().to_vec(),
+        }
+    }
+
     /// Number of actions of every agent.
     pub(crate) fn action_counts(&self) -> &[usize] {
         match self {
@@ -149,8 +158,22 @@ struct SimulatorState {
 /// checked constructor, then the generator and the state.
 #[pyfunction]
 pub fn _restore_simulator(json: &str) -> PyResult<Simulator> {
-    let saved: SimulatorState =
+    let value: serde_json::Value =
         serde_json::from_str(json).map_err(|e| value_error(format!("a pickled Simulator: {e}")))?;
+    // Xoshiro256++ never leaves the all-zero state (it would draw zeros forever), and no stream
+    // seeded by `reset` reaches it.
+    let zero_rng = value
+        .pointer("/rng/s")
+        .and_then(|s| s.as_array())
+        .is_some_and(|s| s.iter().all(|x| x.as_u64() == Some(0)));
+    if zero_rng {
+        return Err(value_error(
+            "a pickled Simulator: its generator state is all zeros (not a state a seeded \
+             stream reaches)",
+        ));
+    }
+    let saved: SimulatorState = serde_json::from_value(value)
+        .map_err(|e| value_error(format!("a pickled Simulator: {e}")))?;
     let env = match saved.env {
         EnvSpec::SysAdmin { topology, params } => {
             Env::SysAdmin(SysAdmin::new(topology, params).py()?)
@@ -160,14 +183,22 @@ pub fn _restore_simulator(json: &str) -> PyResult<Simulator> {
         }
         EnvSpec::Factored(mdp) => Env::Factored(*mdp),
     };
-    let mut sim = Simulator::from_env(env);
-    if saved.state.len() != sim.state.len() {
+    let cards = env.state_cards();
+    if saved.state.len() != cards.len() {
         return Err(value_error(format!(
             "a pickled Simulator: its state has {} values, the environment {}",
             saved.state.len(),
-            sim.state.len()
+            cards.len()
         )));
     }
+    if let Some(j) = (0..cards.len()).find(|&j| saved.state[j] >= cards[j]) {
+        return Err(value_error(format!(
+            "a pickled Simulator: state variable {j} is {}, outside 0..{}",
+            saved.state[j],
+            cards[j] - 1
+        )));
+    }
+    let mut sim = Simulator::from_env(env);
     sim.rng = saved.rng;
     sim.state = saved.state;
     Ok(sim)
@@ -372,11 +403,7 @@ impl Simulator {
     fn state_cards(slf: &Bound<'_, Self>) -> PyResult<Vec<usize>> {
         let guard = shared(slf)?;
         let this = &*guard;
-        Ok(match &this.env {
-            Env::SysAdmin(e) => vec![3; 2 * e.num_machines()],
-            Env::FireFighting(e) => vec![e.params().fire_levels; e.num_houses()],
-            Env::Factored(e) => e.state_cards().to_vec(),
-        })
+        Ok(this.env.state_cards())
     }
 
     /// Indices into the state of agent i's local variables (SysAdmin: its status and load;

@@ -50,9 +50,15 @@ pub fn shared<'py, T: pyo3::PyClass>(
 
 fn busy<T: pyo3::PyClass>() -> PyErr {
     let name = T::NAME;
+    let own = match name {
+        "EliminationPlan" => "CoordinationGraph.compile() or copy.deepcopy(plan) per thread",
+        "Simulator" => "copy.deepcopy(sim), or an environment per thread",
+        "QFunction" => "copy.deepcopy(q) per thread",
+        _ => "copy.deepcopy per thread",
+    };
     pyo3::exceptions::PyRuntimeError::new_err(format!(
-        "this {name} is in use by another thread (a call on it is still running): one call at \
-         a time per object; give each thread its own {name} (e.g. \
-         CoordinationGraph.compile() per thread) or guard it with a threading.Lock"
+        "this {name} is in use: a call on it is still running (in another thread, or a callback \
+         of that call back into it); one call at a time per object: give each thread its own \
+         ({own}) or guard it with a threading.Lock"
     ))
 }

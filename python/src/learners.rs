@@ -271,14 +271,15 @@ fn report_json<T: serde::Serialize>(r: &T) -> PyResult<String> {
 #[pyo3(signature = (sim, learner, basis="pair", seed=0, config_json=None))]
 pub fn train(
     py: Python<'_>,
-    sim: &Simulator,
+    sim: &Bound<'_, Simulator>,
     learner: &str,
     basis: &str,
     seed: u64,
     config_json: Option<&str>,
 ) -> PyResult<(QFunction, String)> {
     let kind = basis_kind(basis)?;
-    let env = sim.env.clone();
+    // A copy of the model, so that the simulator is free again while the learner runs.
+    let env = shared(sim)?.env.clone();
     let learner = learner.replace('-', "_");
     match learner.as_str() {
         "lspi" => {
@@ -364,14 +365,15 @@ pub fn train(
 #[pyo3(signature = (sim, q, seed=0, config_json=None))]
 pub fn evaluate(
     py: Python<'_>,
-    sim: &Simulator,
-    q: &QFunction,
+    sim: &Bound<'_, Simulator>,
+    q: &Bound<'_, QFunction>,
     seed: u64,
     config_json: Option<&str>,
 ) -> PyResult<String> {
-    let env = sim.env.clone();
+    // Copies, so that neither object stays borrowed while the evaluation runs.
+    let env = shared(sim)?.env.clone();
     let config: EvalConfig = config_with_discount(config_json, "EvalConfig", Some(env.discount()))?;
-    let policy = GreedyPolicy::new(q.q.clone());
+    let policy = GreedyPolicy::new(shared(q)?.q.clone());
     py.detach(|| -> PyResult<String> {
         let r = with_env!(&env, e => evaluate_with_seed(e, &policy, &config, seed)).py()?;
         report_json(&r)

@@ -66,6 +66,7 @@ def test_observations_are_copies():
     state = env.state()
     obs = env.observations_array()
     obs[:] = 2
+    np.testing.assert_array_equal(env.state(), state)  # the array is a copy
     obs_d, *_ = env.step({a: 0 for a in env.agents})
     before = env.state()
     obs_d["machine_0"][:] = 0
@@ -138,3 +139,54 @@ def test_vector_env_matches_independent_copies_with_autoreset():
         vec.step(np.zeros((2, 5), dtype=np.int64))
     with pytest.raises(ValueError, match="num_envs"):
         ArrayVectorEnv(make, 0)
+
+
+def test_step_array_flags_stay_read_only_in_copies():
+    import copy
+    import pickle
+
+    env = sysadmin_v0.parallel_env(topology="ring", n=3, max_cycles=50)
+    env.reset(seed=0)
+    for e in (env, copy.deepcopy(env), pickle.loads(pickle.dumps(env))):
+        e.reset(seed=0)
+        _, _, te, tr = e.step_array(np.zeros(3, dtype=np.int64))
+        for flags in (te, tr):
+            with pytest.raises(ValueError):
+                flags[0] = True
+            with pytest.raises(ValueError):
+                flags.flags.writeable = True
+        assert not e.step_array(np.zeros(3, dtype=np.int64))[2].any()
+
+
+def test_large_unsigned_actions_are_named_with_their_value():
+    env = sysadmin_v0.parallel_env(topology="ring", n=3)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="machine_0 is 9223372036854775808"):
+        env.step_array(np.array([2**63, 0, 0], dtype=np.uint64))
+    with pytest.raises(ValueError, match="machine_1 is 18446744073709551615"):
+        env.step_array(np.array([0, 2**64 - 1, 0], dtype=np.uint64))
+    with pytest.raises(TypeError, match="numpy's conversion"):
+        env.step_array([2**63, 0, 0])
+
+
+def test_global_dict_observations_are_separate_copies():
+    env = sysadmin_v0.parallel_env(topology="ring", n=4, observation="global")
+    obs, _ = env.reset(seed=0)
+    a, b = obs["machine_0"], obs["machine_1"]
+    assert a.base is None and b.base is None  # not rows of one shared array
+    a[:] = 0
+    np.testing.assert_array_equal(b, env.state())
+
+
+def test_vector_env_refuses_a_bad_row_before_stepping_any_copy():
+    make = lambda: sysadmin_v0.parallel_env(topology="ring", n=3, max_cycles=10)  # noqa: E731
+    vec, ref = ArrayVectorEnv(make, 2), ArrayVectorEnv(make, 2)
+    vec.reset(seed=3)
+    ref.reset(seed=3)
+    with pytest.raises(ValueError, match="copy 1: the action of machine_2 must lie in 0..1, got 9"):
+        vec.step([[0, 0, 0], [0, 0, 9]])
+    assert [e._steps for e in vec.envs] == [0, 0]
+    good = np.array([[1, 0, 1], [0, 1, 0]])
+    for (o1, *r1), (o2, *r2) in zip([vec.step(good)], [ref.step(good)]):
+        np.testing.assert_array_equal(o1, o2)
+        np.testing.assert_array_equal(r1[0], r2[0])

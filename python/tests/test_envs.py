@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from pettingzoo.test import parallel_api_test
+from pettingzoo.test import parallel_api_test, parallel_seed_test
 
 from coordinated_rl.envs import firefighting_v0, sysadmin_v0
 
@@ -27,6 +27,18 @@ def test_sysadmin_parallel_api(kwargs):
 @pytest.mark.parametrize("kwargs", [dict(n=5), dict(n=2, fire_levels=4), dict(n=3, observation="global")])
 def test_firefighting_parallel_api(kwargs):
     parallel_api_test(firefighting_v0.parallel_env(**kwargs), num_cycles=300)
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: sysadmin_v0.parallel_env(topology="ring", n=5),
+        lambda: sysadmin_v0.parallel_env(topology="star", n=4, observation="global"),
+        lambda: firefighting_v0.parallel_env(n=4),
+    ],
+)
+def test_parallel_seed_test(make):
+    parallel_seed_test(make, num_cycles=50)
 
 
 def rollout(env, seed, steps=30):

@@ -84,6 +84,16 @@ def test_a_corrupt_pickled_simulator_is_a_value_error():
     bad = state.replace('"state":[', '"state":[0,')
     with pytest.raises(ValueError, match="state has 5 values, the environment 4"):
         reduce_fn(bad)
+    import json
+
+    saved = json.loads(state)
+    saved["state"][2] = 99
+    with pytest.raises(ValueError, match="pickled Simulator: state variable 2 is 99"):
+        reduce_fn(json.dumps(saved))
+    saved = json.loads(state)
+    saved["rng"]["s"] = [0, 0, 0, 0]
+    with pytest.raises(ValueError, match="pickled Simulator: its generator state is all zeros"):
+        reduce_fn(json.dumps(saved))
 
 
 def test_plan_pickle_round_trip_keeps_tables_order_and_caps():
@@ -167,7 +177,41 @@ def test_a_plan_busy_in_another_thread_says_so():
         if errors:
             break
     assert errors, "never met the other thread's call"
-    assert "EliminationPlan is in use by another thread" in errors[0]
+    assert "this EliminationPlan is in use: a call on it is still running" in errors[0]
+    assert "copy.deepcopy(plan)" in errors[0]
     assert "Already borrowed" not in errors[0]
     # Once the other call is done the plan answers again.
     assert plan.max()[0] == plan.max()[0]
+
+
+def test_training_and_evaluating_do_not_hold_the_environment():
+    # The learners and the evaluation copy the model and the Q-function before they release
+    # the GIL, so the same objects stay usable from another thread meanwhile.
+    env = sysadmin_v0.parallel_env(topology="star", n=6)
+    q = learn.lspi(env, seed=0).q
+    mine = copy.deepcopy(q)  # this thread's own Q-function
+    env.reset(seed=0)
+    errors, done = [], threading.Event()
+
+    def train():
+        try:
+            learn.policy_gradient(env, seed=1)
+            learn.evaluate(env, q, seed=2)
+        except Exception as e:  # noqa: BLE001 - reported by the main thread
+            errors.append(f"worker: {e}")
+        finally:
+            done.set()
+
+    t = threading.Thread(target=train)
+    t.start()
+    steps = 0
+    while not done.is_set():
+        try:
+            env.step({a: 0 for a in env.agents}) if env.agents else env.reset(seed=0)
+            mine.greedy(env.state())
+            steps += 1
+        except RuntimeError as e:
+            errors.append(str(e))
+            break
+    t.join()
+    assert not errors and steps > 0

@@ -82,6 +82,21 @@ def _action(agent: str, value: Any, count: int) -> int:
     return action
 
 
+def _int64_actions(joint: np.ndarray, agents: list[str]) -> np.ndarray:
+    """An integer array of actions as int64; a value beyond int64 (a large unsigned one) is a
+    ValueError naming the agent and the value, any other dtype a TypeError."""
+    if joint.dtype.kind not in "iu":
+        raise TypeError(
+            f"actions must be an integer array, got dtype {joint.dtype}"
+            + (" (numpy's conversion of the sequence given)" if joint.dtype.kind == "f" else "")
+        )
+    if joint.dtype.kind == "u" and joint.size and joint.max() > np.iinfo(np.int64).max:
+        i = int(np.argmax(joint > np.iinfo(np.int64).max))
+        name = agents[i] if joint.shape == (len(agents),) else f"entry {i}"
+        raise ValueError(f"the action of {name} is {int(joint.flat[i])}, beyond any action count")
+    return joint.astype(np.int64)
+
+
 #: Python's int and every numpy integer scalar type (not bool, not np.bool_).
 _INT_TYPES = frozenset([int] + [t for t in set(np.sctypeDict.values()) if isinstance(t, type) and issubclass(t, np.integer)])
 
@@ -190,15 +205,30 @@ class CoordinatedParallelEnv(ParallelEnv):
         self._steps = 0
         self._obs_index = _observation_index(self._local, len(self._cards), observation)
         self._counts_array = np.asarray(counts, dtype=np.int64)
-        self._no_terms = np.zeros(n, dtype=bool)
-        self._no_truncs = np.zeros(n, dtype=bool)
-        self._all_truncs = np.ones(n, dtype=bool)
-        self._no_terms.flags.writeable = False
-        self._no_truncs.flags.writeable = False
-        self._all_truncs.flags.writeable = False
         self._action_shape = (n,)
+        self._make_flags()
         self._false_by_agent = dict.fromkeys(self.possible_agents, False)
         self._true_by_agent = dict.fromkeys(self.possible_agents, True)
+
+    def _make_flags(self) -> None:
+        # The flags `step_array` returns on every step: arrays over immutable bytes, which
+        # cannot be made writable, so a caller cannot change what later steps return.
+        n = len(self.possible_agents)
+        self._no_terms = np.frombuffer(bytes(n), dtype=np.bool_)
+        self._no_truncs = self._no_terms
+        self._all_truncs = np.frombuffer(b"\x01" * n, dtype=np.bool_)
+
+    def __getstate__(self) -> dict[str, Any]:
+        # Copies (deepcopy, pickle) rebuild the flags: a copied broadcast view would be an
+        # ordinary, writable array shared by every later step of the copy.
+        state = dict(self.__dict__)
+        for k in ("_no_terms", "_no_truncs", "_all_truncs"):
+            state.pop(k, None)
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._make_flags()
 
     # PettingZoo's API: spaces per agent (the same objects on every call).
     def observation_space(self, agent: str) -> spaces.Space:
@@ -222,6 +252,10 @@ class CoordinatedParallelEnv(ParallelEnv):
     def _observations(self) -> dict[str, np.ndarray]:
         # One gather for all agents, then a row (a view of that new array) per agent; padded
         # rows cut to the agent's own variables (its observation space).
+        if self._obs_index[0] == "global":
+            # One copy of the state per agent, as before the array API (rows of one (n, S)
+            # array would keep every agent's copy alive with any one of them).
+            return {a: self._state.copy() for a in self.agents}
         rows = self.observations_array()
         if self._obs_index[0] == "gather" and self._obs_index[2]:
             return {a: rows[i, : len(self._local[i])] for i, a in enumerate(self.agents)}
@@ -283,9 +317,7 @@ class CoordinatedParallelEnv(ParallelEnv):
             raise RuntimeError("step_array() called on a finished episode: call reset() first")
         joint = np.asarray(actions)
         if joint.dtype != np.int64:
-            if joint.dtype.kind not in "iu":
-                raise TypeError(f"actions must be an integer array, got dtype {joint.dtype}")
-            joint = joint.astype(np.int64)
+            joint = _int64_actions(joint, self.possible_agents)
         if joint.shape != self._action_shape:
             raise ValueError(f"actions must have shape {self._action_shape}, got {joint.shape}")
         # The simulator checks the ranges (a ValueError naming the agent). `_advance`, inlined.

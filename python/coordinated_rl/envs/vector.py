@@ -36,6 +36,7 @@ class ArrayVectorEnv:
         if any(e.possible_agents != self.possible_agents for e in self.envs):
             raise ValueError("make() built environments with different agents")
         self._done = np.zeros(num_envs, dtype=bool)
+        self._counts = np.asarray([first.action_space(a).n for a in self.possible_agents], dtype=np.int64)
 
     def reset(self, seed: int | None = None) -> np.ndarray:
         """Resets every copy (copy b with ``seed + b``); returns the stacked observations."""
@@ -50,6 +51,18 @@ class ArrayVectorEnv:
             raise TypeError(f"actions must be an integer array, got dtype {acts.dtype}")
         if acts.shape != (self.num_envs, self.num_agents):
             raise ValueError(f"actions must have shape ({self.num_envs}, {self.num_agents}), got {acts.shape}")
+        # Every row that will step is checked before any copy steps, so that a refused call
+        # leaves every copy where it was.
+        live = ~self._done
+        rows = acts[live]
+        bad = (rows < 0) | (rows >= self._counts)
+        if bad.any():
+            b = int(np.flatnonzero(live)[np.argmax(bad.any(axis=1))])
+            i = int(np.argmax((acts[b] < 0) | (acts[b] >= self._counts)))
+            raise ValueError(
+                f"copy {b}: the action of {self.possible_agents[i]} must lie in 0..{self._counts[i] - 1}, "
+                f"got {int(acts[b, i])}"
+            )
         n = self.num_agents
         obs, rewards, terms, truncs = [], np.zeros((self.num_envs, n)), np.zeros((self.num_envs, n), bool), np.zeros(
             (self.num_envs, n), bool

@@ -156,7 +156,8 @@ fn step_action(t: usize, i: usize) -> usize {
 }
 
 /// Times `SysAdmin::step_into` on a ring of `n` machines, `steps` steps per rep (from the
-/// initial state, seed 0), and prints the median and minimum seconds per step over `reps`.
+/// initial state, seed 0), and prints the median and minimum seconds per step over `reps` and
+/// the sum of the final state (which the Python measurement compares with its own).
 fn sim_step(n: usize, steps: usize, reps: usize) -> Res<()> {
     use coordinated_rl::Simulator as _;
     use coordinated_rl::rng::stream_rng;
@@ -166,6 +167,7 @@ fn sim_step(n: usize, steps: usize, reps: usize) -> Res<()> {
         .collect();
     let mut rewards = vec![0.0; n];
     let mut times = Vec::with_capacity(reps);
+    let mut final_sum = 0;
     for _ in 0..reps {
         let mut rng = stream_rng(0, 0);
         let mut state = env.reset(&mut rng);
@@ -176,13 +178,14 @@ fn sim_step(n: usize, steps: usize, reps: usize) -> Res<()> {
             std::mem::swap(&mut state, &mut next);
         }
         times.push(start.elapsed().as_secs_f64() / steps as f64);
-        std::hint::black_box(&state);
+        final_sum = std::hint::black_box(&state).iter().sum::<usize>();
     }
     times.sort_by(f64::total_cmp);
     println!(
         "{}",
         serde_json::json!({"n": n, "steps": steps, "reps": reps,
-                           "median_s": times[reps / 2], "min_s": times[0]})
+                           "median_s": times[reps / 2], "min_s": times[0],
+                           "final_state_sum": final_sum})
     );
     Ok(())
 }
