@@ -122,15 +122,7 @@ fn exact_value(
     n: usize,
 ) -> coordinated_rl::Result<f64> {
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(0);
-    let mut failure = None;
-    let eval = solver.evaluate_policy(|x, a| {
-        if let Err(e) = pi.act(&x.to_vec(), a, &mut rng) {
-            failure.get_or_insert(e);
-        }
-    })?;
-    if let Some(e) = failure {
-        return Err(e);
-    }
+    let eval = solver.evaluate_policy(|x, a| pi.act(&x.to_vec(), a, &mut rng))?;
     Ok(solver.initial_value(&eval.values)? / n as f64)
 }
 

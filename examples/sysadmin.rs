@@ -517,13 +517,9 @@ fn run(args: Args) -> Result<(), cli::Failure> {
                 let h = solver.evaluate_stochastic_policy_horizon(uniform, 100)?;
                 (v.values[x0], h[x0], name)
             } else {
-                // The solver only hands valid states to the policy, which is total on them; the
-                // fallback (never reboot) is never taken.
-                let act = |x: &[usize], a: &mut [usize]| {
-                    if pi.deterministic_action(x, a).is_err() {
-                        a.fill(0);
-                    }
-                };
+                // The solver only hands valid states to the policy; an error would come back
+                // from the evaluation.
+                let act = |x: &[usize], a: &mut [usize]| pi.deterministic_action(x, a);
                 let v = solver.evaluate_policy(act)?;
                 let h = solver.evaluate_policy_horizon(act, 100)?;
                 (v.values[x0], h[x0], name)

@@ -109,7 +109,7 @@ fn agrees_with_exact_finite_horizon_values() {
         SysAdminPolicy::RebootWhenFaultyOrDead,
     ] {
         let exact = solver
-            .evaluate_policy_horizon(|x, a| policy.deterministic_action(x, a).unwrap(), 100)
+            .evaluate_policy_horizon(|x, a| policy.deterministic_action(x, a), 100)
             .unwrap()[x0]
             / 3.0;
         let mc = evaluate_with_seed(&env, &policy, &cfg, 1).unwrap();

@@ -50,7 +50,7 @@ fn solver_matches_dense_brute_force_on_two_machines() {
         assert!(max_diff(&dense.evaluate(&sol.policy), &sol.values) < tol::VALUE);
         for pi in REFERENCE {
             let ev = solver
-                .evaluate_policy(|x, a| pi.deterministic_action(x, a).unwrap())
+                .evaluate_policy(|x, a| pi.deterministic_action(x, a))
                 .unwrap();
             let table: Vec<usize> = (0..dense.ns)
                 .map(|x| {
@@ -82,7 +82,7 @@ fn optimal_value_dominates_reference_policies() {
             .iter()
             .map(|pi| {
                 solver
-                    .evaluate_policy(|x, a| pi.deterministic_action(x, a).unwrap())
+                    .evaluate_policy(|x, a| pi.deterministic_action(x, a))
                     .unwrap()
                     .values
             })
@@ -196,6 +196,40 @@ fn caps_and_bad_inputs_are_refused() {
     ));
     let solver = ExactSolver::new(&mdp, ExactConfig::default()).unwrap();
     assert!(solver.evaluate_policy(|_, a| a.fill(5)).is_err());
+    // A policy's own error stops the evaluation and comes back unchanged, for every form.
+    let fail = |_: &[usize], _: &mut [usize]| -> coordinated_rl::Result<()> {
+        Err(coordinated_rl::Error::InvalidAssignment {
+            reason: "policy refused".into(),
+        })
+    };
+    let fail_p = |_: &[usize], _: &mut [f64]| -> coordinated_rl::Result<()> {
+        Err(coordinated_rl::Error::InvalidAssignment {
+            reason: "policy refused".into(),
+        })
+    };
+    for e in [
+        solver.evaluate_policy(fail).map(|_| ()),
+        solver.evaluate_policy_horizon(fail, 5).map(|_| ()),
+        solver.evaluate_stochastic_policy(fail_p).map(|_| ()),
+        solver
+            .evaluate_stochastic_policy_horizon(fail_p, 5)
+            .map(|_| ()),
+    ] {
+        assert!(e.unwrap_err().to_string().contains("policy refused"));
+    }
+    // The first state whose policy call fails stops the run: later states are not visited.
+    let mut calls = 0;
+    let r = solver.evaluate_policy(|_, _| {
+        calls += 1;
+        if calls == 3 {
+            Err(coordinated_rl::Error::InvalidAssignment {
+                reason: "third".into(),
+            })
+        } else {
+            Ok(())
+        }
+    });
+    assert!(r.is_err() && calls == 3);
     assert!(solver.evaluate_table_policy(&[0; 3]).is_err());
     assert!(
         solver

@@ -922,29 +922,32 @@ impl ExactSolver {
         Ok(())
     }
 
-    fn tabulate(&self, mut policy: impl FnMut(&[usize], &mut [usize])) -> Result<Vec<usize>> {
+    fn tabulate<O: PolicyOutcome>(
+        &self,
+        mut policy: impl FnMut(&[usize], &mut [usize]) -> O,
+    ) -> Result<Vec<usize>> {
         let mut x = vec![0; self.space.state_cards.len()];
         let mut a = vec![0; self.space.action_counts.len()];
         (0..self.space.num_states())
             .map(|i| {
                 self.space.state_into(i, &mut x)?;
                 a.fill(0);
-                policy(&x, &mut a);
+                policy(&x, &mut a).into_result()?;
                 self.space.joint_action_index(&a)
             })
             .collect()
     }
 
-    fn tabulate_stochastic(
+    fn tabulate_stochastic<O: PolicyOutcome>(
         &self,
-        mut policy: impl FnMut(&[usize], &mut [f64]),
+        mut policy: impl FnMut(&[usize], &mut [f64]) -> O,
     ) -> Result<Vec<f64>> {
         let na = self.space.num_joint_actions();
         let mut x = vec![0; self.space.state_cards.len()];
         let mut w = vec![0.0; self.space.num_states() * na];
         for (i, row) in w.chunks_exact_mut(na).enumerate() {
             self.space.state_into(i, &mut x)?;
-            policy(&x, row);
+            policy(&x, row).into_result()?;
             let sum: f64 = row.iter().sum();
             if row.iter().any(|p| p.is_nan() || *p < 0.0)
                 || (sum - 1.0).abs() > 1e-9
@@ -1018,14 +1021,35 @@ impl ExactSolver {
     }
 
     /// V^π of a deterministic policy given as a function from a state to a joint action
-    /// (written into its second argument, which starts zeroed).
+    /// (written into its second argument, which starts zeroed). The function returns `()`, or a
+    /// [`Result`] whose error stops the evaluation ([`PolicyOutcome`]), so a policy that can
+    /// fail — a Q-function's greedy query — passes its error on instead of panicking.
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] when the policy writes an invalid joint action;
-    /// [`Error::NotConverged`].
-    pub fn evaluate_policy(
+    /// The policy's own error; [`Error::InvalidAssignment`] when the policy writes an invalid
+    /// joint action; [`Error::NotConverged`].
+    ///
+    /// # Examples
+    /// ```
+    /// use coordinated_rl::env::zoo::{SupplyChain, SupplyChainParams};
+    /// use coordinated_rl::mdp::{ExactConfig, ExactSolver, Policy};
+    /// use coordinated_rl::rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
+    /// let chain = SupplyChain::new(2, SupplyChainParams::default())?;
+    /// let solver = ExactSolver::new(&chain.to_factored_mdp()?, ExactConfig::default())?;
+    /// let rule = chain.base_stock_policy();
+    /// let mut rng = Xoshiro256PlusPlus::seed_from_u64(0);
+    /// // A fallible policy: its errors come back from the evaluation.
+    /// let v = solver.evaluate_policy(|x, a| rule.act(x, a, &mut rng))?;
+    /// assert!(v.values.iter().all(|v| v.is_finite()));
+    /// let refused = solver.evaluate_policy(|_, _| -> coordinated_rl::Result<()> {
+    ///     Err(coordinated_rl::Error::InvalidAssignment { reason: "no action here".into() })
+    /// });
+    /// assert!(refused.unwrap_err().to_string().contains("no action here"));
+    /// # Ok::<(), coordinated_rl::Error>(())
+    /// ```
+    pub fn evaluate_policy<O: PolicyOutcome>(
         &self,
-        policy: impl FnMut(&[usize], &mut [usize]),
+        policy: impl FnMut(&[usize], &mut [usize]) -> O,
     ) -> Result<PolicyEvaluation> {
         let table = self.tabulate(policy)?;
         self.evaluate_table(PolicyTable::Deterministic(&table))
@@ -1042,13 +1066,15 @@ impl ExactSolver {
     }
 
     /// V^π of a stochastic policy: `policy(state, probs)` writes π(a | state) for every flat
-    /// joint action `a` (see [`FlatSpace::joint_action`]); `probs` starts zeroed.
+    /// joint action `a` (see [`FlatSpace::joint_action`]); `probs` starts zeroed. It returns
+    /// `()` or a [`Result`], as in [`ExactSolver::evaluate_policy`].
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] when a row is not a distribution; [`Error::NotConverged`].
-    pub fn evaluate_stochastic_policy(
+    /// The policy's own error; [`Error::InvalidAssignment`] when a row is not a distribution;
+    /// [`Error::NotConverged`].
+    pub fn evaluate_stochastic_policy<O: PolicyOutcome>(
         &self,
-        policy: impl FnMut(&[usize], &mut [f64]),
+        policy: impl FnMut(&[usize], &mut [f64]) -> O,
     ) -> Result<PolicyEvaluation> {
         let w = self.tabulate_stochastic(policy)?;
         self.evaluate_table(PolicyTable::Stochastic(&w))
@@ -1059,10 +1085,11 @@ impl ExactSolver {
     /// (V_0 = 0, V_{h+1}(x) = R(x, π(x)) + γ E[V_h(x')]).
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] when the policy writes an invalid joint action.
-    pub fn evaluate_policy_horizon(
+    /// The policy's own error; [`Error::InvalidAssignment`] when the policy writes an invalid
+    /// joint action.
+    pub fn evaluate_policy_horizon<O: PolicyOutcome>(
         &self,
-        policy: impl FnMut(&[usize], &mut [usize]),
+        policy: impl FnMut(&[usize], &mut [usize]) -> O,
         horizon: usize,
     ) -> Result<Vec<f64>> {
         let table = self.tabulate(policy)?;
@@ -1086,14 +1113,37 @@ impl ExactSolver {
     /// [`ExactSolver::evaluate_stochastic_policy`]).
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] when a row is not a distribution.
-    pub fn evaluate_stochastic_policy_horizon(
+    /// The policy's own error; [`Error::InvalidAssignment`] when a row is not a distribution.
+    pub fn evaluate_stochastic_policy_horizon<O: PolicyOutcome>(
         &self,
-        policy: impl FnMut(&[usize], &mut [f64]),
+        policy: impl FnMut(&[usize], &mut [f64]) -> O,
         horizon: usize,
     ) -> Result<Vec<f64>> {
         let w = self.tabulate_stochastic(policy)?;
         Ok(self.horizon_table(PolicyTable::Stochastic(&w), horizon))
+    }
+}
+
+/// What a policy function given to an [`ExactSolver`] evaluation returns: `()` for a policy
+/// that cannot fail, or [`Result<()>`](crate::Result), whose error stops the evaluation and is
+/// returned by it.
+pub trait PolicyOutcome {
+    /// The outcome as a result.
+    ///
+    /// # Errors
+    /// The policy's error, for a `Result`.
+    fn into_result(self) -> Result<()>;
+}
+
+impl PolicyOutcome for () {
+    fn into_result(self) -> Result<()> {
+        Ok(())
+    }
+}
+
+impl PolicyOutcome for Result<()> {
+    fn into_result(self) -> Result<()> {
+        self
     }
 }
 

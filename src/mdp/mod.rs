@@ -27,7 +27,8 @@ mod sample;
 mod simulator;
 
 pub use exact::{
-    ExactConfig, ExactSolution, ExactSolver, FlatSpace, POLICY_LANES, PolicyEvaluation, TablePolicy,
+    ExactConfig, ExactSolution, ExactSolver, FlatSpace, POLICY_LANES, PolicyEvaluation,
+    PolicyOutcome, TablePolicy,
 };
 pub use initial::InitialDistribution;
 pub use local_view::{FactoredLocalView, LocalView, MAX_LOCAL_STATES};

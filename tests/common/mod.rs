@@ -314,7 +314,7 @@ impl ModelReference {
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(0);
         let eval = self
             .solver
-            .evaluate_policy(|x, a| pi.act(&x.to_vec(), a, &mut rng).unwrap())
+            .evaluate_policy(|x, a| pi.act(&x.to_vec(), a, &mut rng))
             .unwrap();
         self.solver.initial_value(&eval.values).unwrap() / self.n as f64
     }

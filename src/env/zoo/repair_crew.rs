@@ -121,7 +121,7 @@ impl RepairCrewParams {
 /// let optimal = solver.initial_value(&solver.solve()?.values)?;
 /// let rule = line.hand_policy();
 /// let mut rng = Xoshiro256PlusPlus::seed_from_u64(0);
-/// let v = solver.evaluate_policy(|x, a| rule.act(x, a, &mut rng).unwrap())?;
+/// let v = solver.evaluate_policy(|x, a| rule.act(x, a, &mut rng))?;
 /// assert!(solver.initial_value(&v.values)? < optimal);
 /// # Ok::<(), coordinated_rl::Error>(())
 /// ```
