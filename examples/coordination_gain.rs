@@ -347,6 +347,7 @@ fn run(args: &Args) -> Result<(), Box<dyn std::error::Error>> {
     // when faulty or dead", and the same rule extended to "or when a parent is", which needs
     // the parents' statuses and reboots a machine together with its faulty parent.
     let eval = EvalConfig {
+        discount: Some(SysAdminParams::default().discount),
         runs: args.figure.runs,
         horizon: args.figure.horizon,
         ..Default::default()
@@ -425,7 +426,10 @@ fn run(args: &Args) -> Result<(), Box<dyn std::error::Error>> {
         topologies,
         base_params: SysAdminParams::default(),
         lspi: figure::lspi_config(&args.figure),
-        distributed: DistributedConfig::default(),
+        distributed: DistributedConfig {
+            discount: Some(SysAdminParams::default().discount),
+            ..DistributedConfig::default()
+        },
         lp: LpConfig::default(),
         points,
         wall_seconds: start.elapsed().as_secs_f64(),

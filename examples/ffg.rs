@@ -166,16 +166,17 @@ type Res<T> = Result<T, coordinated_rl::Error>;
 /// The evaluation protocol of the flags (under the run's memory cap).
 fn eval_config(args: &Args) -> EvalConfig {
     EvalConfig {
+        discount: Some(FireFightingParams::default().discount),
         runs: args.figure.runs,
         horizon: args.figure.horizon,
         memory_cap: args.figure.memory_cap,
-        ..EvalConfig::default()
     }
 }
 
 /// The learners' settings: the library's defaults under the run's memory cap.
 fn pg_config(args: &Args) -> PolicyGradientConfig {
     PolicyGradientConfig {
+        discount: Some(FireFightingParams::default().discount),
         memory_cap: args.figure.memory_cap,
         ..PolicyGradientConfig::default()
     }
@@ -184,6 +185,7 @@ fn pg_config(args: &Args) -> PolicyGradientConfig {
 /// See [`pg_config`].
 fn ql_config(args: &Args) -> QLearningConfig {
     QLearningConfig {
+        discount: Some(FireFightingParams::default().discount),
         memory_cap: args.figure.memory_cap,
         ..QLearningConfig::default()
     }
@@ -192,6 +194,7 @@ fn ql_config(args: &Args) -> QLearningConfig {
 /// See [`pg_config`].
 fn distributed_config(args: &Args) -> DistributedConfig {
     DistributedConfig {
+        discount: Some(FireFightingParams::default().discount),
         memory_cap: args.figure.memory_cap,
         ..DistributedConfig::default()
     }
@@ -200,6 +203,7 @@ fn distributed_config(args: &Args) -> DistributedConfig {
 /// See [`pg_config`].
 fn lspi_config(args: &Args) -> LspiConfig {
     LspiConfig {
+        discount: Some(FireFightingParams::default().discount),
         memory_cap: args.figure.memory_cap,
         ..LspiConfig::default()
     }
@@ -493,7 +497,10 @@ fn write_outputs(fig: &FfgFigure<'_>, methods: &[Method], out: &Path) -> Result<
         title: "FireFightingGraph: estimated value per agent".to_string(),
         y_label: format!(
             "estimated value per agent ({} steps, γ = {})",
-            fig.eval.horizon, fig.eval.discount
+            fig.eval.horizon,
+            fig.eval
+                .discount
+                .map_or_else(|| "the model's".to_string(), |g| g.to_string())
         ),
         lines,
         reference: (!optimal.is_empty()).then(|| figure::Line {

@@ -401,7 +401,7 @@ fn main() -> ExitCode {
 fn eval_config(cap: MemoryCap, discount: f64) -> EvalConfig {
     EvalConfig {
         memory_cap: cap,
-        discount,
+        discount: Some(discount),
         ..EvalConfig::default()
     }
 }
@@ -531,7 +531,11 @@ fn run(mut args: Args) -> Result<(), cli::Failure> {
         policy_gradient: PolicyGradientConfig::default(),
         distributed: DistributedConfig::default(),
         lp: LpConfig::default(),
-        eval: eval_config(cap, EvalConfig::default().discount),
+        // Each cell evaluates with its model's own discount (`eval_config`).
+        eval: EvalConfig {
+            memory_cap: cap,
+            ..EvalConfig::default()
+        },
         references,
         entries,
         wall_seconds,
@@ -637,7 +641,7 @@ fn lspi_q(
         &mut stream_rng(run_seed(master, cell, seed, 63, 0), 0),
     )?;
     let config = LspiConfig {
-        discount: mdp.discount(),
+        discount: Some(mdp.discount()),
         memory_cap: cap,
         ..LspiConfig::default()
     };
@@ -669,7 +673,7 @@ fn train(ctx: &Ctx<'_>, learner: LearnerArg) -> Result<(Outcome, f64), coordinat
         LearnerArg::Qlearning => {
             let mut q = fresh_q(mdp, BasisKind::Pair, IndicatorCoding::OneHot)?;
             let config = QLearningConfig {
-                discount: gamma,
+                discount: Some(gamma),
                 memory_cap: cap,
                 ..QLearningConfig::default()
             };
@@ -685,7 +689,7 @@ fn train(ctx: &Ctx<'_>, learner: LearnerArg) -> Result<(Outcome, f64), coordinat
                 q
             };
             let config = PolicyGradientConfig {
-                discount: gamma,
+                discount: Some(gamma),
                 memory_cap: cap,
                 ..PolicyGradientConfig::default()
             };
@@ -705,7 +709,7 @@ fn train(ctx: &Ctx<'_>, learner: LearnerArg) -> Result<(Outcome, f64), coordinat
             };
             let view = FactoredLocalView::new(mdp)?;
             let config = DistributedConfig {
-                discount: gamma,
+                discount: Some(gamma),
                 memory_cap: cap,
                 ..DistributedConfig::default()
             };

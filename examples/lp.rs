@@ -133,7 +133,7 @@ fn run(args: Args) -> Result<(), cli::Failure> {
     let eval = EvalConfig {
         runs: args.runs,
         horizon: args.steps,
-        discount: mdp.discount(),
+        discount: Some(mdp.discount()),
         memory_cap: args.memory_cap,
     };
     eval.validate()?;

@@ -105,6 +105,7 @@ fn row(args: &Args, n: usize, cap: MemoryCap) -> Result<serde_json::Value, coord
     )?;
     let k = q.num_features();
     let config = LspiConfig {
+        discount: Some(SysAdminParams::default().discount),
         solver: match args.solver {
             SolverArg::Auto => LspiSolver::Auto,
             SolverArg::Dense => LspiSolver::Dense,
@@ -114,6 +115,7 @@ fn row(args: &Args, n: usize, cap: MemoryCap) -> Result<serde_json::Value, coord
         ..LspiConfig::default()
     };
     let config = LspiConfig {
+        discount: Some(SysAdminParams::default().discount),
         krylov_restart: args.krylov_restart.unwrap_or(config.krylov_restart),
         krylov_tolerance: args.krylov_tolerance.unwrap_or(config.krylov_tolerance),
         krylov_forcing: args.krylov_forcing.unwrap_or(config.krylov_forcing),
@@ -175,7 +177,10 @@ fn row(args: &Args, n: usize, cap: MemoryCap) -> Result<serde_json::Value, coord
         "config": config,
     });
     if args.evaluate {
-        let eval = EvalConfig::default();
+        let eval = EvalConfig {
+            discount: Some(SysAdminParams::default().discount),
+            ..EvalConfig::default()
+        };
         let eval_seed = derive_seed(args.seed, 1);
         let t = Instant::now();
         let v = evaluate_with_seed(&env, &GreedyPolicy::new(&q), &eval, eval_seed)?.mean;

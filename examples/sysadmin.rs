@@ -188,6 +188,7 @@ fn learn_once(
     lp_q: Option<&LinearQFunction>,
 ) -> Result<f64, coordinated_rl::Error> {
     let eval = EvalConfig {
+        discount: Some(SysAdminParams::default().discount),
         memory_cap: cap,
         ..EvalConfig::default()
     };
@@ -203,6 +204,7 @@ fn learn_once(
     let lspi_q = || -> Result<LinearQFunction, coordinated_rl::Error> {
         let mut q = fresh_q()?;
         let config = LspiConfig {
+            discount: Some(SysAdminParams::default().discount),
             memory_cap: cap,
             ..LspiConfig::default()
         };
@@ -226,6 +228,7 @@ fn learn_once(
         LearnerArg::Qlearning => {
             let mut q = fresh_q()?;
             let config = QLearningConfig {
+                discount: Some(SysAdminParams::default().discount),
                 memory_cap: cap,
                 ..QLearningConfig::default()
             };
@@ -236,6 +239,7 @@ fn learn_once(
             let mut q = lspi_q()?;
             let mut rng = stream_rng(derive_seed(seed, 2 * set), 1);
             let config = PolicyGradientConfig {
+                discount: Some(SysAdminParams::default().discount),
                 memory_cap: cap,
                 ..PolicyGradientConfig::default()
             };
@@ -253,6 +257,7 @@ fn learn_once(
                 env,
                 scheme,
                 &DistributedConfig {
+                    discount: Some(SysAdminParams::default().discount),
                     memory_cap: cap,
                     ..DistributedConfig::default()
                 },
@@ -424,6 +429,7 @@ fn run(args: Args) -> Result<(), cli::Failure> {
     let threads = cli::thread_count(args.threads, args.memory_cap)?;
     let pool = cli::thread_pool(threads)?;
     let eval = EvalConfig {
+        discount: Some(SysAdminParams::default().discount),
         memory_cap: args.memory_cap,
         ..EvalConfig::default()
     };

@@ -25,8 +25,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::mdp::{
-    Policy, SampleCorpus, Simulator, UniformRandomPolicy, check_discount_matches,
-    collect_samples_capped,
+    Policy, SampleCorpus, Simulator, UniformRandomPolicy, collect_samples_capped, resolve_discount,
 };
 use crate::memory::{MemoryCap, MemoryEstimate};
 
@@ -49,10 +48,10 @@ pub struct EvalConfig {
     pub runs: usize,
     /// Steps per run H; rewards of steps 0..H−1 count (100).
     pub horizon: usize,
-    /// Discount factor γ of the return (0.95, SysAdmin's). It must equal the environment's
-    /// [`Simulator::discount`] (checked: [`Error::DiscountMismatch`]); it is kept here so that
-    /// result files record it.
-    pub discount: f64,
+    /// Discount factor γ of the return; `None` (the default) takes the environment's
+    /// [`Simulator::discount`]. A set value must equal it (checked: [`Error::DiscountMismatch`]);
+    /// result files record the value they ran with.
+    pub discount: Option<f64>,
     /// Cap on the evaluation's predicted memory ([`EvalConfig::memory_estimate`]): the per-run
     /// values and each worker thread's state, action and reward buffers.
     pub memory_cap: MemoryCap,
@@ -63,7 +62,7 @@ impl Default for EvalConfig {
         EvalConfig {
             runs: 20,
             horizon: 100,
-            discount: 0.95,
+            discount: None,
             memory_cap: MemoryCap::DEFAULT,
         }
     }
@@ -82,10 +81,12 @@ impl EvalConfig {
                 reason: "must be at least 1".into(),
             });
         }
-        if !(0.0..=1.0).contains(&self.discount) {
+        if let Some(g) = self.discount
+            && !(0.0..=1.0).contains(&g)
+        {
             return Err(Error::InvalidConfig {
                 field: "EvalConfig.discount".into(),
-                value: self.discount.to_string(),
+                value: g.to_string(),
                 reason: "must lie in [0, 1]".into(),
             });
         }
@@ -156,7 +157,7 @@ where
     R: Rng + ?Sized,
 {
     config.validate()?;
-    check_discount_matches("EvalConfig.discount", config.discount, env.discount())?;
+    let gamma = resolve_discount("EvalConfig.discount", config.discount, env.discount())?;
     policy.check_action_counts(env.action_counts())?;
     let mut rng = rng;
     let n = env.num_agents();
@@ -169,7 +170,7 @@ where
         policy.act(&state, &mut joint_action, &mut rng)?;
         let status = env.step_into(&state, &joint_action, &mut next, &mut rewards, &mut rng)?;
         total += discount * rewards.iter().sum::<f64>();
-        discount *= config.discount;
+        discount *= gamma;
         if status.terminated || status.truncated {
             break;
         }
@@ -216,7 +217,7 @@ where
     P: Policy<E::State> + Sync,
 {
     config.validate()?;
-    check_discount_matches("EvalConfig.discount", config.discount, env.discount())?;
+    resolve_discount("EvalConfig.discount", config.discount, env.discount())?;
     policy.check_action_counts(env.action_counts())?;
     if env.num_agents() == 0 {
         return Err(Error::InvalidConfig {
@@ -335,11 +336,11 @@ mod tests {
                 ..EvalConfig::default()
             },
             EvalConfig {
-                discount: f64::NAN,
+                discount: Some(f64::NAN),
                 ..EvalConfig::default()
             },
             EvalConfig {
-                discount: 1.5,
+                discount: Some(1.5),
                 ..EvalConfig::default()
             },
         ] {

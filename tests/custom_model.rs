@@ -55,7 +55,7 @@ fn model_based_and_batch_learners_reach_near_optimal_values() {
             let corpus = collect_protocol_samples(&mdp, &mut stream_rng(7, set)).unwrap();
             q.set_weights(&vec![0.0; q.num_features()]).unwrap();
             let cfg = LspiConfig {
-                discount: GAMMA,
+                discount: Some(GAMMA),
                 ..LspiConfig::default()
             };
             lspi(&mut q, &corpus, &cfg).unwrap();
@@ -94,7 +94,7 @@ fn the_krylov_solver_matches_the_dense_one() {
     .unwrap();
     let corpus = collect_protocol_samples(&mdp, &mut stream_rng(11, 0)).unwrap();
     let base = LspiConfig {
-        discount: GAMMA,
+        discount: Some(GAMMA),
         ..LspiConfig::default()
     };
     let run = |cfg: &LspiConfig| {
@@ -177,7 +177,7 @@ fn online_learners_improve_on_random() {
     let basis = local_basis(&mdp, BasisKind::Single).unwrap();
     let mut q = LinearQFunction::new(basis, &PlanOptions::default()).unwrap();
     let cfg = PolicyGradientConfig {
-        discount: GAMMA,
+        discount: Some(GAMMA),
         ..PolicyGradientConfig::default()
     };
     policy_gradient(&mdp, &mut q, &cfg, &mut stream_rng(3, 1)).unwrap();
@@ -191,7 +191,7 @@ fn online_learners_improve_on_random() {
     let view = FactoredLocalView::new(&mdp).unwrap();
     for scheme in [DistributedScheme::Reward, DistributedScheme::ValueFunction] {
         let cfg = DistributedConfig {
-            discount: GAMMA,
+            discount: Some(GAMMA),
             ..DistributedConfig::default()
         };
         let rep = train_distributed(&mdp, &view, scheme, &cfg, &mut stream_rng(3, 2)).unwrap();
@@ -221,7 +221,7 @@ fn coordinated_q_learning_improves_on_random() {
     let basis = local_basis_coded(&mdp, BasisKind::Single, IndicatorCoding::OneHot).unwrap();
     let mut q = LinearQFunction::new(basis, &PlanOptions::default()).unwrap();
     let cfg = QLearningConfig {
-        discount: GAMMA,
+        discount: Some(GAMMA),
         ..QLearningConfig::default()
     };
     coordinated_q_learning(&mdp, &mut q, &cfg, &mut stream_rng(3, 0)).unwrap();
@@ -236,14 +236,58 @@ fn coordinated_q_learning_improves_on_random() {
 #[test]
 fn the_discount_is_checked_against_the_model() {
     let mdp = pumps(2);
-    let mut q = LinearQFunction::new(
-        local_basis(&mdp, BasisKind::Single).unwrap(),
-        &PlanOptions::default(),
-    )
-    .unwrap();
-    let wrong = QLearningConfig::default(); // γ = 0.95, the model's is 0.9
+    let fresh = || {
+        LinearQFunction::new(
+            local_basis(&mdp, BasisKind::Single).unwrap(),
+            &PlanOptions::default(),
+        )
+        .unwrap()
+    };
+    // A set discount other than the model's (0.9) is refused, by every learner.
+    let wrong = QLearningConfig {
+        discount: Some(0.95),
+        episodes_per_agent: 2,
+        ..QLearningConfig::default()
+    };
     assert!(matches!(
-        coordinated_q_learning(&mdp, &mut q, &wrong, &mut stream_rng(0, 0)),
+        coordinated_q_learning(&mdp, &mut fresh(), &wrong, &mut stream_rng(0, 0)),
         Err(coordinated_rl::Error::DiscountMismatch { .. })
     ));
+    let wrong_pg = PolicyGradientConfig {
+        discount: Some(0.95),
+        ..PolicyGradientConfig::default()
+    };
+    assert!(matches!(
+        policy_gradient(&mdp, &mut fresh(), &wrong_pg, &mut stream_rng(0, 0)),
+        Err(coordinated_rl::Error::DiscountMismatch { .. })
+    ));
+    // The defaults take the model's discount: the same run as with it set, bit for bit.
+    let short = QLearningConfig {
+        episodes_per_agent: 2,
+        ..QLearningConfig::default()
+    };
+    let set = QLearningConfig {
+        discount: Some(GAMMA),
+        ..short.clone()
+    };
+    let (mut a, mut b) = (fresh(), fresh());
+    coordinated_q_learning(&mdp, &mut a, &short, &mut stream_rng(4, 0)).unwrap();
+    coordinated_q_learning(&mdp, &mut b, &set, &mut stream_rng(4, 0)).unwrap();
+    assert_eq!(a.weights(), b.weights());
+    // LSPI takes the corpus's recorded discount, and needs one set when it records none.
+    let corpus = collect_protocol_samples(&mdp, &mut stream_rng(5, 0)).unwrap();
+    assert_eq!(corpus.discount(), Some(GAMMA));
+    let (mut a, mut b) = (fresh(), fresh());
+    lspi(&mut a, &corpus, &LspiConfig::default()).unwrap();
+    let set = LspiConfig {
+        discount: Some(GAMMA),
+        ..LspiConfig::default()
+    };
+    lspi(&mut b, &corpus, &set).unwrap();
+    assert_eq!(a.weights(), b.weights());
+    let mut bare = corpus.clone();
+    bare.set_discount(None);
+    let e = lspi(&mut fresh(), &bare, &LspiConfig::default()).unwrap_err();
+    assert!(e.to_string().contains("LspiConfig.discount"), "{e}");
+    lspi(&mut fresh(), &bare, &set).unwrap();
 }

@@ -163,7 +163,7 @@ fn errors_are_typed() {
     ));
     // A discount other than the environment's is refused, not silently used.
     let other = EvalConfig {
-        discount: 0.9,
+        discount: Some(0.9),
         ..EvalConfig::default()
     };
     assert!(matches!(

@@ -31,7 +31,7 @@ fn lspi_share(mdp: &FactoredMdp, r: &ModelReference, kind: BasisKind, config: &L
             LinearQFunction::new(local_basis(mdp, kind).unwrap(), &PlanOptions::default()).unwrap();
         let corpus = collect_protocol_samples(mdp, &mut stream_rng(17, set)).unwrap();
         let cfg = LspiConfig {
-            discount: mdp.discount(),
+            discount: Some(mdp.discount()),
             ..config.clone()
         };
         lspi(&mut q, &corpus, &cfg).unwrap();
@@ -67,7 +67,7 @@ fn lspi_evaluates_the_uniform_policy_first() {
     .unwrap();
     let corpus = collect_protocol_samples(&mdp, &mut stream_rng(1, 0)).unwrap();
     let cfg = LspiConfig {
-        discount: mdp.discount(),
+        discount: Some(mdp.discount()),
         ..LspiConfig::default()
     };
     let rep = lspi(&mut q, &corpus, &cfg).unwrap();
@@ -124,7 +124,7 @@ fn lspi_reports_every_safeguard_and_keeps_accepted_weights() {
     let corpus = collect_protocol_samples(&mdp, &mut stream_rng(5, 0)).unwrap();
     let mut q = q0.clone();
     let cfg = LspiConfig {
-        discount: mdp.discount(),
+        discount: Some(mdp.discount()),
         ..LspiConfig::default()
     };
     let rep = lspi(&mut q, &corpus, &cfg).unwrap();
@@ -237,7 +237,7 @@ fn q_learning_shares_blocks_by_scope() {
     .unwrap();
     let share = |credit: LocalCredit| {
         let config = QLearningConfig {
-            discount: mdp.discount(),
+            discount: Some(mdp.discount()),
             credit: QCredit::Local(credit),
             ..QLearningConfig::default()
         };
@@ -269,7 +269,7 @@ fn policy_gradient_from_scratch() {
         let run = |config: PolicyGradientConfig| {
             let mut q = q0.clone();
             let cfg = PolicyGradientConfig {
-                discount: mdp.discount(),
+                discount: Some(mdp.discount()),
                 ..config
             };
             policy_gradient(&mdp, &mut q, &cfg, &mut stream_rng(4, 0)).unwrap();
@@ -299,7 +299,7 @@ fn mismatched_q_and_simulator_are_typed_errors() {
     .unwrap();
     for start in [1.0, 0.0] {
         let config = QLearningConfig {
-            discount: big.discount(),
+            discount: Some(big.discount()),
             exploration: coordinated_rl::learn::baselines::Exploration {
                 start,
                 end: 0.0,
@@ -311,7 +311,7 @@ fn mismatched_q_and_simulator_are_typed_errors() {
         assert!(r.is_err(), "start {start}");
     }
     let config = PolicyGradientConfig {
-        discount: big.discount(),
+        discount: Some(big.discount()),
         ..PolicyGradientConfig::default()
     };
     assert!(policy_gradient(&big, &mut q0.clone(), &config, &mut stream_rng(0, 0)).is_err());
@@ -328,7 +328,7 @@ fn policy_gradient_from_zero_keeps_trained_weights() {
     )
     .unwrap();
     let config = PolicyGradientConfig {
-        discount: mdp.discount(),
+        discount: Some(mdp.discount()),
         iterations: 3,
         ..PolicyGradientConfig::default()
     };

@@ -125,6 +125,11 @@ fn reference_q_learning(
     seed: u64,
     max_steps: u64,
 ) -> (LinearQFunction, u64) {
+    // The learner's discount: the config's, else the simulator's.
+    let config = &QLearningConfig {
+        discount: Some(config.discount.unwrap_or(sys.discount())),
+        ..config.clone()
+    };
     let mut q = q0.clone();
     let mut ws = q.workspace();
     let mut rng = stream_rng(seed, 0);
@@ -155,7 +160,7 @@ fn reference_q_learning(
             let alpha = config.learning_rate.at(steps);
             steps += 1;
             let r = tail.centre(rewards.iter().sum::<f64>());
-            let target = r + config.discount * q.greedy(&mut ws, &next).unwrap();
+            let target = r + config.discount.unwrap() * q.greedy(&mut ws, &next).unwrap();
             q.lms_step(&mut ws, &state, &action, target, alpha).unwrap();
             std::mem::swap(&mut state, &mut next);
         }
@@ -213,7 +218,7 @@ impl Tail {
             q.set_weights(&mean).unwrap();
         }
         assert_eq!(q.basis().blocks()[0].name(), "constant");
-        q.weights_mut()[0] += self.offset / (1.0 - config.discount);
+        q.weights_mut()[0] += self.offset / (1.0 - config.discount.unwrap());
     }
 }
 
@@ -265,6 +270,11 @@ fn session_q_learning(
     max_steps: u64,
     finish: bool,
 ) -> (LinearQFunction, u64) {
+    // The learner's discount: the config's, else the simulator's.
+    let config = &QLearningConfig {
+        discount: Some(config.discount.unwrap_or(sys.discount())),
+        ..config.clone()
+    };
     let mut q = q0.clone();
     let mut rng = stream_rng(seed, 0);
     let n = sys.num_agents();
@@ -298,7 +308,7 @@ fn session_q_learning(
             steps += 1;
             let mut step = ep.step(&action, &next).unwrap();
             let r = tail.centre(rewards.iter().sum::<f64>());
-            let target = r + config.discount * step.max_value().unwrap();
+            let target = r + config.discount.unwrap() * step.max_value().unwrap();
             step.update(target, alpha).unwrap();
             std::mem::swap(&mut state, &mut next);
         }
@@ -423,7 +433,7 @@ fn q_learning_config_errors_name_the_field() {
         ),
         (
             QLearningConfig {
-                discount: 1.0,
+                discount: Some(1.0),
                 ..QLearningConfig::default()
             },
             "QLearningConfig.discount",

@@ -132,7 +132,7 @@ fn corpus(c: &Chain, seed: u64) -> SampleCorpus<Vec<usize>> {
 
 fn config(rule: LspiStopRule) -> LspiConfig {
     LspiConfig {
-        discount: GAMMA,
+        discount: Some(GAMMA),
         max_iterations: 50,
         // The paper solves without a ridge; every (state, action) is visited.
         ridge: 0.0,

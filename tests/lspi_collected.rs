@@ -43,7 +43,7 @@ fn collected_lspi_equals_the_two_step_calls_for_each_solver() {
     let mdp = chorded_ring(5);
     for solver in [LspiSolver::Auto, LspiSolver::Dense, LspiSolver::Krylov] {
         let config = LspiConfig {
-            discount: mdp.discount(),
+            discount: Some(mdp.discount()),
             solver,
             ..LspiConfig::default()
         };
@@ -82,7 +82,7 @@ fn auto_streams_above_the_threshold_and_under_a_tight_cap() {
     let q0 = fresh(&mdp, BasisKind::Pair);
     assert!(q0.num_features() >= KRYLOV_MIN_FEATURES);
     let config = LspiConfig {
-        discount: mdp.discount(),
+        discount: Some(mdp.discount()),
         max_iterations: 2,
         ..LspiConfig::default()
     };
@@ -132,7 +132,7 @@ fn auto_streams_above_the_threshold_and_under_a_tight_cap() {
     );
     // A discount other than the model's is refused (before collecting).
     let other = LspiConfig {
-        discount: 0.5,
+        discount: Some(0.5),
         ..LspiConfig::default()
     };
     assert!(matches!(

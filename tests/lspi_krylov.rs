@@ -288,7 +288,7 @@ fn typed_errors_of_the_krylov_path() {
     let pi = UniformRandomPolicy::new(vec![2]).unwrap();
     let data = collect_samples(&mdp, &pi, 20, 10, &mut stream_rng(1, 0)).unwrap();
     let cfg = LspiConfig {
-        discount: 0.9,
+        discount: Some(0.9),
         ..LspiConfig::default()
     };
     assert!(matches!(
@@ -304,7 +304,8 @@ fn typed_errors_of_the_krylov_path() {
     let (_, q0, data) = setup(Topology::Ring { n: 4 });
     let mut samples = data.samples().to_vec();
     samples[5].rewards[0] = f64::NAN;
-    let bad = SampleCorpus::from_samples(samples);
+    let mut bad = SampleCorpus::from_samples(samples);
+    bad.set_discount(data.discount());
     assert!(matches!(
         lspi(&mut q0.clone(), &bad, &with(LspiSolver::Krylov)),
         Err(Error::Diverged { .. })

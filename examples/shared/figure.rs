@@ -252,16 +252,17 @@ pub fn task(
 /// The evaluation protocol of the figure's flags.
 fn eval_config(args: &FigureArgs) -> EvalConfig {
     EvalConfig {
+        discount: Some(SysAdminParams::default().discount),
         runs: args.runs,
         horizon: args.horizon,
         memory_cap: args.memory_cap,
-        ..Default::default()
     }
 }
 
 /// The DR/DVF settings (the defaults, under the run's memory cap).
 fn distributed_config(args: &FigureArgs) -> DistributedConfig {
     DistributedConfig {
+        discount: Some(SysAdminParams::default().discount),
         memory_cap: args.memory_cap,
         ..Default::default()
     }
@@ -271,6 +272,7 @@ fn distributed_config(args: &FigureArgs) -> DistributedConfig {
 /// The LSPI config of a figure run (the defaults under its memory cap).
 pub fn lspi_config(args: &FigureArgs) -> LspiConfig {
     LspiConfig {
+        discount: Some(SysAdminParams::default().discount),
         memory_cap: args.memory_cap,
         ..Default::default()
     }

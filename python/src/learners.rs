@@ -309,7 +309,7 @@ pub fn train(
             py.detach(|| -> PyResult<_> {
                 let mut q = fresh_q(&env, kind, false).py()?;
                 let lspi_config = LspiConfig {
-                    discount: env.discount(),
+                    discount: Some(env.discount()),
                     memory_cap: config.memory_cap,
                     ..LspiConfig::default()
                 };

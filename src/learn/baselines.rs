@@ -218,8 +218,9 @@ pub struct DistributedConfig {
     pub episodes_per_agent: usize,
     /// Steps per training episode (100).
     pub episode_length: usize,
-    /// Discount factor γ of the local Q-learning targets (0.95, SysAdmin's).
-    pub discount: f64,
+    /// Discount factor γ of the local Q-learning targets; `None` (the default) takes the
+    /// simulator's. A set value must equal the simulator's ([`Error::DiscountMismatch`]).
+    pub discount: Option<f64>,
     /// Step-size schedule per table entry.
     pub learning_rate: LearningRate,
     /// Exploration schedule over the episodes.
@@ -234,7 +235,7 @@ impl Default for DistributedConfig {
         DistributedConfig {
             episodes_per_agent: 50,
             episode_length: 100,
-            discount: 0.95,
+            discount: None,
             learning_rate: LearningRate::default(),
             exploration: Exploration::default(),
             memory_cap: MemoryCap::DEFAULT,
@@ -253,7 +254,7 @@ impl DistributedConfig {
             "episodes_per_agent, episode_length",
             &[self.episodes_per_agent, self.episode_length],
         )?;
-        super::check_discount("DistributedConfig.discount", self.discount)?;
+        super::check_discount_opt("DistributedConfig.discount", self.discount)?;
         self.learning_rate.validate()?;
         self.exploration.validate()
     }
@@ -511,7 +512,7 @@ where
     R: Rng + ?Sized,
 {
     config.validate()?;
-    crate::mdp::check_discount_matches(
+    let gamma = crate::mdp::resolve_discount(
         "DistributedConfig.discount",
         config.discount,
         env.discount(),
@@ -615,7 +616,7 @@ where
             let status = env.step_into(&state, &joint_action, &mut next, &mut rewards, &mut rng)?;
             steps += 1;
             ret += disc * rewards.iter().sum::<f64>();
-            disc *= config.discount;
+            disc *= gamma;
             locals(&next, &mut next_ls)?;
             for (i, m) in next_max.iter_mut().enumerate() {
                 let k = action_counts[i];
@@ -625,7 +626,7 @@ where
                     row_max(&tables[i][next_ls[i] * k..(next_ls[i] + 1) * k])
                 };
             }
-            coupling.targets(scheme, config.discount, &rewards, &next_max, &mut targets);
+            coupling.targets(scheme, gamma, &rewards, &next_max, &mut targets);
             for i in 0..n {
                 let idx = ls[i] * action_counts[i] + joint_action[i];
                 let updates = visits[i][idx];
@@ -740,7 +741,7 @@ mod tests {
         assert_eq!(ex.at(99, 100), 0.05);
         assert!(
             DistributedConfig {
-                discount: 1.0,
+                discount: Some(1.0),
                 ..DistributedConfig::default()
             }
             .validate()

@@ -27,6 +27,11 @@ pub(crate) fn check_discount(field: &str, discount: f64) -> Result<()> {
     }
 }
 
+/// Errors unless a set discount γ lies in [0, 1) (`None`, the model's, is always valid).
+pub(crate) fn check_discount_opt(field: &str, discount: Option<f64>) -> Result<()> {
+    discount.map_or(Ok(()), |g| check_discount(field, g))
+}
+
 /// Errors unless every count is at least 1; `name` lists them for the message.
 pub(crate) fn check_counts(name: &str, counts: &[usize]) -> Result<()> {
     if counts.iter().all(|&c| c > 0) {

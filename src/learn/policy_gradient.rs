@@ -65,8 +65,9 @@ pub struct PolicyGradientConfig {
     pub episodes_per_iteration: usize,
     /// Steps per episode.
     pub episode_length: usize,
-    /// Discount γ in [0, 1).
-    pub discount: f64,
+    /// Discount γ in [0, 1); `None` (the default) takes the simulator's. A set value must
+    /// equal the simulator's ([`Error::DiscountMismatch`]).
+    pub discount: Option<f64>,
     /// Inverse temperature β > 0 of the softmax policy.
     pub beta: f64,
     /// Gradient-ascent step size of [`PgStep::Vanilla`].
@@ -95,7 +96,7 @@ impl Default for PolicyGradientConfig {
             iterations: 30,
             episodes_per_iteration: 20,
             episode_length: 100,
-            discount: 0.95,
+            discount: None,
             beta: 5.0,
             step_size: 0.02,
             step: PgStep::default(),
@@ -109,6 +110,12 @@ impl Default for PolicyGradientConfig {
 }
 
 impl PolicyGradientConfig {
+    /// The discount of a run whose config was resolved (`policy_gradient` sets it from the
+    /// simulator when `None`); NaN, which the run would report as divergence, if it was not.
+    fn gamma(&self) -> f64 {
+        self.discount.unwrap_or(f64::NAN)
+    }
+
     /// Checks every field.
     ///
     /// # Errors
@@ -130,8 +137,10 @@ impl PolicyGradientConfig {
                 return bad(name, "0".into(), "must be at least 1");
             }
         }
-        if !(0.0..1.0).contains(&self.discount) {
-            return bad("discount", self.discount.to_string(), "must be in [0, 1)");
+        if let Some(g) = self.discount
+            && !(0.0..1.0).contains(&g)
+        {
+            return bad("discount", g.to_string(), "must be in [0, 1)");
         }
         if !(self.beta > 0.0 && self.beta.is_finite()) {
             return bad("beta", self.beta.to_string(), "must be positive and finite");
@@ -279,11 +288,17 @@ where
     R: Rng + ?Sized,
 {
     config.validate()?;
-    crate::mdp::check_discount_matches(
+    let gamma = crate::mdp::resolve_discount(
         "PolicyGradientConfig.discount",
         config.discount,
         env.discount(),
     )?;
+    // The run's config, its discount resolved (read through `PolicyGradientConfig::gamma`).
+    let resolved = PolicyGradientConfig {
+        discount: Some(gamma),
+        ..config.clone()
+    };
+    let config = &resolved;
     let mut rng = rng;
     crate::mdp::check_same_action_counts(q.basis().action_counts(), env.action_counts())?;
     let n = env.num_agents().max(1);
@@ -360,7 +375,7 @@ where
             lengths[e] = t;
             let mut ret = 0.0;
             for t in (0..t).rev() {
-                ret = rewards_t[e * h + t] + config.discount * ret;
+                ret = rewards_t[e * h + t] + config.gamma() * ret;
             }
             mean_return += ret / m as f64;
             episode_returns[e] = ret;
@@ -392,7 +407,7 @@ where
         for e in 0..m {
             let mut g = 0.0;
             for t in (0..lengths[e]).rev() {
-                g = rewards_t[e * h + t] + config.discount * g;
+                g = rewards_t[e * h + t] + config.gamma() * g;
                 togo[e * h + t] = g;
             }
         }
@@ -408,7 +423,7 @@ where
             } else {
                 0.0
             };
-            let disc = config.discount.powi(t as i32);
+            let disc = config.gamma().powi(t as i32);
             for &e in &alive {
                 let c = disc * (togo[e * h + t] - base) / m as f64;
                 score_at(&scores, &starts, &layout, e * h + t).add_to(&layout, c, &mut grad);
@@ -509,7 +524,7 @@ where
         action.extend_from_slice(ws.action());
         let status = env.step_into(&state, &action, &mut next_state, &mut rewards, rng)?;
         ret += disc * rewards.iter().sum::<f64>() / n;
-        disc *= config.discount;
+        disc *= config.gamma();
         std::mem::swap(&mut state, &mut next_state);
         if status.terminated || status.truncated {
             break;

@@ -102,8 +102,9 @@ pub struct QLearningConfig {
     pub max_episodes: usize,
     /// Steps per episode (each starts from `reset`).
     pub episode_length: usize,
-    /// Discount γ in [0, 1).
-    pub discount: f64,
+    /// Discount γ in [0, 1); `None` (the default) takes the simulator's. A set value must
+    /// equal the simulator's ([`Error::DiscountMismatch`]).
+    pub discount: Option<f64>,
     /// Step-size schedule over the number of updates so far.
     pub learning_rate: LearningRate,
     /// ε-greedy exploration schedule over episodes.
@@ -130,7 +131,7 @@ impl Default for QLearningConfig {
             episodes_per_agent: 200,
             max_episodes: DEFAULT_MAX_EPISODES,
             episode_length: 100,
-            discount: 0.95,
+            discount: None,
             learning_rate: LearningRate {
                 initial: 0.1,
                 exponent: 0.0,
@@ -147,6 +148,12 @@ impl Default for QLearningConfig {
 }
 
 impl QLearningConfig {
+    /// The discount of a run whose config was resolved (`coordinated_q_learning` sets it from
+    /// the simulator when `None`); NaN, which a run would report as divergence, if it was not.
+    fn gamma(&self) -> f64 {
+        self.discount.unwrap_or(f64::NAN)
+    }
+
     /// The number of training episodes with `agents` agents:
     /// min(`episodes_per_agent` × max(1, agents), `max_episodes`).
     pub fn episodes(&self, agents: usize) -> usize {
@@ -176,13 +183,7 @@ impl QLearningConfig {
                 });
             }
         }
-        if !(0.0..1.0).contains(&self.discount) {
-            return Err(Error::InvalidConfig {
-                field: "QLearningConfig.discount".into(),
-                value: self.discount.to_string(),
-                reason: "must lie in [0, 1)".into(),
-            });
-        }
+        crate::learn::check_discount_opt("QLearningConfig.discount", self.discount)?;
         if !(0.0..=1.0).contains(&self.reward_centering) {
             return Err(Error::InvalidConfig {
                 field: "QLearningConfig.reward_centering".into(),
@@ -271,11 +272,14 @@ where
     R: Rng + ?Sized,
 {
     config.validate()?;
-    crate::mdp::check_discount_matches(
-        "QLearningConfig.discount",
-        config.discount,
-        env.discount(),
-    )?;
+    let gamma =
+        crate::mdp::resolve_discount("QLearningConfig.discount", config.discount, env.discount())?;
+    // The run's config, its discount resolved (read through `QLearningConfig::gamma`).
+    let resolved = QLearningConfig {
+        discount: Some(gamma),
+        ..config.clone()
+    };
+    let config = &resolved;
     crate::mdp::check_same_action_counts(q.basis().action_counts(), env.action_counts())?;
     let n = env.num_agents();
     let episodes = config.episodes(n);
@@ -338,7 +342,7 @@ where
     if offset != 0.0
         && let Some(c) = q.constant_feature()
     {
-        q.weights_mut()[c] += offset / (1.0 - config.discount);
+        q.weights_mut()[c] += offset / (1.0 - config.gamma());
         run.report.offset_in_constant = true;
     }
     result.map(|()| run.report)
@@ -443,7 +447,7 @@ impl Run {
         )?;
         let r: f64 = self.rewards.iter().sum();
         ret.0 += ret.1 * r / self.n.max(1) as f64;
-        ret.1 *= config.discount;
+        ret.1 *= config.gamma();
         let alpha = config.learning_rate.at(self.report.steps);
         self.report.steps += 1;
         Ok((r, alpha, status))
@@ -473,7 +477,7 @@ impl Run {
     /// Refuses an exploded estimate: |Q(x, a)| above the divergence factor times
     /// max |r − r̄| / (1 − γ).
     fn check_explosion(&self, value: f64, config: &QLearningConfig, episode: usize) -> Result<()> {
-        let bound = config.divergence_factor * self.reward_scale / (1.0 - config.discount);
+        let bound = config.divergence_factor * self.reward_scale / (1.0 - config.gamma());
         if self.reward_scale > 0.0 && value.abs() > bound {
             return Err(Error::Diverged {
                 learner: LEARNER,
@@ -536,7 +540,7 @@ impl Run {
                 let target = if status.terminated {
                     r
                 } else {
-                    r + config.discount * step.max_value()?
+                    r + config.gamma() * step.max_value()?
                 };
                 let steps = self.report.steps;
                 let lms = step
@@ -593,7 +597,7 @@ impl Run {
                 self.check_explosion(step.current().value, config, episode)?;
                 let steps = self.report.steps;
                 let up = step
-                    .update_local(&centred, config.discount, !status.terminated, alpha)
+                    .update_local(&centred, config.gamma(), !status.terminated, alpha)
                     .map_err(|e| relabel(e, steps, episode))?;
                 self.squared_errors.0 += up.squared_errors;
                 self.squared_errors.1 += self.n as u64;

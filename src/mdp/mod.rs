@@ -41,4 +41,4 @@ pub use sample::{
     Sample, SampleCorpus, collect_samples, collect_samples_capped, sample_corpus_estimate,
     stream_samples,
 };
-pub use simulator::{Simulator, Step, StepStatus, check_discount_matches};
+pub use simulator::{Simulator, Step, StepStatus, check_discount_matches, resolve_discount};

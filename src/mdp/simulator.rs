@@ -164,6 +164,31 @@ pub fn check_discount_matches(config_field: &'static str, config: f64, model: f6
     }
 }
 
+/// The discount a learner or an evaluation uses: `config` when it is set (it must then equal
+/// the model's: [`Error::DiscountMismatch`] naming `config_field`), else the model's own.
+///
+/// # Errors
+/// [`Error::DiscountMismatch`] for a set discount other than the model's.
+///
+/// # Examples
+/// ```
+/// use coordinated_rl::mdp::resolve_discount;
+/// assert_eq!(resolve_discount("MyConfig.discount", None, 0.9)?, 0.9);
+/// assert_eq!(resolve_discount("MyConfig.discount", Some(0.9), 0.9)?, 0.9);
+/// assert!(resolve_discount("MyConfig.discount", Some(0.95), 0.9).is_err());
+/// # Ok::<(), coordinated_rl::Error>(())
+/// ```
+pub fn resolve_discount(
+    config_field: &'static str,
+    config: Option<f64>,
+    model: f64,
+) -> Result<f64> {
+    match config {
+        Some(g) => check_discount_matches(config_field, g, model).map(|()| g),
+        None => Ok(model),
+    }
+}
+
 /// Draws a value from a distribution row by inversion of its CDF (one uniform draw).
 #[inline]
 pub(crate) fn sample_row<R: Rng + ?Sized>(row: &[f64], rng: &mut R) -> usize {

@@ -55,7 +55,8 @@ pub struct CollectedLspi {
 /// let mdp = SysAdmin::new(Topology::Ring { n: 4 }, SysAdminParams::default())?.to_factored_mdp()?;
 /// let mut q = LinearQFunction::new(local_basis(&mdp, BasisKind::Single)?, &PlanOptions::default())?;
 /// let random = UniformRandomPolicy::new(vec![2; 4])?;
-/// let config = LspiConfig { discount: mdp.discount(), ..LspiConfig::default() };
+/// // The discount is the simulator's unless set (a set one must agree).
+/// let config = LspiConfig::default();
 /// let run = lspi_collected(&mdp, &random, 40, 15, &mut q, &config, &mut stream_rng(1, 0))?;
 /// assert_eq!(run.samples, 600);
 /// assert_eq!(run.report.solver, LspiMethod::Dense); // few features: the dense solver
@@ -76,7 +77,7 @@ where
     R: Rng + ?Sized,
 {
     config.validate()?;
-    crate::mdp::check_discount_matches("LspiConfig.discount", config.discount, env.discount())?;
+    let config = &config.resolved(Some(env.discount()))?;
     let planned = episodes.saturating_mul(episode_length);
     let method = config.method_for(q, planned);
     if method == LspiMethod::Dense {

@@ -73,8 +73,11 @@ impl LspiStopRule {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct LspiConfig {
-    /// Discount γ in [0, 1).
-    pub discount: f64,
+    /// Discount γ in [0, 1); `None` (the default) takes the discount the corpus records (the
+    /// simulator's, for [`lspi_collected`](super::lspi_collected)). A set value must equal a
+    /// recorded one ([`Error::DiscountMismatch`](crate::Error::DiscountMismatch)); a corpus that
+    /// records none needs it set.
+    pub discount: Option<f64>,
     /// Most policy-iteration steps (LSTDQ solves), at least 1.
     pub max_iterations: usize,
     /// Weight-change tolerance, ≥ 0: relative under [`LspiStopRule::StableOrRelative`],
@@ -239,7 +242,7 @@ pub const KRYLOV_MIN_FEATURES: usize = 600;
 impl Default for LspiConfig {
     fn default() -> Self {
         LspiConfig {
-            discount: 0.95,
+            discount: None,
             max_iterations: 20,
             weight_tolerance: 1e-6,
             ridge: 1e-2,
@@ -274,6 +277,36 @@ pub(crate) fn bad_field(field: &str, value: impl ToString, reason: &str) -> Erro
 }
 
 impl LspiConfig {
+    /// This config with its discount resolved against the one the data records (`recorded`:
+    /// the corpus's, or the simulator's): the set one when it agrees, else the recorded one.
+    ///
+    /// # Errors
+    /// [`crate::Error::DiscountMismatch`] for a set discount other than the recorded one;
+    /// [`crate::Error::InvalidConfig`] when neither is known.
+    pub(crate) fn resolved(&self, recorded: Option<f64>) -> crate::Result<LspiConfig> {
+        let gamma = match (self.discount, recorded) {
+            (Some(g), Some(m)) => crate::mdp::resolve_discount("LspiConfig.discount", Some(g), m)?,
+            (Some(g), None) => g,
+            (None, Some(m)) => m,
+            (None, None) => {
+                return Err(crate::Error::InvalidConfig {
+                    field: "LspiConfig.discount".into(),
+                    value: "None".into(),
+                    reason: "the corpus records no discount: set this field".into(),
+                });
+            }
+        };
+        Ok(LspiConfig {
+            discount: Some(gamma),
+            ..self.clone()
+        })
+    }
+
+    /// The discount of a resolved config ([`resolved`](Self::resolved)); NaN if unresolved.
+    pub(crate) fn gamma(&self) -> f64 {
+        self.discount.unwrap_or(f64::NAN)
+    }
+
     /// The defaults with every safeguard off: plain LSPI as Lagoudakis & Parr (2003) run it
     /// (and this crate did before the safeguards existed). The first policy is the greedy
     /// one of the current weights ([`LspiInitialPolicy::Greedy`]), the ridge shrinks toward
@@ -351,7 +384,7 @@ impl LspiConfig {
     /// `LspiConfig.krylov_forcing`); the discount is
     /// checked by the learners' shared discount check.
     pub fn validate(&self) -> Result<()> {
-        crate::learn::check_discount("LspiConfig.discount", self.discount)?;
+        crate::learn::check_discount_opt("LspiConfig.discount", self.discount)?;
         if self.max_iterations == 0 {
             return Err(bad_field("max_iterations", 0, "must be at least 1"));
         }

@@ -176,7 +176,7 @@ pub(super) fn lspi_dense(
         let s = ranges.iter().position(|r| r.contains(&i)).unwrap_or(0);
         fold_of[s]
     };
-    let gamma = config.discount;
+    let gamma = config.gamma();
     let episodic = samples.iter().any(|s| s.terminated);
     let range = RangeCheck::of_rewards(samples.iter().map(|s| s.reward()), gamma, episodic);
     let rewards_mean =

@@ -61,12 +61,10 @@ pub fn lspi_corpus(
     config: &LspiConfig,
 ) -> Result<LspiReport> {
     config.validate()?;
-    if let Some(model) = corpus.discount {
-        crate::mdp::check_discount_matches("LspiConfig.discount", config.discount, model)?;
-    }
     if corpus.is_empty() {
         return Err(Error::EmptyCorpus { what: "lspi" });
     }
+    let config = &config.resolved(corpus.discount)?;
     check_corpus(q, corpus)?;
     if config.ridge_selection == RidgeSelection::CrossValidated {
         return Err(bad_field(
@@ -277,7 +275,7 @@ fn run<I: Idx>(
     next_states: &PackedStates,
     config: &LspiConfig,
 ) -> Result<LspiReport> {
-    let gamma = config.discount;
+    let gamma = config.gamma();
     let k = tape.num_features();
     let b = tape.rhs();
     if let Some(i) = b.iter().position(|v| !v.is_finite()) {

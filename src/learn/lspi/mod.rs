@@ -145,12 +145,10 @@ pub fn lspi(
     config: &LspiConfig,
 ) -> Result<LspiReport> {
     config.validate()?;
-    if let Some(model) = corpus.discount() {
-        crate::mdp::check_discount_matches("LspiConfig.discount", config.discount, model)?;
-    }
     if corpus.is_empty() {
         return Err(Error::EmptyCorpus { what: "lspi" });
     }
+    let config = &config.resolved(corpus.discount())?;
     let method = config.method_for(q, corpus.len());
     match method {
         LspiMethod::Dense => {
@@ -217,7 +215,7 @@ mod tests {
         }
         assert!(
             LspiConfig {
-                discount: 1.0,
+                discount: Some(1.0),
                 ..Default::default()
             }
             .validate()
@@ -232,6 +230,11 @@ mod tests {
         let c: LspiConfig = serde_json::from_str(old).unwrap();
         assert_eq!(c.stop_rule, LspiStopRule::StableOrRelative);
         assert_eq!(c.max_iterations, 7);
+        // A discount saved as a number loads as a set discount; a config without one takes
+        // the data's.
+        assert_eq!(c.discount, Some(0.9));
+        let none: LspiConfig = serde_json::from_str(r#"{"max_iterations":7}"#).unwrap();
+        assert_eq!(none.discount, None);
         let classic = LspiConfig {
             stop_rule: LspiStopRule::Classic,
             ..Default::default()
