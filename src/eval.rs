@@ -6,7 +6,7 @@
 //!
 //! where run k starts from [`Simulator::reset`], follows π for H steps and r_t^{(k)} = Σ_i r_{i,t}
 //! is the team reward of its step t (SysAdmin pays at step t the reward of the state x_t). The
-//! defaults R = 20 runs, H = 100 steps and γ = 0.95 are the spec's ([`EvalConfig`]).
+//! defaults R = 20 runs and H = 100 steps are the spec's, γ the environment's ([`EvalConfig`]).
 //!
 //! # Determinism
 //! The runs are independent and evaluated in parallel (rayon). Run k draws its randomness from
@@ -39,7 +39,7 @@ pub use crate::rng::{derive_seed, stream_rng};
 
 /// Settings of the Monte-Carlo evaluation protocol.
 ///
-/// Defaults (the spec's): `runs = 20`, `horizon = 100`, `discount = 0.95`; `memory_cap =`
+/// Defaults (the spec's): `runs = 20`, `horizon = 100`, `discount = None` (the environment's); `memory_cap =`
 /// [`MemoryCap::DEFAULT`] (4 GiB).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]

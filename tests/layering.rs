@@ -72,9 +72,8 @@ fn code_lines(text: &str) -> Vec<(usize, String)> {
                 let mut depth = 0i64;
                 let mut k = j;
                 while k < lines.len() {
-                    let code = strip_comment(lines[k].trim_start());
-                    depth += code.matches('{').count() as i64 - code.matches('}').count() as i64;
-                    if depth <= 0 && k > j || (depth == 0 && k == j && code.contains('}')) {
+                    depth += brace_balance(strip_comment(lines[k].trim_start()));
+                    if depth <= 0 {
                         break;
                     }
                     k += 1;
@@ -89,6 +88,30 @@ fn code_lines(text: &str) -> Vec<(usize, String)> {
         i += 1;
     }
     out
+}
+
+/// `{` minus `}` in a line of code, outside string and char literals (`"{"`, `'}'`, `'\''`).
+fn brace_balance(code: &str) -> i64 {
+    let b = code.as_bytes();
+    let (mut depth, mut i) = (0i64, 0);
+    while i < b.len() {
+        match b[i] {
+            b'"' => {
+                i += 1;
+                while i < b.len() && b[i] != b'"' {
+                    i += if b[i] == b'\\' { 2 } else { 1 };
+                }
+            }
+            // A char literal: 'x' or '\x' (a lifetime has no closing quote there).
+            b'\'' if i + 2 < b.len() && b[i + 2] == b'\'' => i += 2,
+            b'\'' if i + 3 < b.len() && b[i + 1] == b'\\' && b[i + 3] == b'\'' => i += 3,
+            b'{' => depth += 1,
+            b'}' => depth -= 1,
+            _ => {}
+        }
+        i += 1;
+    }
+    depth
 }
 
 /// `t` without a trailing `//` comment (not inside a string: this crate has no "//" literals in
@@ -316,6 +339,20 @@ fn every_layer_imports_only_lower_layers() {
         };
         modules_seen.insert(module.clone());
         let text = std::fs::read_to_string(f).unwrap();
+        // `super::` chains are resolved from the file's path, which is exact only without
+        // inline modules: refuse any but test modules (which `code_lines` skips).
+        for (line, code) in code_lines(&text) {
+            let t = code
+                .trim_start()
+                .trim_start_matches("pub ")
+                .trim_start_matches("pub(crate) ");
+            if t.starts_with("mod ") && t.contains('{') {
+                offenders.push(format!(
+                    "{}:{line}: an inline module (the layering test resolves super:: by file)",
+                    rel.display()
+                ));
+            }
+        }
         for (line, used) in imports(&text, &module_path(rel), &root) {
             let r = rank(&used).unwrap();
             if used != module && r >= own {
@@ -383,6 +420,14 @@ fn the_parser_finds_every_kind_of_import() {
         &root,
     );
     assert_eq!(after, [(3, "env".to_string())]);
+    // Braces inside literals of a test module do not end or extend its skip.
+    let literals = imports(
+        "#[cfg(test)]\nmod tests {\n    const C: char = '{';\n    let s = \"}}\";\n}\nuse crate::env::X;\n",
+        &["factor".to_string()],
+        &root,
+    );
+    assert_eq!(literals, [(6, "env".to_string())]);
+    assert_eq!(brace_balance("f('{', \"}\", '\\'', x) {"), 1);
     assert_eq!(
         module_path(Path::new("elimination/mod.rs")),
         ["elimination"]

@@ -196,7 +196,7 @@ def test_training_and_evaluating_do_not_hold_the_environment():
     def train():
         try:
             learn.policy_gradient(env, seed=1)
-            learn.evaluate(env, q, seed=2)
+            learn.evaluate(env, q, seed=2, runs=400)
         except Exception as e:  # noqa: BLE001 - reported by the main thread
             errors.append(f"worker: {e}")
         finally:
@@ -209,6 +209,9 @@ def test_training_and_evaluating_do_not_hold_the_environment():
         try:
             env.step({a: 0 for a in env.agents}) if env.agents else env.reset(seed=0)
             mine.greedy(env.state())
+            # A write to the very Q-function the worker evaluates: refused if the evaluation
+            # held it (a GIL-holding call, so it cannot overlap the worker's brief borrow).
+            q.set_weights(q.weights)
             steps += 1
         except RuntimeError as e:
             errors.append(str(e))

@@ -186,7 +186,7 @@ impl Exploration {
 
 /// Settings of [`train_distributed`], the same for DR and DVF and at every size.
 ///
-/// Defaults: `episodes_per_agent = 50`, `episode_length = 100`, `discount = 0.95`,
+/// Defaults: `episodes_per_agent = 50`, `episode_length = 100`, `discount = None` (the simulator's),
 /// `learning_rate` = [`LearningRate::default`] (α_k = max(0.05, (1 + k)^−0.6)),
 /// `exploration` = [`Exploration::default`] (ε from 1 to 0.05 over the first half, then 0.05).
 ///

@@ -44,7 +44,7 @@ pub enum PgStep {
 
 /// Policy-gradient settings.
 ///
-/// Defaults: 30 iterations of 20 episodes of 100 steps, γ = 0.95, β = 5, the natural-gradient
+/// Defaults: 30 iterations of 20 episodes of 100 steps, γ the simulator's, β = 5, the natural-gradient
 /// step ([`PgStep::Natural`]) with a KL of 0.01 per agent and iteration, at most 20 conjugate
 /// gradient steps, Fisher damping 1 (relative to the mean diagonal: the direction is
 /// (F + tr(F)/k · I)⁻¹ g), per-time baseline on, `memory_cap =` [`MemoryCap::DEFAULT`]

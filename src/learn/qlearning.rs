@@ -81,7 +81,7 @@ pub const DEFAULT_MAX_EPISODES: usize = 1000;
 /// Coordinated Q-learning settings.
 ///
 /// Defaults: 200 episodes per agent, at most 1 000 ([`DEFAULT_MAX_EPISODES`]), of 100 steps
-/// (20 000·n steps up to n = 5, 100 000 from there on), γ = 0.95, a constant step
+/// (20 000·n steps up to n = 5, 100 000 from there on), γ the simulator's, a constant step
 /// size α = 0.1 (per agent, normalised by the agent's feature norm), ε from 1 to 0.05 over the
 /// first half of training, local credit shared by scope ([`QCredit::default`]), reward
 /// centering with step 0.01, averaging of the weights over the second half, divergence factor

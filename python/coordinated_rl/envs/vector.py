@@ -33,8 +33,9 @@ class ArrayVectorEnv:
         self.num_envs = num_envs
         self.possible_agents = list(first.possible_agents)
         self.num_agents = len(self.possible_agents)
-        if any(e.possible_agents != self.possible_agents for e in self.envs):
-            raise ValueError("make() built environments with different agents")
+        counts = [[e.action_space(a).n for a in self.possible_agents] for e in self.envs if e.possible_agents == self.possible_agents]
+        if len(counts) != num_envs or any(c != counts[0] for c in counts):
+            raise ValueError("make() built environments with different agents or action counts")
         self._done = np.zeros(num_envs, dtype=bool)
         self._counts = np.asarray([first.action_space(a).n for a in self.possible_agents], dtype=np.int64)
 

@@ -45,7 +45,7 @@ impl LspiStopRule {
 
 /// LSPI settings.
 ///
-/// Defaults: γ = 0.95, at most 20 iterations, tolerance 1e-6 under
+/// Defaults: γ the corpus's (or the simulator's), at most 20 iterations, tolerance 1e-6 under
 /// [`LspiStopRule::StableOrRelative`] (stop when ‖Δw‖ ≤ 1e-6 · max(1, ‖w‖) or when no greedy
 /// action on the corpus changed), a fixed relative ridge 0.01 centred at the mean value
 /// ([`RidgeCentre::MeanValue`]), the uniform random policy as the first policy evaluated when
