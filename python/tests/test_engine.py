@@ -343,3 +343,40 @@ def test_degenerate_graphs_batched_equals_looped(cards, scopes):
         v, x = single.max(batch[i])
         assert v == values[i] and list(x) == list(assign[i])
         assert single.ln_partition(1.0) == ln_z[i] == ln_z_m[i]
+
+
+def test_no_reproducer_aborts_under_a_4_gib_address_space():
+    # The issue's reproducers in a child process whose address space is capped at 4 GiB: each
+    # must raise MemoryError (an allocation that fails under the cap would abort the child).
+    import subprocess
+    import sys
+    import textwrap
+
+    code = textwrap.dedent(
+        """
+        import resource
+        resource.setrlimit(resource.RLIMIT_AS, (4 * 2**30, 4 * 2**30))
+        from coordinated_rl import CoordinationGraph
+        from coordinated_rl.envs import firefighting_v0, sysadmin_v0
+        n = 13
+        grid = [[r * n + c, r * n + c + 1] for r in range(n) for c in range(n - 1)]
+        grid += [[r * n + c, (r + 1) * n + c] for r in range(n - 1) for c in range(n)]
+        cases = {
+            "huge variable": lambda: CoordinationGraph([2**40], [[0]]),
+            "34-variable factor": lambda: CoordinationGraph([2] * 34, [list(range(34))]),
+            "plan over its cap": lambda: CoordinationGraph([2] * (n * n), grid).compile(memory_cap_bytes=1000),
+            "1e7 firefighters": lambda: firefighting_v0.parallel_env(n=10**7),
+            "1e7 machines": lambda: sysadmin_v0.parallel_env(topology="ring", n=10**7),
+        }
+        for name, make in cases.items():
+            try:
+                make()
+                print(name, "no error")
+            except MemoryError:
+                print(name, "MemoryError")
+        """
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    lines = out.stdout.strip().splitlines()
+    assert len(lines) == 5 and all(line.endswith("MemoryError") for line in lines), out.stdout
