@@ -9,20 +9,20 @@
 
 use coordinated_rl::elimination::{EliminationPlan, PlanOptions, instance_rng};
 use coordinated_rl::memory::MemoryCap;
+use coordinated_rl::rand::RngExt;
+use coordinated_rl::rand::rngs::Xoshiro256PlusPlus;
+use coordinated_rl::rng::stream_rng;
 use coordinated_rl::simd::{self, FORCE_SCALAR_ENV, KernelSet};
 use coordinated_rl::{CoordinationGraph, Factor, FactorId, VarId};
 
 /// Where the child writes its results (set by the parent only).
 const OUT_ENV: &str = "CRL_KERNEL_PROBE_OUT";
 
-/// A deterministic stream of factor values in [-3, 3] with some −∞, scaled by `scale`.
-fn values(seed: &mut u64, len: usize, scale: f64) -> Vec<f64> {
+/// `len` factor values in [-3, 3) with some −∞, scaled by `scale`, from the crate's seed stream.
+fn values(rng: &mut Xoshiro256PlusPlus, len: usize, scale: f64) -> Vec<f64> {
     (0..len)
         .map(|_| {
-            *seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            let u = (*seed >> 11) as f64 / (1u64 << 53) as f64;
+            let u: f64 = rng.random();
             if u < 0.04 {
                 f64::NEG_INFINITY
             } else {
@@ -35,7 +35,7 @@ fn values(seed: &mut u64, len: usize, scale: f64) -> Vec<f64> {
 /// Rings of ternary agents with chords and a hub of 20 leaves (a step of more than 16 inputs),
 /// and one of binary agents.
 fn graphs() -> Vec<(CoordinationGraph, f64)> {
-    let mut seed = 7u64;
+    let mut seed = stream_rng(7, 0);
     let mut out = Vec::new();
     for (n, card, hub, scale) in [
         (30, 3, false, 1.0),
@@ -43,7 +43,7 @@ fn graphs() -> Vec<(CoordinationGraph, f64)> {
         (40, 2, false, 400.0),
     ] {
         let mut factors = Vec::new();
-        let pair = |a: usize, b: usize, seed: &mut u64| {
+        let pair = |a: usize, b: usize, seed: &mut Xoshiro256PlusPlus| {
             Factor::new(
                 vec![VarId::new(a), VarId::new(b)],
                 vec![card, card],
@@ -105,7 +105,7 @@ fn workload() -> Vec<u64> {
         // The batched passes over 9 instances (a full row of lanes and a short one).
         let batch = 9;
         let mut bws = plan.batch_workspace(batch, MemoryCap::DEFAULT).unwrap();
-        let mut seed = 99 + g as u64;
+        let mut seed = stream_rng(99, g as u64);
         for b in 0..batch {
             for (k, f) in graph.factors().iter().enumerate() {
                 let v = values(

@@ -320,11 +320,9 @@ class CoordinatedParallelEnv(ParallelEnv):
             joint = _int64_actions(joint, self.possible_agents)
         if joint.shape != self._action_shape:
             raise ValueError(f"actions must have shape {self._action_shape}, got {joint.shape}")
-        # The simulator checks the ranges (a ValueError naming the agent). `_advance`, inlined.
-        state, self._rewards = self.sim.step_arrays(joint)
-        state.flags.writeable = False
-        self._state = state
-        self._steps += 1
+        # The simulator checks the ranges (a ValueError naming the agent).
+        self._advance(joint)
+        state = self._state
         truncated = self._steps >= self.max_cycles
         if truncated:
             self.agents = []
