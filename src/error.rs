@@ -83,9 +83,27 @@ pub enum Error {
         /// Cardinality in the factor.
         got: usize,
     },
-    /// An assignment or evidence value outside a variable's domain, or of the wrong length.
-    #[error("invalid assignment: {reason}")]
+    /// A value outside its variable's domain: entry `index` of `what` (a state, a joint
+    /// action, an assignment, evidence, ...) is `value`, which is not below `cardinality`.
+    /// Every domain check of the crate reports this ([`check_domain`]); an assignment of the
+    /// wrong length is [`Error::ShapeMismatch`].
+    #[error("{what}: entry {index} is {value}, outside its domain 0..{cardinality}")]
     InvalidAssignment {
+        /// What held the value, e.g. "state", "joint action", "evidence".
+        what: String,
+        /// The position of the value (the variable, agent or scope position).
+        index: usize,
+        /// The value found.
+        value: usize,
+        /// The variable's cardinality (its domain is `0..cardinality`).
+        cardinality: usize,
+    },
+    /// Input that is malformed in a way no other variant names (for example evidence giving
+    /// one variable two values, or a policy's probabilities that are not a distribution).
+    #[error("invalid input ({what}): {reason}")]
+    InvalidInput {
+        /// What the input was.
+        what: String,
         /// What was wrong.
         reason: String,
     },
@@ -389,6 +407,48 @@ fn count_text(x: u128) -> String {
         "more than 2^128".to_string()
     } else {
         x.to_string()
+    }
+}
+
+/// The crate's one domain check: `values` has one entry per entry of `cards` and each value
+/// lies below its cardinality.
+///
+/// # Errors
+/// [`Error::ShapeMismatch`] (naming `what`) when the lengths differ; else
+/// [`Error::InvalidAssignment`] for the first value outside its domain.
+///
+/// # Examples
+/// ```
+/// use coordinated_rl::{Error, error::check_domain};
+/// assert!(check_domain("state", &[0, 2], &[2, 3]).is_ok());
+/// assert_eq!(
+///     check_domain("state", &[0, 3], &[2, 3]),
+///     Err(Error::InvalidAssignment { what: "state".into(), index: 1, value: 3, cardinality: 3 })
+/// );
+/// assert!(matches!(check_domain("state", &[0], &[2, 3]), Err(Error::ShapeMismatch { .. })));
+/// ```
+pub fn check_domain(what: &str, values: &[usize], cards: &[usize]) -> Result<()> {
+    if values.len() != cards.len() {
+        return Err(Error::ShapeMismatch {
+            what: format!("number of values of {what}"),
+            expected: cards.len().to_string(),
+            got: values.len().to_string(),
+        });
+    }
+    match values.iter().zip(cards).position(|(&v, &c)| v >= c) {
+        Some(i) => Err(out_of_domain(what, i, values[i], cards[i])),
+        None => Ok(()),
+    }
+}
+
+/// [`Error::InvalidAssignment`] for entry `index` of `what` being `value`, outside
+/// `0..cardinality`.
+pub fn out_of_domain(what: &str, index: usize, value: usize, cardinality: usize) -> Error {
+    Error::InvalidAssignment {
+        what: what.to_string(),
+        index,
+        value,
+        cardinality,
     }
 }
 

@@ -390,23 +390,25 @@ impl Factor {
     /// Flat index of an assignment given over the sorted scope.
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] when the length or a value is out of range.
+    /// [`Error::ShapeMismatch`] for an assignment of the wrong length,
+    /// [`Error::InvalidAssignment`] for a value out of range.
     pub fn index_of(&self, assignment: &[usize]) -> Result<usize> {
         if assignment.len() != self.scope.len() {
-            return Err(Error::InvalidAssignment {
-                reason: format!(
-                    "{} values for a scope of {} variables",
-                    assignment.len(),
-                    self.scope.len()
-                ),
+            return Err(Error::ShapeMismatch {
+                what: "number of values of an assignment to a factor's scope".into(),
+                expected: self.scope.len().to_string(),
+                got: assignment.len().to_string(),
             });
         }
         let mut idx = 0;
-        for ((&x, &c), v) in assignment.iter().zip(&self.cards).zip(&self.scope) {
+        for (i, (&x, &c)) in assignment.iter().zip(&self.cards).enumerate() {
             if x >= c {
-                return Err(Error::InvalidAssignment {
-                    reason: format!("{v} = {x} but its cardinality is {c}"),
-                });
+                return Err(crate::error::out_of_domain(
+                    "assignment to a factor's scope",
+                    i,
+                    x,
+                    c,
+                ));
             }
             idx = idx * c + x;
         }
@@ -416,17 +418,18 @@ impl Factor {
     /// The entry for a *full* assignment, indexed by variable index (`full[v.index()]`).
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] when `full` is too short or a value is out of range.
+    /// [`Error::ShapeMismatch`] when `full` is too short, [`Error::InvalidAssignment`] when a
+    /// value is out of range.
     pub fn eval(&self, full: &[usize]) -> Result<f64> {
         let mut idx = 0;
         for (&v, &c) in self.scope.iter().zip(&self.cards) {
-            let x = *full.get(v.0).ok_or_else(|| Error::InvalidAssignment {
-                reason: format!("assignment of length {} has no value for {v}", full.len()),
+            let x = *full.get(v.0).ok_or_else(|| Error::ShapeMismatch {
+                what: format!("length of a full assignment (it has no value for {v})"),
+                expected: format!("more than {}", v.0),
+                got: full.len().to_string(),
             })?;
             if x >= c {
-                return Err(Error::InvalidAssignment {
-                    reason: format!("{v} = {x} but its cardinality is {c}"),
-                });
+                return Err(crate::error::out_of_domain("full assignment", v.0, x, c));
             }
             idx = idx * c + x;
         }
@@ -570,23 +573,24 @@ impl Factor {
     /// from the scope. Evidence on variables outside the scope is ignored.
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] when an evidence value is outside its variable's domain or a
-    /// variable is given two different values.
+    /// [`Error::InvalidAssignment`] when an evidence value is outside its variable's domain,
+    /// [`Error::InvalidInput`] when a variable is given two different values.
     pub fn reduce(&self, evidence: &[(VarId, usize)]) -> Result<Factor> {
         let mut fixed: Vec<Option<usize>> = vec![None; self.scope.len()];
         for &(v, x) in evidence {
             if let Ok(pos) = self.scope.binary_search(&v) {
                 if x >= self.cards[pos] {
-                    return Err(Error::InvalidAssignment {
-                        reason: format!(
-                            "evidence {v} = {x} but its cardinality is {}",
-                            self.cards[pos]
-                        ),
-                    });
+                    return Err(crate::error::out_of_domain(
+                        "evidence (entry = variable)",
+                        v.0,
+                        x,
+                        self.cards[pos],
+                    ));
                 }
                 if fixed[pos].is_some_and(|y| y != x) {
-                    return Err(Error::InvalidAssignment {
-                        reason: format!("evidence gives {v} two different values"),
+                    return Err(Error::InvalidInput {
+                        what: "evidence".into(),
+                        reason: format!("it gives {v} two different values"),
                     });
                 }
                 fixed[pos] = Some(x);

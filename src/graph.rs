@@ -145,15 +145,14 @@ impl CoordinationGraph {
     /// Σ_k f_k(x) for a full assignment `x` (indexed by variable index).
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] when `x` has the wrong length or a value out of range.
+    /// [`Error::ShapeMismatch`] when `x` has the wrong length, [`Error::InvalidAssignment`]
+    /// for a value out of range.
     pub fn eval(&self, x: &[usize]) -> Result<f64> {
         if x.len() != self.cards.len() {
-            return Err(Error::InvalidAssignment {
-                reason: format!(
-                    "{} values for a graph of {} variables",
-                    x.len(),
-                    self.cards.len()
-                ),
+            return Err(Error::ShapeMismatch {
+                what: "number of values of a full assignment to the graph".into(),
+                expected: self.cards.len().to_string(),
+                got: x.len().to_string(),
             });
         }
         self.factors.iter().map(|f| f.eval(x)).sum()

@@ -198,12 +198,14 @@ fn caps_and_bad_inputs_are_refused() {
     assert!(solver.evaluate_policy(|_, a| a.fill(5)).is_err());
     // A policy's own error stops the evaluation and comes back unchanged, for every form.
     let fail = |_: &[usize], _: &mut [usize]| -> coordinated_rl::Result<()> {
-        Err(coordinated_rl::Error::InvalidAssignment {
+        Err(coordinated_rl::Error::InvalidInput {
+            what: "policy".into(),
             reason: "policy refused".into(),
         })
     };
     let fail_p = |_: &[usize], _: &mut [f64]| -> coordinated_rl::Result<()> {
-        Err(coordinated_rl::Error::InvalidAssignment {
+        Err(coordinated_rl::Error::InvalidInput {
+            what: "policy".into(),
             reason: "policy refused".into(),
         })
     };
@@ -222,7 +224,8 @@ fn caps_and_bad_inputs_are_refused() {
     let r = solver.evaluate_policy(|_, _| {
         calls += 1;
         if calls == 3 {
-            Err(coordinated_rl::Error::InvalidAssignment {
+            Err(coordinated_rl::Error::InvalidInput {
+                what: "policy".into(),
                 reason: "third".into(),
             })
         } else {

@@ -324,6 +324,45 @@ fn exact_optimum_matches_an_independent_value_iteration() {
     }
 }
 
+/// A policy that fights at an invalid position, or fails, in every state.
+struct BadPolicy {
+    fail: bool,
+}
+
+impl Policy<Vec<usize>> for BadPolicy {
+    fn act(
+        &self,
+        _state: &Vec<usize>,
+        out: &mut [usize],
+        _rng: &mut dyn coordinated_rl::rand::Rng,
+    ) -> coordinated_rl::Result<()> {
+        if self.fail {
+            return Err(Error::EmptyCorpus { what: "bad policy" });
+        }
+        out.fill(7);
+        Ok(())
+    }
+}
+
+#[test]
+fn exact_reference_refuses_invalid_actions_and_passes_errors_on() {
+    let reference = ffg(2, 3).exact_reference(&ExactConfig::default()).unwrap();
+    for horizon in [None, Some(10)] {
+        let value = |p: &BadPolicy| match horizon {
+            None => reference.value_per_agent(p),
+            Some(h) => reference.value_per_agent_horizon(p, h),
+        };
+        assert!(matches!(
+            value(&BadPolicy { fail: false }),
+            Err(Error::InvalidAssignment { .. })
+        ));
+        assert!(matches!(
+            value(&BadPolicy { fail: true }),
+            Err(Error::EmptyCorpus { what: "bad policy" })
+        ));
+    }
+}
+
 #[test]
 fn hotter_neighbour_policy() {
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
@@ -335,7 +374,7 @@ fn hotter_neighbour_policy() {
     assert_eq!(a, [FIGHT_RIGHT, FIGHT_LEFT, FIGHT_LEFT, FIGHT_RIGHT]);
     assert!(matches!(
         pi.act(&vec![0, 0, 0], &mut a, &mut rng),
-        Err(Error::InvalidAssignment { .. })
+        Err(Error::ShapeMismatch { .. })
     ));
     assert!(Policy::<Vec<usize>>::check_action_counts(&pi, &[2, 2]).is_ok());
     assert!(matches!(
@@ -398,22 +437,50 @@ fn bad_inputs_are_typed_errors() {
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(0);
     let mut next = vec![];
     let mut r = vec![0.0; 3];
+    // Wrong lengths.
     for (x, a) in [
         (vec![0, 0, 0], vec![0, 0, 0]),
         (vec![0, 0, 0, 0], vec![0, 0]),
-        (vec![0, 3, 0, 0], vec![0, 0, 0]),
-        (vec![0, 0, 0, 0], vec![0, 2, 0]),
-        (vec![0, 0, 0, usize::MAX], vec![0, 0, 0]),
     ] {
         assert!(matches!(
             env.step_into(&x, &a, &mut next, &mut r, &mut rng),
-            Err(Error::InvalidAssignment { .. })
+            Err(Error::ShapeMismatch { .. })
         ));
     }
     assert!(matches!(
         env.step_into(&vec![0; 4], &[0, 0, 0], &mut next, &mut [0.0; 2], &mut rng),
-        Err(Error::InvalidAssignment { .. })
+        Err(Error::ShapeMismatch { .. })
     ));
+    // Values outside their domains: which entry, which value, which cardinality.
+    for (x, a, what, index, value, cardinality) in [
+        (
+            vec![0, 3, 0, 0],
+            vec![0, 0, 0],
+            "state (fire level of each house)",
+            1,
+            3,
+            3,
+        ),
+        (vec![0, 0, 0, 0], vec![0, 2, 0], "joint action", 1, 2, 2),
+        (
+            vec![0, 0, 0, usize::MAX],
+            vec![0, 0, 0],
+            "state (fire level of each house)",
+            3,
+            usize::MAX,
+            3,
+        ),
+    ] {
+        assert_eq!(
+            env.step_into(&x, &a, &mut next, &mut r, &mut rng),
+            Err(Error::InvalidAssignment {
+                what: what.into(),
+                index,
+                value,
+                cardinality
+            })
+        );
+    }
     assert!(matches!(
         FireFightingParams::default().next_level_distribution(3, true, 0),
         Err(Error::InvalidAssignment { .. })

@@ -500,7 +500,8 @@ impl Simulator for FailingAt {
     ) -> coordinated_rl::Result<StepStatus> {
         self.steps.set(self.steps.get() + 1);
         if self.steps.get() == self.fail_at {
-            return Err(coordinated_rl::Error::InvalidAssignment {
+            return Err(coordinated_rl::Error::InvalidInput {
+                what: "test environment".into(),
                 reason: "the test environment fails here".into(),
             });
         }

@@ -239,27 +239,25 @@ impl<'a> FactorLayout<'a> {
     /// Stored index of an assignment given in declared order.
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] when the length or a value is out of range.
+    /// [`Error::ShapeMismatch`] for an assignment of the wrong length,
+    /// [`Error::InvalidAssignment`] for a value out of range.
     pub fn index_of(&self, assignment: &[usize]) -> Result<usize> {
         if assignment.len() != self.declared_scope.len() {
-            return Err(Error::InvalidAssignment {
-                reason: format!(
-                    "{} values for a scope of {} variables",
-                    assignment.len(),
-                    self.declared_scope.len()
-                ),
+            return Err(Error::ShapeMismatch {
+                what: "number of values of an assignment to a factor's scope".into(),
+                expected: self.declared_scope.len().to_string(),
+                got: assignment.len().to_string(),
             });
         }
         let mut flat = 0;
-        for ((&x, &c), v) in assignment
-            .iter()
-            .zip(self.declared_cards)
-            .zip(self.declared_scope)
-        {
+        for (i, (&x, &c)) in assignment.iter().zip(self.declared_cards).enumerate() {
             if x >= c {
-                return Err(Error::InvalidAssignment {
-                    reason: format!("{v} = {x} but its cardinality is {c}"),
-                });
+                return Err(crate::error::out_of_domain(
+                    "assignment to a factor's scope",
+                    i,
+                    x,
+                    c,
+                ));
             }
             flat = flat * c + x;
         }

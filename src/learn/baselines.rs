@@ -410,7 +410,7 @@ impl<V> LocalGreedyPolicy<V> {
 }
 
 /// A state the view rejects, or a local state outside an agent's table, is an
-/// [`Error::InvalidAssignment`]; a joint-action buffer of the wrong length an
+/// [`Error::InvalidInput`]; a joint-action buffer of the wrong length an
 /// [`Error::ShapeMismatch`].
 impl<S: ?Sized, V: LocalView<S>> Policy<S> for LocalGreedyPolicy<V> {
     fn act(&self, state: &S, joint_action: &mut [usize], _rng: &mut dyn Rng) -> Result<()> {
@@ -427,8 +427,9 @@ impl<S: ?Sized, V: LocalView<S>> Policy<S> for LocalGreedyPolicy<V> {
                 .view
                 .local_state(state, agent)
                 .and_then(|s| self.greedy_action(agent, s))
-                .ok_or_else(|| Error::InvalidAssignment {
-                    reason: format!("the local view rejects agent {i}'s part of the state"),
+                .ok_or_else(|| Error::InvalidInput {
+                    what: "state".into(),
+                    reason: format!("the local view rejects agent {i}'s part of it"),
                 })?;
         }
         Ok(())
@@ -474,7 +475,7 @@ pub struct DistributedReport<V> {
 /// agent without actions or local states, an asymmetric or out-of-range neighbourhood, or a
 /// total number of episodes that overflows; [`Error::ResourceLimit`] when
 /// [`DistributedConfig::memory_estimate`] exceeds `config.memory_cap` (checked before the
-/// tables are allocated); [`Error::InvalidAssignment`] when the view rejects a
+/// tables are allocated); [`Error::InvalidInput`] when the view rejects a
 /// state the environment produced; whatever the simulator's `step_into` reports.
 ///
 /// # Complexity
@@ -584,8 +585,9 @@ where
             *s = view
                 .local_state(state, AgentId::new(i))
                 .filter(|&s| s < local_counts[i])
-                .ok_or_else(|| Error::InvalidAssignment {
-                    reason: format!("the local view rejects agent {i}'s part of a state"),
+                .ok_or_else(|| Error::InvalidInput {
+                    what: "state".into(),
+                    reason: format!("the local view rejects agent {i}'s part of it"),
                 })?;
         }
         Ok(())

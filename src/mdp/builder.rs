@@ -513,27 +513,3 @@ fn has_duplicate<T: Ord + Copy>(xs: &[T]) -> bool {
     v.sort_unstable();
     v.windows(2).any(|w| w[0] == w[1])
 }
-
-/// Checks that `values` has one in-range value per entry of `cards`.
-pub(crate) fn check_values(values: &[usize], cards: &[usize], what: &str) -> Result<()> {
-    if values.len() != cards.len() {
-        return Err(Error::InvalidAssignment {
-            reason: format!(
-                "{what} has {} values, expected {}",
-                values.len(),
-                cards.len()
-            ),
-        });
-    }
-    if let Some((i, (&x, &c))) = values
-        .iter()
-        .zip(cards)
-        .enumerate()
-        .find(|(_, (x, c))| x >= c)
-    {
-        return Err(Error::InvalidAssignment {
-            reason: format!("{what}: entry {i} is {x}, its cardinality is {c}"),
-        });
-    }
-    Ok(())
-}

@@ -113,36 +113,40 @@ impl Cpt {
     /// `state_parents()[j]`, `agent_values[j]` the action of `agent_parents()[j]`.
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] on a wrong length or an out-of-range value.
+    /// [`Error::ShapeMismatch`] on a wrong length, [`Error::InvalidAssignment`] on an
+    /// out-of-range value.
     pub fn row_index(&self, state_values: &[usize], agent_values: &[usize]) -> Result<usize> {
         if state_values.len() != self.state_parents.len()
             || agent_values.len() != self.agent_parents.len()
         {
-            return Err(Error::InvalidAssignment {
-                reason: format!(
-                    "CPT of {} has {} state and {} agent parents, got {} and {} values",
-                    self.var,
+            return Err(Error::ShapeMismatch {
+                what: format!("state and agent parent values of the CPT of {}", self.var),
+                expected: format!(
+                    "{} and {}",
                     self.state_parents.len(),
-                    self.agent_parents.len(),
-                    state_values.len(),
-                    agent_values.len()
+                    self.agent_parents.len()
                 ),
+                got: format!("{} and {}", state_values.len(), agent_values.len()),
             });
         }
         let mut row = 0;
-        for ((&x, &c), &s) in state_values
+        for (i, ((&x, &c), &s)) in state_values
             .iter()
             .chain(agent_values)
             .zip(&self.parent_cards)
             .zip(&self.row_strides)
+            .enumerate()
         {
             if x >= c {
-                return Err(Error::InvalidAssignment {
-                    reason: format!(
-                        "CPT of {}: parent value {x} out of range (cardinality {c})",
+                return Err(crate::error::out_of_domain(
+                    &format!(
+                        "parent values of the CPT of {} (state parents, then agents)",
                         self.var
                     ),
-                });
+                    i,
+                    x,
+                    c,
+                ));
             }
             row += x * s;
         }
@@ -152,7 +156,8 @@ impl Cpt {
     /// P(x'_i = `value` | parents), parent values given as in [`Cpt::row_index`].
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] on a wrong length or an out-of-range value.
+    /// [`Error::ShapeMismatch`] on a wrong length, [`Error::InvalidAssignment`] on an
+    /// out-of-range value.
     pub fn prob(
         &self,
         state_values: &[usize],
@@ -161,12 +166,12 @@ impl Cpt {
     ) -> Result<f64> {
         let row = self.row_index(state_values, agent_values)?;
         if value >= self.card {
-            return Err(Error::InvalidAssignment {
-                reason: format!(
-                    "{} = {value} out of range (cardinality {})",
-                    self.var, self.card
-                ),
-            });
+            return Err(crate::error::out_of_domain(
+                &format!("next value of {}", self.var),
+                self.var.0,
+                value,
+                self.card,
+            ));
         }
         Ok(self.probs[row * self.card + value])
     }
@@ -174,16 +179,22 @@ impl Cpt {
     /// Writes the parent assignment of row `row` into `out` (state parents, then agents).
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] when `row` is out of range or `out` has the wrong length.
+    /// [`Error::InvalidAssignment`] when `row` is out of range, [`Error::ShapeMismatch`] when
+    /// `out` has the wrong length.
     pub fn row_parents(&self, row: usize, out: &mut [usize]) -> Result<()> {
-        if row >= self.num_rows() || out.len() != self.parent_cards.len() {
-            return Err(Error::InvalidAssignment {
-                reason: format!(
-                    "row {row} of {} rows into a buffer of {} (needs {})",
-                    self.num_rows(),
-                    out.len(),
-                    self.parent_cards.len()
-                ),
+        if row >= self.num_rows() {
+            return Err(crate::error::out_of_domain(
+                &format!("row of the CPT of {}", self.var),
+                0,
+                row,
+                self.num_rows(),
+            ));
+        }
+        if out.len() != self.parent_cards.len() {
+            return Err(Error::ShapeMismatch {
+                what: format!("buffer of the parents of a row of the CPT of {}", self.var),
+                expected: self.parent_cards.len().to_string(),
+                got: out.len().to_string(),
             });
         }
         for ((o, &c), &s) in out
@@ -199,27 +210,16 @@ impl Cpt {
     /// The row selected by a full state and joint action.
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] when a parent is missing from the vectors or out of range.
+    /// [`Error::ShapeMismatch`] when a parent is missing from the vectors,
+    /// [`Error::InvalidAssignment`] when its value is out of range.
     pub fn row_given(&self, state: &[usize], joint_action: &[usize]) -> Result<&[f64]> {
-        let mut row = 0;
-        let parents = self
-            .state_parents
-            .iter()
-            .map(|p| state.get(p.0))
-            .chain(self.agent_parents.iter().map(|a| joint_action.get(a.0)));
-        for ((x, &c), &s) in parents.zip(&self.parent_cards).zip(&self.row_strides) {
-            match x {
-                Some(&x) if x < c => row += x * s,
-                _ => {
-                    return Err(Error::InvalidAssignment {
-                        reason: format!(
-                            "state or joint action lacks a valid value for a parent of {}",
-                            self.var
-                        ),
-                    });
-                }
-            }
-        }
+        let row = scope_entry(
+            state,
+            joint_action,
+            (&self.state_parents, &self.agent_parents),
+            (&self.parent_cards, &self.row_strides),
+            || format!("a parent of {}", self.var),
+        )?;
         Ok(&self.probs[row * self.card..(row + 1) * self.card])
     }
 
@@ -236,4 +236,40 @@ impl Cpt {
         }
         row
     }
+}
+
+/// The row-major entry of the values that `state` and `joint_action` give the variables of
+/// `scope` (state variables, then agents), with `cards` and `strides` over that order;
+/// `describe` names a scope member for the error of a missing one.
+///
+/// # Errors
+/// [`Error::ShapeMismatch`] when a vector is too short to hold a member of the scope,
+/// [`Error::InvalidAssignment`] when a member's value is out of range.
+pub(super) fn scope_entry(
+    state: &[usize],
+    joint_action: &[usize],
+    scope: (&[StateVar], &[AgentId]),
+    (cards, strides): (&[usize], &[usize]),
+    describe: impl Fn() -> String,
+) -> Result<usize> {
+    let members = scope
+        .0
+        .iter()
+        .map(|p| ("state", p.0, state))
+        .chain(scope.1.iter().map(|a| ("joint action", a.0, joint_action)));
+    let mut entry = 0;
+    for (((what, i, values), &c), &s) in members.zip(cards).zip(strides) {
+        match values.get(i) {
+            Some(&x) if x < c => entry += x * s,
+            Some(&x) => return Err(crate::error::out_of_domain(what, i, x, c)),
+            None => {
+                return Err(Error::ShapeMismatch {
+                    what: format!("length of the {what} ({} is missing)", describe()),
+                    expected: format!("more than {i}"),
+                    got: values.len().to_string(),
+                });
+            }
+        }
+    }
+    Ok(entry)
 }

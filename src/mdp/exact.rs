@@ -11,8 +11,9 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::error::check_domain;
 use crate::error::{Error, Result};
-use crate::mdp::model::{FactoredMdp, check_values};
+use crate::mdp::model::FactoredMdp;
 use crate::memory::{MemoryCap, MemoryEstimate};
 
 /// Entries of an output row summed block by block in [`contract`] (2 KiB of `f64`).
@@ -104,7 +105,7 @@ fn strides(cards: &[usize]) -> (Vec<usize>, usize) {
 }
 
 fn encode(values: &[usize], cards: &[usize], strides: &[usize], what: &str) -> Result<usize> {
-    check_values(values, cards, what)?;
+    check_domain(what, values, cards)?;
     Ok(values.iter().zip(strides).map(|(x, s)| x * s).sum())
 }
 
@@ -115,13 +116,14 @@ fn decode(
     strides: &[usize],
     out: &mut [usize],
 ) -> Result<()> {
-    if index >= total || out.len() != cards.len() {
-        return Err(Error::InvalidAssignment {
-            reason: format!(
-                "flat index {index} of {total}, into a buffer of {} (needs {})",
-                out.len(),
-                cards.len()
-            ),
+    if index >= total {
+        return Err(crate::error::out_of_domain("flat index", 0, index, total));
+    }
+    if out.len() != cards.len() {
+        return Err(Error::ShapeMismatch {
+            what: "buffer of a decoded flat index".into(),
+            expected: cards.len().to_string(),
+            got: out.len().to_string(),
         });
     }
     for ((o, &c), &s) in out.iter_mut().zip(cards).zip(strides) {
@@ -178,7 +180,8 @@ impl FlatSpace {
     /// Flat index of a state.
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] for an invalid state.
+    /// [`Error::InvalidAssignment`] for a value outside its domain, [`Error::ShapeMismatch`] for
+    /// a state of the wrong length.
     pub fn state_index(&self, state: &[usize]) -> Result<usize> {
         encode(state, &self.state_cards, &self.state_strides, "state")
     }
@@ -186,7 +189,8 @@ impl FlatSpace {
     /// Flat index of a joint action.
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] for an invalid joint action.
+    /// [`Error::InvalidAssignment`] for an action outside its agent's range,
+    /// [`Error::ShapeMismatch`] for a joint action of the wrong length.
     pub fn joint_action_index(&self, joint_action: &[usize]) -> Result<usize> {
         encode(
             joint_action,
@@ -199,7 +203,8 @@ impl FlatSpace {
     /// Writes the state with flat index `index` into `out`.
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] when out of range or `out` has the wrong length.
+    /// [`Error::InvalidAssignment`] when out of range, [`Error::ShapeMismatch`] when `out` has
+    /// the wrong length.
     pub fn state_into(&self, index: usize, out: &mut [usize]) -> Result<()> {
         decode(
             index,
@@ -213,7 +218,8 @@ impl FlatSpace {
     /// Writes the joint action with flat index `index` into `out`.
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] when out of range or `out` has the wrong length.
+    /// [`Error::InvalidAssignment`] when out of range, [`Error::ShapeMismatch`] when `out` has
+    /// the wrong length.
     pub fn joint_action_into(&self, index: usize, out: &mut [usize]) -> Result<()> {
         decode(
             index,
@@ -643,7 +649,8 @@ impl ExactSolver {
     /// thread count (tested).
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] for a table of the wrong length or with an invalid index;
+    /// [`Error::ShapeMismatch`] for a table of the wrong length, [`Error::InvalidAssignment`]
+    /// for one with an invalid index;
     /// [`Error::ResourceLimit`] when the interleaved buffers of the groups that may run at
     /// once would exceed the memory cap.
     ///
@@ -776,12 +783,10 @@ impl ExactSolver {
 
     fn check_values_len(&self, v: &[f64]) -> Result<()> {
         if v.len() != self.space.num_states() {
-            return Err(Error::InvalidAssignment {
-                reason: format!(
-                    "value function of length {} for {} states",
-                    v.len(),
-                    self.space.num_states()
-                ),
+            return Err(Error::ShapeMismatch {
+                what: "length of a value function (one value per state)".into(),
+                expected: self.space.num_states().to_string(),
+                got: v.len().to_string(),
             });
         }
         Ok(())
@@ -791,7 +796,7 @@ impl ExactSolver {
     /// state-major (index `x · |A| + a`).
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] when `v` does not have one entry per state.
+    /// [`Error::ShapeMismatch`] when `v` does not have one entry per state.
     pub fn q_values(&self, v: &[f64]) -> Result<Vec<f64>> {
         self.check_values_len(v)?;
         let (mut bufs, mut q) = self.workspace();
@@ -802,7 +807,7 @@ impl ExactSolver {
     /// max_x |max_a Q_v(x, a) − v(x)|, the Bellman residual of `v`.
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] when `v` does not have one entry per state.
+    /// [`Error::ShapeMismatch`] when `v` does not have one entry per state.
     pub fn bellman_residual(&self, v: &[f64]) -> Result<f64> {
         let q = self.q_values(v)?;
         let na = self.space.num_joint_actions();
@@ -899,25 +904,20 @@ impl ExactSolver {
 
     fn check_table_policy(&self, policy: &[usize]) -> Result<()> {
         if policy.len() != self.space.num_states() {
-            return Err(Error::InvalidAssignment {
-                reason: format!(
-                    "policy of length {} for {} states",
-                    policy.len(),
-                    self.space.num_states()
-                ),
+            return Err(Error::ShapeMismatch {
+                what: "length of a table policy (one joint action per state)".into(),
+                expected: self.space.num_states().to_string(),
+                got: policy.len().to_string(),
             });
         }
-        if let Some((x, &a)) = policy
-            .iter()
-            .enumerate()
-            .find(|(_, a)| **a >= self.space.num_joint_actions())
-        {
-            return Err(Error::InvalidAssignment {
-                reason: format!(
-                    "policy picks joint action {a} in state {x}, there are {}",
-                    self.space.num_joint_actions()
-                ),
-            });
+        let k = self.space.num_joint_actions();
+        if let Some((x, &a)) = policy.iter().enumerate().find(|(_, a)| **a >= k) {
+            return Err(crate::error::out_of_domain(
+                "table policy (joint action index of each state)",
+                x,
+                a,
+                k,
+            ));
         }
         Ok(())
     }
@@ -953,9 +953,10 @@ impl ExactSolver {
                 || (sum - 1.0).abs() > 1e-9
                 || sum.is_nan()
             {
-                return Err(Error::InvalidAssignment {
+                return Err(Error::InvalidInput {
+                    what: "stochastic policy".into(),
                     reason: format!(
-                        "policy probabilities in state {x:?} are not a distribution (sum {sum})"
+                        "its probabilities in state {x:?} are not a distribution (sum {sum})"
                     ),
                 });
             }
@@ -1011,7 +1012,8 @@ impl ExactSolver {
     /// evaluation protocol can run.
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] for a wrong length or index.
+    /// [`Error::ShapeMismatch`] for a wrong length, [`Error::InvalidAssignment`] for an
+    /// invalid index.
     pub fn table_policy(&self, policy: &[usize]) -> Result<TablePolicy> {
         self.check_table_policy(policy)?;
         Ok(TablePolicy {
@@ -1042,7 +1044,10 @@ impl ExactSolver {
     /// let v = solver.evaluate_policy(|x, a| rule.act(x, a, &mut rng))?;
     /// assert!(v.values.iter().all(|v| v.is_finite()));
     /// let refused = solver.evaluate_policy(|_, _| -> coordinated_rl::Result<()> {
-    ///     Err(coordinated_rl::Error::InvalidAssignment { reason: "no action here".into() })
+    ///     Err(coordinated_rl::Error::InvalidInput {
+    ///         what: "policy".into(),
+    ///         reason: "no action here".into(),
+    ///     })
     /// });
     /// assert!(refused.unwrap_err().to_string().contains("no action here"));
     /// # Ok::<(), coordinated_rl::Error>(())
@@ -1059,7 +1064,8 @@ impl ExactSolver {
     /// [`ExactSolution::policy`]).
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] for a wrong length or index; [`Error::NotConverged`].
+    /// [`Error::ShapeMismatch`] for a wrong length, [`Error::InvalidAssignment`] for an
+    /// invalid index; [`Error::NotConverged`].
     pub fn evaluate_table_policy(&self, policy: &[usize]) -> Result<PolicyEvaluation> {
         self.check_table_policy(policy)?;
         self.evaluate_table(PolicyTable::Deterministic(policy))
@@ -1070,7 +1076,7 @@ impl ExactSolver {
     /// `()` or a [`Result`], as in [`ExactSolver::evaluate_policy`].
     ///
     /// # Errors
-    /// The policy's own error; [`Error::InvalidAssignment`] when a row is not a distribution;
+    /// The policy's own error; [`Error::InvalidInput`] when a row is not a distribution;
     /// [`Error::NotConverged`].
     pub fn evaluate_stochastic_policy<O: PolicyOutcome>(
         &self,
@@ -1099,7 +1105,8 @@ impl ExactSolver {
     /// As [`ExactSolver::evaluate_policy_horizon`] for a flat policy table.
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] for a wrong length or index.
+    /// [`Error::ShapeMismatch`] for a wrong length, [`Error::InvalidAssignment`] for an
+    /// invalid index.
     pub fn evaluate_table_policy_horizon(
         &self,
         policy: &[usize],
@@ -1113,7 +1120,7 @@ impl ExactSolver {
     /// [`ExactSolver::evaluate_stochastic_policy`]).
     ///
     /// # Errors
-    /// The policy's own error; [`Error::InvalidAssignment`] when a row is not a distribution.
+    /// The policy's own error; [`Error::InvalidInput`] when a row is not a distribution.
     pub fn evaluate_stochastic_policy_horizon<O: PolicyOutcome>(
         &self,
         policy: impl FnMut(&[usize], &mut [f64]) -> O,

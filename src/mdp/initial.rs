@@ -76,7 +76,7 @@ impl InitialDistribution {
         let bad = |reason: String| Err(Error::InvalidModel { reason });
         match self {
             InitialDistribution::Fixed(s) => {
-                crate::mdp::model::check_values(s, state_cards, "initial state")
+                crate::error::check_domain("initial state", s, state_cards)
                     .or_else(|e| bad(e.to_string()))
             }
             InitialDistribution::Independent(probs) => {

@@ -3,8 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::error::{Error, Result};
-pub(crate) use crate::mdp::builder::check_values;
+use crate::error::{Error, Result, check_domain};
 pub use crate::mdp::builder::{FactoredMdpBuilder, MAX_CPT_ENTRIES};
 pub use crate::mdp::cpt::Cpt;
 pub use crate::mdp::ids::{AgentId, StateVar};
@@ -122,23 +121,25 @@ impl FactoredMdp {
     /// Checks a state vector.
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] on a wrong length or an out-of-range value.
+    /// [`Error::ShapeMismatch`] on a wrong length, [`Error::InvalidAssignment`] on an
+    /// out-of-range value.
     pub fn check_state(&self, state: &[usize]) -> Result<()> {
-        check_values(state, &self.state_cards, "state")
+        check_domain("state", state, &self.state_cards)
     }
 
     /// Checks a joint action.
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] on a wrong length or an out-of-range action.
+    /// [`Error::ShapeMismatch`] on a wrong length, [`Error::InvalidAssignment`] on an
+    /// out-of-range action.
     pub fn check_joint_action(&self, joint_action: &[usize]) -> Result<()> {
-        check_values(joint_action, &self.action_counts, "joint action")
+        check_domain("joint action", joint_action, &self.action_counts)
     }
 
     /// P(x' | x, a) = Π_i P_i(x'_i | parents): the product of one entry per CPT.
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] when a vector is invalid.
+    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong length) when a vector is invalid.
     pub fn transition_prob(
         &self,
         state: &[usize],
@@ -147,7 +148,7 @@ impl FactoredMdp {
     ) -> Result<f64> {
         self.check_state(state)?;
         self.check_joint_action(joint_action)?;
-        check_values(next_state, &self.state_cards, "next state")?;
+        check_domain("next state", next_state, &self.state_cards)?;
         Ok(self
             .transitions
             .iter()
@@ -159,7 +160,7 @@ impl FactoredMdp {
     /// The global reward R(x, a) = Σ_k R_k(x, a).
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] when a vector is invalid.
+    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong length) when a vector is invalid.
     pub fn reward(&self, state: &[usize], joint_action: &[usize]) -> Result<f64> {
         self.check_state(state)?;
         self.check_joint_action(joint_action)?;
@@ -173,7 +174,7 @@ impl FactoredMdp {
     /// Writes each agent's reward (the sum of the local rewards it owns) into `out`.
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] when a vector is invalid or `out` is not one per agent.
+    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong length) when a vector is invalid or `out` is not one per agent.
     pub fn agent_rewards(
         &self,
         state: &[usize],
@@ -183,12 +184,10 @@ impl FactoredMdp {
         self.check_state(state)?;
         self.check_joint_action(joint_action)?;
         if out.len() != self.num_agents() {
-            return Err(Error::InvalidAssignment {
-                reason: format!(
-                    "{} reward slots for {} agents",
-                    out.len(),
-                    self.num_agents()
-                ),
+            return Err(Error::ShapeMismatch {
+                what: "reward slots (one per agent)".into(),
+                expected: self.num_agents().to_string(),
+                got: out.len().to_string(),
             });
         }
         self.agent_rewards_unchecked(state, joint_action, out);

@@ -1,6 +1,6 @@
 //! Local reward functions.
 
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::mdp::ids::{AgentId, StateVar};
 
 /// A local reward function R_k(x, a) over a small scope, owned by one agent.
@@ -47,27 +47,16 @@ impl LocalReward {
     /// R_k for a full state and joint action.
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] when a scope variable is missing or out of range.
+    /// [`crate::Error::ShapeMismatch`] when a scope variable is missing,
+    /// [`crate::Error::InvalidAssignment`] when its value is out of range.
     pub fn eval(&self, state: &[usize], joint_action: &[usize]) -> Result<f64> {
-        let vals = self
-            .state_scope
-            .iter()
-            .map(|p| state.get(p.0))
-            .chain(self.agent_scope.iter().map(|a| joint_action.get(a.0)));
-        let mut idx = 0;
-        for ((x, &c), &s) in vals.zip(&self.cards).zip(&self.strides) {
-            match x {
-                Some(&x) if x < c => idx += x * s,
-                _ => {
-                    return Err(Error::InvalidAssignment {
-                        reason: format!(
-                            "state or joint action lacks a valid value for the scope of a reward of {}",
-                            self.agent
-                        ),
-                    });
-                }
-            }
-        }
+        let idx = super::cpt::scope_entry(
+            state,
+            joint_action,
+            (&self.state_scope, &self.agent_scope),
+            (&self.cards, &self.strides),
+            || format!("a value in the scope of a reward of {}", self.agent),
+        )?;
         Ok(self.values[idx])
     }
 

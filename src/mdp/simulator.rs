@@ -80,7 +80,7 @@ pub trait Simulator {
     /// is reused) and writes each agent's reward into `rewards` (length `num_agents()`).
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] when the state, joint action or reward buffer is invalid
+    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong length) when the state, joint action or reward buffer is invalid
     /// (implementations may leave the buffers partly written in that case).
     fn step_into(
         &self,
@@ -260,12 +260,10 @@ impl Simulator for FactoredMdp {
         self.check_state(state)?;
         self.check_joint_action(joint_action)?;
         if rewards.len() != FactoredMdp::num_agents(self) {
-            return Err(Error::InvalidAssignment {
-                reason: format!(
-                    "{} reward slots for {} agents",
-                    rewards.len(),
-                    FactoredMdp::num_agents(self)
-                ),
+            return Err(Error::ShapeMismatch {
+                what: "reward slots (one per agent)".into(),
+                expected: FactoredMdp::num_agents(self).to_string(),
+                got: rewards.len().to_string(),
             });
         }
         next_state.clear();

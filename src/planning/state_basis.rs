@@ -263,20 +263,12 @@ impl StateBasis {
     /// V(x) = Σ_i w_i h_i(x).
     ///
     /// # Errors
-    /// [`Error::TableLength`] for a wrong number of weights, [`Error::InvalidAssignment`] for a
-    /// state of the wrong length or with an out-of-range value.
+    /// [`Error::TableLength`] for a wrong number of weights, [`Error::ShapeMismatch`] for a
+    /// state of the wrong length, [`Error::InvalidAssignment`] for one with an out-of-range
+    /// value.
     pub fn value(&self, weights: &[f64], state: &[usize]) -> Result<f64> {
         self.check_weights(weights)?;
-        if state.len() != self.state_cards.len()
-            || state.iter().zip(&self.state_cards).any(|(x, c)| x >= c)
-        {
-            return Err(Error::InvalidAssignment {
-                reason: format!(
-                    "state {state:?} does not fit the cardinalities {:?}",
-                    self.state_cards
-                ),
-            });
-        }
+        crate::error::check_domain("state", state, &self.state_cards)?;
         let mut v = 0.0;
         let mut off = 0;
         for b in &self.blocks {

@@ -18,7 +18,7 @@ use rand::Rng;
 
 use crate::basis::{Basis, BlockKind, FeatureBlock};
 use crate::elimination::{EliminationPlan, PlanOptions, Workspace};
-use crate::error::{Error, Result};
+use crate::error::{Error, Result, check_domain};
 use crate::factor::{Factor, VarId};
 use crate::graph::{CoordinationGraph, FactorId};
 use crate::mdp::AgentId;
@@ -475,44 +475,11 @@ impl LinearQFunction {
     }
 
     fn check_state(&self, state: &[usize]) -> Result<()> {
-        let cards = self.basis.state_cards();
-        if state.len() != cards.len() {
-            return Err(Error::InvalidAssignment {
-                reason: format!(
-                    "state has {} values, the model {} variables",
-                    state.len(),
-                    cards.len()
-                ),
-            });
-        }
-        if let Some(i) = state.iter().zip(cards).position(|(x, c)| x >= c) {
-            return Err(Error::InvalidAssignment {
-                reason: format!(
-                    "state variable {i} = {} but its cardinality is {}",
-                    state[i], cards[i]
-                ),
-            });
-        }
-        Ok(())
+        check_domain("state", state, self.basis.state_cards())
     }
 
     fn check_action(&self, action: &[usize]) -> Result<()> {
-        let counts = self.basis.action_counts();
-        if action.len() != counts.len() {
-            return Err(Error::InvalidAssignment {
-                reason: format!(
-                    "joint action has {} values for {} agents",
-                    action.len(),
-                    counts.len()
-                ),
-            });
-        }
-        if let Some(i) = action.iter().zip(counts).position(|(x, c)| x >= c) {
-            return Err(Error::InvalidAssignment {
-                reason: format!("agent {i} takes action {} of {}", action[i], counts[i]),
-            });
-        }
-        Ok(())
+        check_domain("joint action", action, self.basis.action_counts())
     }
 
     /// w · φ for one block at scope entry `entry` (= state index · |A| + action index), using
@@ -689,7 +656,7 @@ impl LinearQFunction {
     /// normalised TD step needs.
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] for an invalid state or joint action.
+    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong length) for an invalid state or joint action.
     pub fn value_and_norm(
         &self,
         ws: &mut QWorkspace,
@@ -716,7 +683,7 @@ impl LinearQFunction {
     /// update of linear TD learning — in two passes over the blocks and without building φ.
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] for an invalid state or joint action;
+    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong length) for an invalid state or joint action;
     /// [`Error::InvalidConfig`] when the step is not finite (a non-finite target or
     /// step size, or diverged weights), in which case the weights are left unchanged.
     pub fn lms_step(
@@ -766,7 +733,7 @@ impl LinearQFunction {
     /// w ← w + `scale` · φ(x, a), without building φ (the linear gradient step).
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] for an invalid state or joint action;
+    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong length) for an invalid state or joint action;
     /// [`Error::InvalidConfig`] for a non-finite `scale` (the weights are left unchanged).
     pub fn add_features(
         &mut self,
@@ -786,7 +753,7 @@ impl LinearQFunction {
     /// Q(x, a).
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] for an invalid state or joint action.
+    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong length) for an invalid state or joint action.
     pub fn value(&self, state: &[usize], action: &[usize]) -> Result<f64> {
         self.check_state(state)?;
         self.check_action(action)?;
@@ -811,7 +778,7 @@ impl LinearQFunction {
     /// The feature vector φ(x, a), sparse (indicator blocks contribute one entry).
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] for an invalid state or joint action.
+    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong length) for an invalid state or joint action.
     pub fn features(
         &self,
         state: &[usize],
@@ -826,7 +793,7 @@ impl LinearQFunction {
     /// once `out` has grown to size.
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] for an invalid state or joint action.
+    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong length) for an invalid state or joint action.
     pub fn features_into(
         &self,
         ws: &mut QWorkspace,
@@ -850,7 +817,7 @@ impl LinearQFunction {
     /// by the max pass. Ties break towards lower actions.
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] for an invalid state; [`Error::WorkspaceMismatch`] for a
+    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong length) for an invalid state; [`Error::WorkspaceMismatch`] for a
     /// workspace of another Q-function structure.
     ///
     /// # Complexity

@@ -19,8 +19,9 @@ impl UaiModel {
     /// [`Conditioned::original_marginal`].
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] when an evidence variable does not exist, a value is outside
-    /// its variable's domain, or a variable is given two different values.
+    /// [`Error::InvalidAssignment`] when a value is outside its variable's domain;
+    /// [`Error::InvalidInput`] when an evidence variable does not exist or a variable is given
+    /// two different values.
     pub fn condition(&self, evidence: &[(VarId, usize)]) -> Result<Conditioned> {
         let n = self.num_vars();
         let mut observed: Vec<Option<usize>> = vec![None; n];
@@ -28,18 +29,23 @@ impl UaiModel {
             let card = *self
                 .cards()
                 .get(v.index())
-                .ok_or_else(|| Error::InvalidAssignment {
-                    reason: format!("evidence on {v}, but the model has {n} variables"),
+                .ok_or_else(|| Error::InvalidInput {
+                    what: "evidence".into(),
+                    reason: format!("it names {v}, but the model has {n} variables"),
                 })?;
             if x >= card {
-                return Err(Error::InvalidAssignment {
-                    reason: format!("evidence {v} = {x} but its cardinality is {card}"),
-                });
+                return Err(crate::error::out_of_domain(
+                    "evidence (entry = variable)",
+                    v.index(),
+                    x,
+                    card,
+                ));
             }
             match observed[v.index()] {
                 Some(y) if y != x => {
-                    return Err(Error::InvalidAssignment {
-                        reason: format!("evidence gives {v} two values, {y} and {x}"),
+                    return Err(Error::InvalidInput {
+                        what: "evidence".into(),
+                        reason: format!("it gives {v} two values, {y} and {x}"),
                     });
                 }
                 _ => observed[v.index()] = Some(x),
@@ -94,31 +100,14 @@ impl Conditioned {
     /// variable takes its observed value, the others keep theirs.
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] when `x` has the wrong length or a value outside the
-    /// conditioned graph's domain.
+    /// [`Error::ShapeMismatch`] when `x` has the wrong length, [`Error::InvalidAssignment`]
+    /// for a value outside the conditioned graph's domain.
     pub fn original_assignment(&self, x: &[usize]) -> Result<Vec<usize>> {
-        if x.len() != self.observed.len() {
-            return Err(Error::InvalidAssignment {
-                reason: format!(
-                    "{} values for a model of {} variables",
-                    x.len(),
-                    self.observed.len()
-                ),
-            });
-        }
-        x.iter()
+        crate::error::check_domain("assignment of the conditioned graph", x, self.graph.cards())?;
+        Ok(x.iter()
             .zip(&self.observed)
-            .zip(self.graph.cards())
-            .enumerate()
-            .map(|(i, ((&xi, &o), &c))| {
-                if xi >= c {
-                    return Err(Error::InvalidAssignment {
-                        reason: format!("x{i} = {xi} but its cardinality is {c}"),
-                    });
-                }
-                Ok(o.unwrap_or(xi))
-            })
-            .collect()
+            .map(|(&xi, &o)| o.unwrap_or(xi))
+            .collect())
     }
 
     /// Maps the marginal `p` of `var` in the conditioned graph to a distribution over the
@@ -126,26 +115,26 @@ impl Conditioned {
     /// itself otherwise.
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] when `var` does not exist or `p` does not have one entry per
-    /// value of `var` in the conditioned graph.
+    /// [`Error::InvalidInput`] when `var` does not exist, [`Error::ShapeMismatch`] when `p`
+    /// does not have one entry per value of `var` in the conditioned graph.
     pub fn original_marginal(&self, var: VarId, p: &[f64]) -> Result<Vec<f64>> {
         let i = var.index();
         let card = *self
             .graph
             .cards()
             .get(i)
-            .ok_or_else(|| Error::InvalidAssignment {
+            .ok_or_else(|| Error::InvalidInput {
+                what: "variable".into(),
                 reason: format!(
                     "no variable {var} in a model of {} variables",
                     self.observed.len()
                 ),
             })?;
         if p.len() != card {
-            return Err(Error::InvalidAssignment {
-                reason: format!(
-                    "a marginal of {} entries for {var}, which has {card} values",
-                    p.len()
-                ),
+            return Err(Error::ShapeMismatch {
+                what: format!("entries of a marginal of {var} (one per value)"),
+                expected: card.to_string(),
+                got: p.len().to_string(),
             });
         }
         Ok(match self.observed[i] {

@@ -312,11 +312,12 @@ impl FireFightingGraph {
 
     fn invalid_shapes(&self, state: usize, actions: usize, rewards: usize) -> Error {
         let n = self.num_agents;
-        Error::InvalidAssignment {
-            reason: format!(
-                "FireFightingGraph with {n} agents needs a state of {} houses, {n} actions and {n} reward slots; got {state}, {actions} and {rewards}",
-                n + 1
+        Error::ShapeMismatch {
+            what: format!(
+                "FireFightingGraph with {n} agents: houses of the state, actions, reward slots"
             ),
+            expected: format!("{}, {n}, {n}", n + 1),
+            got: format!("{state}, {actions}, {rewards}"),
         }
     }
 }
@@ -357,9 +358,10 @@ impl ExactReference {
     /// The exact value per agent of a *deterministic* policy (it is tabulated once per state).
     ///
     /// # Errors
-    /// The policy's first error; the errors of [`ExactSolver::evaluate_policy`].
+    /// The policy's first error; [`Error::InvalidAssignment`] for an action outside the
+    /// action space; the errors of [`ExactSolver::evaluate_table_policy`].
     pub fn value_per_agent<P: Policy<Vec<usize>> + ?Sized>(&self, policy: &P) -> Result<f64> {
-        let eval = self.solver.evaluate_policy(self.tabulate(policy)?)?;
+        let eval = self.solver.evaluate_table_policy(&self.tabulate(policy)?)?;
         Ok(self.solver.initial_value(&eval.values)? / self.num_agents as f64)
     }
 
@@ -375,7 +377,7 @@ impl ExactReference {
     ) -> Result<f64> {
         let v = self
             .solver
-            .evaluate_policy_horizon(self.tabulate(policy)?, horizon)?;
+            .evaluate_table_policy_horizon(&self.tabulate(policy)?, horizon)?;
         Ok(self.solver.initial_value(&v)? / self.num_agents as f64)
     }
 
@@ -396,28 +398,21 @@ impl ExactReference {
         (v - self.random) / (self.optimal - self.random)
     }
 
-    /// The policy's joint action in every flat state, as a closure for the solver (the policy's
-    /// first error is returned instead).
-    fn tabulate<P: Policy<Vec<usize>> + ?Sized>(
-        &self,
-        policy: &P,
-    ) -> Result<impl FnMut(&[usize], &mut [usize]) + use<P>> {
-        let space = self.solver.space().clone();
+    /// The policy's joint action index in every flat state (the policy's first error is
+    /// returned instead).
+    fn tabulate<P: Policy<Vec<usize>> + ?Sized>(&self, policy: &P) -> Result<Vec<usize>> {
+        let space = self.solver.space();
         // Only a stochastic policy draws from it; the values are for deterministic ones.
         let mut rng = <rand::rngs::Xoshiro256PlusPlus as rand::SeedableRng>::seed_from_u64(0);
-        let mut table = Vec::with_capacity(space.num_states());
         let mut x = vec![0; self.num_agents + 1];
         let mut a = vec![0; self.num_agents];
-        for s in 0..space.num_states() {
-            space.state_into(s, &mut x)?;
-            policy.act(&x, &mut a, &mut rng)?;
-            table.push(a.clone());
-        }
-        Ok(move |x: &[usize], out: &mut [usize]| {
-            if let Some(a) = space.state_index(x).ok().and_then(|i| table.get(i)) {
-                out.copy_from_slice(a);
-            }
-        })
+        (0..space.num_states())
+            .map(|s| {
+                space.state_into(s, &mut x)?;
+                policy.act(&x, &mut a, &mut rng)?;
+                space.joint_action_index(&a)
+            })
+            .collect()
     }
 }
 
@@ -469,12 +464,21 @@ impl Simulator for FireFightingGraph {
             for (j, h) in (start..end).enumerate() {
                 let level = state[h];
                 let right_action = joint_action.get(h).copied().unwrap_or(FIGHT_RIGHT);
-                if level >= nf || right_action > FIGHT_RIGHT {
-                    return Err(Error::InvalidAssignment {
-                        reason: format!(
-                            "house {h}: level {level} (levels are < {nf}); action of agent {h}: {right_action} (actions are < 2)"
-                        ),
-                    });
+                if level >= nf {
+                    return Err(crate::error::out_of_domain(
+                        "state (fire level of each house)",
+                        h,
+                        level,
+                        nf,
+                    ));
+                }
+                if right_action > FIGHT_RIGHT {
+                    return Err(crate::error::out_of_domain(
+                        "joint action",
+                        h,
+                        right_action,
+                        2,
+                    ));
                 }
                 let left_burns = h > 0 && state[h - 1] > 0;
                 let right_burns = h < n && state[h + 1] > 0;

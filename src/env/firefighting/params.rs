@@ -99,9 +99,12 @@ impl FireFightingParams {
     ) -> Result<Vec<f64>> {
         self.validate()?;
         if level >= self.fire_levels {
-            return Err(Error::InvalidAssignment {
-                reason: format!("fire level {level} with {} fire levels", self.fire_levels),
-            });
+            return Err(crate::error::out_of_domain(
+                "fire level",
+                0,
+                level,
+                self.fire_levels,
+            ));
         }
         let mut row = vec![0.0; self.fire_levels];
         fill_next_level_row(level, neighbour_burns, fighters, &mut row);

@@ -34,17 +34,17 @@ impl FireFightingPolicy {
 }
 
 /// A state that does not hold one more house than there are agents is an
-/// [`Error::InvalidAssignment`].
+/// [`Error::ShapeMismatch`].
 impl Policy<[usize]> for FireFightingPolicy {
     fn act(&self, state: &[usize], joint_action: &mut [usize], rng: &mut dyn Rng) -> Result<()> {
         if state.len() != joint_action.len() + 1 {
-            return Err(Error::InvalidAssignment {
-                reason: format!(
-                    "a FireFightingGraph state for {} agents has {} houses; got {}",
-                    joint_action.len(),
-                    joint_action.len() + 1,
-                    state.len()
+            return Err(Error::ShapeMismatch {
+                what: format!(
+                    "houses of a FireFightingGraph state for {} agents",
+                    joint_action.len()
                 ),
+                expected: (joint_action.len() + 1).to_string(),
+                got: state.len().to_string(),
             });
         }
         for (i, a) in joint_action.iter_mut().enumerate() {

@@ -378,10 +378,6 @@ impl SysAdmin {
     }
 }
 
-fn invalid(reason: String) -> Error {
-    Error::InvalidAssignment { reason }
-}
-
 /// The dedicated simulator: one pass over the machines, two uniform draws per machine. The
 /// episode never ends by itself.
 impl Simulator for SysAdmin {
@@ -419,13 +415,13 @@ impl Simulator for SysAdmin {
     ) -> Result<StepStatus> {
         let n = self.num_machines();
         if state.len() != 2 * n || joint_action.len() != n || rewards.len() != n {
-            return Err(invalid(format!(
-                "SysAdmin with {n} machines needs a state of length {}, {n} actions and {n} reward slots; got {}, {} and {}",
-                2 * n,
-                state.len(),
-                joint_action.len(),
-                rewards.len()
-            )));
+            return Err(Error::ShapeMismatch {
+                what: format!(
+                    "SysAdmin with {n} machines: length of the state, actions, reward slots"
+                ),
+                expected: format!("{}, {n}, {n}", 2 * n),
+                got: format!("{}, {}, {}", state.len(), joint_action.len(), rewards.len()),
+            });
         }
         next_state.resize(2 * n, 0);
         let p = &self.params;
@@ -441,10 +437,24 @@ impl Simulator for SysAdmin {
             rng.fill_bytes(bytes);
             for (j, i) in (start..end).enumerate() {
                 let (s, l, a) = (state[2 * i], state[2 * i + 1], joint_action[i]);
-                if s > DEAD || l > SUCCESS || a > REBOOT {
-                    return Err(invalid(format!(
-                        "machine {i}: status {s}, load {l}, action {a} (statuses and loads are < 3, actions < 2)"
-                    )));
+                if s > DEAD {
+                    return Err(crate::error::out_of_domain("state", 2 * i, s, DEAD + 1));
+                }
+                if l > SUCCESS {
+                    return Err(crate::error::out_of_domain(
+                        "state",
+                        2 * i + 1,
+                        l,
+                        SUCCESS + 1,
+                    ));
+                }
+                if a > REBOOT {
+                    return Err(crate::error::out_of_domain(
+                        "joint action",
+                        i,
+                        a,
+                        REBOOT + 1,
+                    ));
                 }
                 rewards[i] = if l == SUCCESS { p.success_reward } else { 0.0 };
                 // Two uniforms per machine whatever happens, and the outcome computed without

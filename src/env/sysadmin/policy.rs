@@ -7,8 +7,18 @@ use super::params::{NOOP, REBOOT, Status};
 use crate::error::{Error, Result};
 use crate::mdp::Policy;
 
-fn invalid(reason: String) -> Error {
-    Error::InvalidAssignment { reason }
+/// A state that is not two values per machine.
+fn bad_length(state: usize, machines: usize) -> Error {
+    Error::ShapeMismatch {
+        what: format!("length of a SysAdmin state for {machines} machines"),
+        expected: (2 * machines).to_string(),
+        got: state.to_string(),
+    }
+}
+
+/// Machine `i`'s status `s` is not a status.
+fn bad_status(i: usize, s: usize) -> Error {
+    crate::error::out_of_domain("state", 2 * i, s, 3)
 }
 
 /// The reference policies of the papers' plots.
@@ -46,23 +56,18 @@ impl SysAdminPolicy {
     ///
     /// # Errors
     /// [`Error::InvalidConfig`] for [`SysAdminPolicy::UniformRandom`];
-    /// [`Error::InvalidAssignment`] when `state` is not 2 values per entry of `joint_action`
-    /// or holds an invalid status.
+    /// [`Error::ShapeMismatch`] when `state` is not 2 values per entry of `joint_action`,
+    /// [`Error::InvalidAssignment`] when it holds an invalid status.
     pub fn deterministic_action(self, state: &[usize], joint_action: &mut [usize]) -> Result<()> {
         if state.len() != 2 * joint_action.len() {
-            return Err(invalid(format!(
-                "state of length {} for {} machines",
-                state.len(),
-                joint_action.len()
-            )));
+            return Err(bad_length(state.len(), joint_action.len()));
         }
         for (i, (a, x)) in joint_action
             .iter_mut()
             .zip(state.chunks_exact(2))
             .enumerate()
         {
-            let status = Status::from_index(x[0])
-                .ok_or_else(|| invalid(format!("machine {i} has status {}", x[0])))?;
+            let status = Status::from_index(x[0]).ok_or_else(|| bad_status(i, x[0]))?;
             *a = self
                 .machine_action(status)
                 .ok_or_else(|| Error::InvalidConfig {
@@ -75,20 +80,16 @@ impl SysAdminPolicy {
     }
 }
 
-/// A state that is not 2 values per agent, or holds an invalid status, is an
-/// [`Error::InvalidAssignment`].
+/// A state that is not 2 values per agent is an [`Error::ShapeMismatch`], one that holds an
+/// invalid status an [`Error::InvalidAssignment`].
 impl Policy<[usize]> for SysAdminPolicy {
     fn act(&self, state: &[usize], joint_action: &mut [usize], rng: &mut dyn Rng) -> Result<()> {
         if state.len() != 2 * joint_action.len() {
-            return Err(invalid(format!(
-                "state of length {} for {} machines",
-                state.len(),
-                joint_action.len()
-            )));
+            return Err(bad_length(state.len(), joint_action.len()));
         }
         for (i, a) in joint_action.iter_mut().enumerate() {
-            let status = Status::from_index(state[2 * i])
-                .ok_or_else(|| invalid(format!("machine {i} has status {}", state[2 * i])))?;
+            let status =
+                Status::from_index(state[2 * i]).ok_or_else(|| bad_status(i, state[2 * i]))?;
             *a = match self.machine_action(status) {
                 Some(a) => a,
                 None => rng.random_range(0..2),

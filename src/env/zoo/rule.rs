@@ -66,12 +66,12 @@ impl Policy<[usize]> for LocalRule {
         for (i, a) in joint_action.iter_mut().enumerate() {
             *a = (self.rule)(state, i);
             if *a >= self.action_counts[i] {
-                return Err(Error::InvalidAssignment {
-                    reason: format!(
-                        "policy '{}' chose action {} for agent {i}, which has {}",
-                        self.name, *a, self.action_counts[i]
-                    ),
-                });
+                return Err(crate::error::out_of_domain(
+                    &format!("joint action chosen by the policy '{}'", self.name),
+                    i,
+                    *a,
+                    self.action_counts[i],
+                ));
             }
         }
         Ok(())

@@ -5,7 +5,7 @@ use rand::Rng;
 
 use super::tape::{Idx, Layout, Tape, fits, tape_estimate};
 use super::{LspiConfig, bad_field};
-use crate::error::{Error, Result};
+use crate::error::{Error, Result, check_domain};
 use crate::mdp::{Policy, Sample, SampleCorpus, Simulator};
 use crate::memory::MemoryEstimate;
 use crate::qfunction::LinearQFunction;
@@ -110,7 +110,7 @@ impl LspiCorpus {
     /// Stores `corpus` for `q`'s basis.
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] for a sample that does not fit `q`; [`Error::ResourceLimit`]
+    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong length) for a sample that does not fit `q`; [`Error::ResourceLimit`]
     /// above [`LspiConfig::memory_cap`]; [`Error::InvalidConfig`] for a custom block or a bad
     /// config.
     pub fn from_corpus(
@@ -228,9 +228,9 @@ impl Builder {
         // The checks of `features_into` (lengths and ranges), for both states, without
         // computing the features (which cost 2/3 of the collection at n = 1 000).
         let basis = q.basis();
-        check_values("state", &s.state, basis.state_cards())?;
-        check_values("next state", &s.next_state, basis.state_cards())?;
-        check_values("joint action", &s.joint_action, basis.action_counts())?;
+        check_domain("state", &s.state, basis.state_cards())?;
+        check_domain("next state", &s.next_state, basis.state_cards())?;
+        check_domain("joint action", &s.joint_action, basis.action_counts())?;
         let r = s.reward();
         fn push_to<I: Idx>(t: &mut Tape<I>, s: &Sample<Vec<usize>>, r: f64) {
             t.push(&s.state, &s.joint_action, r, s.terminated);
@@ -258,28 +258,6 @@ impl Builder {
             signature: self.signature,
         }
     }
-}
-
-/// [`Error::InvalidAssignment`] unless `values` has one entry below each of `cards`.
-fn check_values(what: &str, values: &[usize], cards: &[usize]) -> Result<()> {
-    if values.len() != cards.len() {
-        return Err(Error::InvalidAssignment {
-            reason: format!(
-                "{what} has {} values for {} variables",
-                values.len(),
-                cards.len()
-            ),
-        });
-    }
-    if let Some(i) = values.iter().zip(cards).position(|(x, c)| x >= c) {
-        return Err(Error::InvalidAssignment {
-            reason: format!(
-                "{what}: value {} at {i} but the cardinality is {}",
-                values[i], cards[i]
-            ),
-        });
-    }
-    Ok(())
 }
 
 /// Refuses a corpus stored for another basis (its size, or its structure and tables).

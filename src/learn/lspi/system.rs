@@ -86,7 +86,7 @@ impl LstdqSystem {
     /// x'.
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] for a sample whose state or action does not fit `q`;
+    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong length) for a sample whose state or action does not fit `q`;
     /// [`Error::ResourceLimit`] for more than [`MAX_LSTDQ_FEATURES`] features.
     ///
     /// # Complexity
