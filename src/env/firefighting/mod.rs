@@ -416,6 +416,17 @@ impl ExactReference {
     }
 }
 
+/// The typed error of house `h` at fire level `level` (of `nf`) with its right-hand agent's
+/// action `right_action`, one of them out of range (kept off the step's hot loop).
+#[cold]
+fn house_error(h: usize, level: usize, nf: usize, right_action: usize) -> Error {
+    if level >= nf {
+        crate::error::out_of_domain("state (fire level of each house)", h, level, nf)
+    } else {
+        crate::error::out_of_domain("joint action", h, right_action, FIGHT_RIGHT + 1)
+    }
+}
+
 /// The dedicated simulator: one pass over the houses, one uniform draw per house (drawn in
 /// batches with one `fill_bytes`), the next level looked up in a small table. It consumes the
 /// generator exactly as the [`FactoredMdp`]'s simulator does (one 64-bit word per house, in
@@ -464,21 +475,8 @@ impl Simulator for FireFightingGraph {
             for (j, h) in (start..end).enumerate() {
                 let level = state[h];
                 let right_action = joint_action.get(h).copied().unwrap_or(FIGHT_RIGHT);
-                if level >= nf {
-                    return Err(crate::error::out_of_domain(
-                        "state (fire level of each house)",
-                        h,
-                        level,
-                        nf,
-                    ));
-                }
-                if right_action > FIGHT_RIGHT {
-                    return Err(crate::error::out_of_domain(
-                        "joint action",
-                        h,
-                        right_action,
-                        2,
-                    ));
+                if level >= nf || right_action > FIGHT_RIGHT {
+                    return Err(house_error(h, level, nf, right_action));
                 }
                 let left_burns = h > 0 && state[h - 1] > 0;
                 let right_burns = h < n && state[h + 1] > 0;

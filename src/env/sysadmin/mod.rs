@@ -378,6 +378,19 @@ impl SysAdmin {
     }
 }
 
+/// The typed error of machine `i` holding status `s`, load `l` and action `a`, one of them
+/// out of range (kept off the step's hot loop).
+#[cold]
+fn machine_error(i: usize, s: usize, l: usize, a: usize) -> Error {
+    if s > DEAD {
+        crate::error::out_of_domain("state", 2 * i, s, DEAD + 1)
+    } else if l > SUCCESS {
+        crate::error::out_of_domain("state", 2 * i + 1, l, SUCCESS + 1)
+    } else {
+        crate::error::out_of_domain("joint action", i, a, REBOOT + 1)
+    }
+}
+
 /// The dedicated simulator: one pass over the machines, two uniform draws per machine. The
 /// episode never ends by itself.
 impl Simulator for SysAdmin {
@@ -437,24 +450,8 @@ impl Simulator for SysAdmin {
             rng.fill_bytes(bytes);
             for (j, i) in (start..end).enumerate() {
                 let (s, l, a) = (state[2 * i], state[2 * i + 1], joint_action[i]);
-                if s > DEAD {
-                    return Err(crate::error::out_of_domain("state", 2 * i, s, DEAD + 1));
-                }
-                if l > SUCCESS {
-                    return Err(crate::error::out_of_domain(
-                        "state",
-                        2 * i + 1,
-                        l,
-                        SUCCESS + 1,
-                    ));
-                }
-                if a > REBOOT {
-                    return Err(crate::error::out_of_domain(
-                        "joint action",
-                        i,
-                        a,
-                        REBOOT + 1,
-                    ));
+                if s > DEAD || l > SUCCESS || a > REBOOT {
+                    return Err(machine_error(i, s, l, a));
                 }
                 rewards[i] = if l == SUCCESS { p.success_reward } else { 0.0 };
                 // Two uniforms per machine whatever happens, and the outcome computed without
