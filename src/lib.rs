@@ -56,7 +56,8 @@
 //! - [`mdp`]: factored MDPs (CPTs, rewards, initial distributions), the object-safe
 //!   [`Simulator`] and [`Policy`] traits, samples, generic local views, an exact solver.
 //! - [`basis`]: basis functions with scopes (indicators, tables, closures, backprojections)
-//!   and the generic local bases of any factored MDP ([`local_basis`]).
+//!   and the generic local bases of any factored MDP ([`local_basis`]); tile coding of
+//!   continuous observations ([`basis::tiles`]) for simulators without discrete states.
 //! - [`env`](mod@env): applications of the library — the SysAdmin and FireFightingGraph benchmarks. The generic
 //!   layers above never import it.
 //! - [`qfunction`]: linear factored Q-functions; greedy and softmax queries through the engine.

@@ -15,12 +15,16 @@
 //! The **backprojection** of a state function h over next-state variables X'_h is
 //! g_h(x, a) = Σ_{x'_h} P(x'_h | x, a) h(x'_h) = Σ_{x'_h} Π_{i ∈ h} P(x'_i | pa_i) h(x'_h),
 //! computed exactly from the CPTs over the union of the parents of X'_h (never the full state).
+//!
+//! For a simulator whose states are not discrete, [`tiles`] turns continuous observations into
+//! discrete variables (tile coding) that indicator blocks read.
 
 use std::collections::BTreeSet;
 use std::fmt;
 
 mod backproject;
 mod local;
+pub mod tiles;
 
 pub use backproject::{Backprojection, backproject};
 pub use local::{
@@ -28,6 +32,7 @@ pub use local::{
     local_indicator_blocks, local_indicator_blocks_coded, pair_scopes,
 };
 use std::sync::Arc;
+pub use tiles::{TileCoding, TileGroup, Tiled, TiledState};
 
 use crate::error::{Error, Result};
 use crate::factor::table_size;

@@ -264,6 +264,11 @@ pub fn score_function(
 /// higher ([`PolicyGradientReport::best_iteration`] is then 0): the iteration returns measure
 /// the softmax policy, while a seed from LSPI is usually used greedily.
 ///
+/// `env` may have any state type that shows the Q-function its discrete values through
+/// `AsRef<[usize]>`: `Vec<usize>` for factored models, a state type of the user's own, or a
+/// [`TiledState`](crate::basis::TiledState) of a simulator with continuous observations
+/// ([`crate::basis::tiles`]).
+///
 /// # Errors
 /// [`Error::InvalidConfig`] for a bad config; [`Error::ResourceLimit`] when
 /// [`PolicyGradientConfig::memory_estimate_of`] exceeds `config.memory_cap` or the score
@@ -284,7 +289,8 @@ pub fn policy_gradient<E, R>(
     rng: &mut R,
 ) -> Result<PolicyGradientReport>
 where
-    E: Simulator<State = Vec<usize>>,
+    E: Simulator,
+    E::State: AsRef<[usize]>,
     R: Rng + ?Sized,
 {
     config.validate()?;
@@ -324,7 +330,8 @@ where
     let mut rewards_t = vec![0.0; m * h];
     let mut lengths = vec![0usize; m];
     let mut rewards = vec![0.0; env.num_agents()];
-    let mut next_state = Vec::new();
+    // The next state's buffer, made from the first state and reused.
+    let mut spare: Option<E::State> = None;
     let mut grad = vec![0.0; k];
     let mut report = PolicyGradientReport {
         iteration_returns: Vec::new(),
@@ -345,12 +352,13 @@ where
         let (mut entropy, mut visited) = (0.0, 0usize);
         for e in 0..m {
             let mut state = env.reset(&mut rng);
+            let mut next_state = spare.take().unwrap_or_else(|| state.clone());
             let mut t = 0;
             while t < h {
                 let i = e * h + t;
                 entropy += q.sample_with_score(
                     &mut ws,
-                    &state,
+                    state.as_ref(),
                     config.beta,
                     rng,
                     &layout,
@@ -360,9 +368,6 @@ where
                 action.clear();
                 action.extend_from_slice(ws.action());
                 visited += 1;
-                if next_state.len() != state.len() {
-                    next_state = state.clone();
-                }
                 let status =
                     env.step_into(&state, &action, &mut next_state, &mut rewards, &mut rng)?;
                 rewards_t[e * h + t] = rewards.iter().sum::<f64>() / n as f64;
@@ -372,6 +377,7 @@ where
                     break;
                 }
             }
+            spare = Some(next_state);
             lengths[e] = t;
             let mut ret = 0.0;
             for t in (0..t).rev() {
@@ -510,16 +516,17 @@ fn greedy_return<E>(
     rng: &mut dyn Rng,
 ) -> Result<f64>
 where
-    E: Simulator<State = Vec<usize>>,
+    E: Simulator,
+    E::State: AsRef<[usize]>,
 {
     let n = env.num_agents().max(1) as f64;
     let mut state = env.reset(rng);
     let mut next_state = state.clone();
     let mut rewards = vec![0.0; env.num_agents()];
     let (mut ret, mut disc) = (0.0, 1.0);
-    let mut action = Vec::with_capacity(state.len());
+    let mut action = Vec::with_capacity(env.num_agents());
     for _ in 0..config.episode_length {
-        q.greedy(ws, &state)?;
+        q.greedy(ws, state.as_ref())?;
         action.clear();
         action.extend_from_slice(ws.action());
         let status = env.step_into(&state, &action, &mut next_state, &mut rewards, rng)?;

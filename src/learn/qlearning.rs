@@ -250,6 +250,11 @@ pub struct QLearningReport {
 /// (summed over the agents' r̄_j with local credit) added to its constant feature when it has
 /// one.
 ///
+/// `env` may have any state type that shows the Q-function its discrete values through
+/// `AsRef<[usize]>`: `Vec<usize>` for factored models, a state type of the user's own, or a
+/// [`TiledState`](crate::basis::TiledState) of a simulator with continuous observations
+/// ([`crate::basis::tiles`]).
+///
 /// # Errors
 /// [`Error::InvalidConfig`] for a bad config; [`Error::Diverged`] when a TD error becomes
 /// non-finite or |Q(x, a)| explodes (see the module docs); errors of the environment or of
@@ -268,7 +273,8 @@ pub fn coordinated_q_learning<E, R>(
     rng: &mut R,
 ) -> Result<QLearningReport>
 where
-    E: Simulator<State = Vec<usize>>,
+    E: Simulator,
+    E::State: AsRef<[usize]>,
     R: Rng + ?Sized,
 {
     config.validate()?;
@@ -310,7 +316,6 @@ where
         counts: env.action_counts().to_vec(),
         n,
         action: vec![0; n],
-        next_state: Vec::new(),
         rewards: vec![0.0; n],
         offsets: vec![0.0; n],
         reward_scale: 0.0,
@@ -395,7 +400,6 @@ struct Run {
     counts: Vec<usize>,
     n: usize,
     action: Vec<usize>,
-    next_state: Vec<usize>,
     rewards: Vec<f64>,
     /// The running average reward r̄ (global reward: in `offsets[0]`; local: r̄_j per agent).
     offsets: Vec<f64>,
@@ -420,31 +424,23 @@ impl Run {
         explore
     }
 
-    /// Takes the step from `state` with `action` into `next_state`, adds its reward to the
+    /// Takes the step from `state` with `action` into `next`, adds its reward to the
     /// episode's discounted return, and returns the global reward, the step size and whether
     /// the target bootstraps.
     fn act<E, R>(
         &mut self,
         env: &E,
-        state: &Vec<usize>,
+        state: &E::State,
+        next: &mut E::State,
         config: &QLearningConfig,
         ret: &mut (f64, f64),
         rng: &mut R,
     ) -> Result<(f64, f64, StepStatus)>
     where
-        E: Simulator<State = Vec<usize>>,
+        E: Simulator,
         R: Rng + ?Sized,
     {
-        if self.next_state.len() != state.len() {
-            self.next_state = state.clone();
-        }
-        let status = env.step_into(
-            state,
-            &self.action,
-            &mut self.next_state,
-            &mut self.rewards,
-            &mut &mut *rng,
-        )?;
+        let status = env.step_into(state, &self.action, next, &mut self.rewards, &mut &mut *rng)?;
         let r: f64 = self.rewards.iter().sum();
         ret.0 += ret.1 * r / self.n.max(1) as f64;
         ret.1 *= config.gamma();
@@ -519,23 +515,27 @@ impl Run {
         rng: &mut R,
     ) -> Result<()>
     where
-        E: Simulator<State = Vec<usize>>,
+        E: Simulator,
+        E::State: AsRef<[usize]>,
         R: Rng + ?Sized,
     {
         let mut session = TdSession::new(q);
+        let mut spare = None;
         for episode in 0..episodes {
             let eps = config.exploration.at(episode, episodes);
             let mut state = env.reset(&mut &mut *rng);
-            let mut ep = session.start(&state)?;
+            // The next state's buffer, reused across episodes.
+            let mut next = spare.take().unwrap_or_else(|| state.clone());
+            let mut ep = session.start(state.as_ref())?;
             let mut ret = (0.0, 1.0);
             for _ in 0..config.episode_length {
                 if !self.explore(eps, rng) {
                     ep.greedy()?;
                     self.action.copy_from_slice(ep.action());
                 }
-                let (r, alpha, status) = self.act(env, &state, config, &mut ret, rng)?;
+                let (r, alpha, status) = self.act(env, &state, &mut next, config, &mut ret, rng)?;
                 let r = self.centre(0, r, config);
-                let mut step = ep.step(&self.action, &self.next_state)?;
+                let mut step = ep.step(&self.action, next.as_ref())?;
                 self.check_explosion(step.current().value, config, episode)?;
                 let target = if status.terminated {
                     r
@@ -548,11 +548,12 @@ impl Run {
                     .map_err(|e| relabel(e, steps, episode))?;
                 self.squared_errors.0 += lms.delta * lms.delta;
                 self.squared_errors.1 += 1;
-                std::mem::swap(&mut state, &mut self.next_state);
+                std::mem::swap(&mut state, &mut next);
                 if status.terminated || status.truncated {
                     break;
                 }
             }
+            spare = Some(next);
             self.record(ret, eps, episode, session.weights());
         }
         session.finish();
@@ -571,29 +572,33 @@ impl Run {
         rng: &mut R,
     ) -> Result<()>
     where
-        E: Simulator<State = Vec<usize>>,
+        E: Simulator,
+        E::State: AsRef<[usize]>,
         R: Rng + ?Sized,
     {
         let mut session = TdSession::with_local_credit(q, credit);
         let mut centred = vec![0.0; self.n];
+        let mut spare = None;
         for episode in 0..episodes {
             let eps = config.exploration.at(episode, episodes);
             let mut state = env.reset(&mut &mut *rng);
-            let mut ep = session.start(&state)?;
+            // The next state's buffer, reused across episodes.
+            let mut next = spare.take().unwrap_or_else(|| state.clone());
+            let mut ep = session.start(state.as_ref())?;
             let mut ret = (0.0, 1.0);
             for _ in 0..config.episode_length {
                 if !self.explore(eps, rng) {
                     ep.greedy()?;
                     self.action.copy_from_slice(ep.action());
                 }
-                let (_, alpha, status) = self.act(env, &state, config, &mut ret, rng)?;
+                let (_, alpha, status) = self.act(env, &state, &mut next, config, &mut ret, rng)?;
                 let mut team = 0.0;
                 for (j, c) in centred.iter_mut().enumerate() {
                     *c = self.centre_local(j, self.rewards[j], config);
                     team += *c;
                 }
                 self.reward_scale = self.reward_scale.max(team.abs());
-                let step = ep.step(&self.action, &self.next_state)?;
+                let step = ep.step(&self.action, next.as_ref())?;
                 self.check_explosion(step.current().value, config, episode)?;
                 let steps = self.report.steps;
                 let up = step
@@ -601,11 +606,12 @@ impl Run {
                     .map_err(|e| relabel(e, steps, episode))?;
                 self.squared_errors.0 += up.squared_errors;
                 self.squared_errors.1 += self.n as u64;
-                std::mem::swap(&mut state, &mut self.next_state);
+                std::mem::swap(&mut state, &mut next);
                 if status.terminated || status.truncated {
                     break;
                 }
             }
+            spare = Some(next);
             self.record(ret, eps, episode, session.weights());
         }
         session.finish();

@@ -92,26 +92,16 @@ impl<Q: Borrow<LinearQFunction>> GreedyPolicy<Q> {
     }
 }
 
-impl<Q: Borrow<LinearQFunction>> Policy<Vec<usize>> for GreedyPolicy<Q> {
+/// Any state that shows the Q-function its discrete values (`Vec<usize>`, `[usize]`, a
+/// tile-coded state, ...): the greedy joint action of `state.as_ref()`.
+impl<S, Q> Policy<S> for GreedyPolicy<Q>
+where
+    S: AsRef<[usize]> + ?Sized,
+    Q: Borrow<LinearQFunction>,
+{
     /// The greedy joint action.
-    fn act(
-        &self,
-        state: &Vec<usize>,
-        joint_action: &mut [usize],
-        _rng: &mut dyn Rng,
-    ) -> Result<()> {
-        self.action_into(state, joint_action)
-    }
-
-    fn check_action_counts(&self, action_counts: &[usize]) -> Result<()> {
-        check_same_action_counts(self.q.borrow().basis().action_counts(), action_counts)
-    }
-}
-
-impl<Q: Borrow<LinearQFunction>> Policy<[usize]> for GreedyPolicy<Q> {
-    /// The greedy joint action.
-    fn act(&self, state: &[usize], joint_action: &mut [usize], _rng: &mut dyn Rng) -> Result<()> {
-        self.action_into(state, joint_action)
+    fn act(&self, state: &S, joint_action: &mut [usize], _rng: &mut dyn Rng) -> Result<()> {
+        self.action_into(state.as_ref(), joint_action)
     }
 
     fn check_action_counts(&self, action_counts: &[usize]) -> Result<()> {

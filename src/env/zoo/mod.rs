@@ -8,17 +8,22 @@
 //! | [`SupplyChain`] | 4 (stock) | 3 (order 0, 1, 2) | both signs | a stage's stock moves with its own and its customer's orders (through actions), and with its supplier's stock |
 //! | [`RepairCrew`] | 3 (condition) | 2 (run, repair) | both signs | neighbours share a repair crew (through actions) and a broken machine wears its neighbours (through states) |
 //!
-//! Both have an exact optimum for n ≤ 5 ([`crate::mdp::ExactSolver`]), and a hand-written
+//! [`Reservoirs`] is not a factored model at all: a simulator with continuous levels, which the
+//! learners reach through a tile coding ([`crate::basis::tiles`]).
+//!
+//! The first two have an exact optimum for n ≤ 5 ([`crate::mdp::ExactSolver`]), and a hand-written
 //! reference policy ([`LocalRule`]). The learner matrix (`cargo run --release --example
 //! learner_matrix`) scores every learner on them.
 //!
 //! [`FactoredMdpBuilder`]: crate::mdp::FactoredMdpBuilder
 
 pub mod repair_crew;
+pub mod reservoirs;
 mod rule;
 pub mod supply_chain;
 
 pub use repair_crew::{RepairCrew, RepairCrewParams};
+pub use reservoirs::{PumpBelow, Reservoirs, ReservoirsParams, TiledReservoirs};
 pub use rule::LocalRule;
 pub use supply_chain::{SupplyChain, SupplyChainParams};
 

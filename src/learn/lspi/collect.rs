@@ -5,7 +5,8 @@ use serde::{Deserialize, Serialize};
 
 use super::{LspiConfig, LspiCorpus, LspiMethod, LspiReport, lspi, lspi_corpus};
 use crate::error::Result;
-use crate::mdp::{Policy, Simulator, collect_samples_capped};
+use crate::mdp::{Policy, Sample, SampleCorpus, Simulator, stream_samples};
+use crate::memory::MemoryEstimate;
 use crate::qfunction::LinearQFunction;
 
 /// What [`lspi_collected`] ran: LSPI's report and the number of samples it learned from.
@@ -34,6 +35,10 @@ pub struct CollectedLspi {
 /// same random draws of `rng`, so the storage changes memory and time only (the `sysadmin`
 /// example and the Python bindings call this; `lspi_scaling`, which times the collection
 /// apart, asks [`LspiConfig::method_for`]).
+///
+/// `env` may have any state type that shows the Q-function its discrete values through
+/// `AsRef<[usize]>` (see [`crate::basis::tiles`] for continuous observations); the samples
+/// keep those values only.
 ///
 /// # Errors
 /// As [`lspi`] and [`lspi_corpus`], plus the policy's and the simulator's errors. Before
@@ -72,8 +77,9 @@ pub fn lspi_collected<E, P, R>(
     rng: &mut R,
 ) -> Result<CollectedLspi>
 where
-    E: Simulator<State = Vec<usize>>,
-    P: Policy<Vec<usize>>,
+    E: Simulator,
+    E::State: AsRef<[usize]>,
+    P: Policy<E::State>,
     R: Rng + ?Sized,
 {
     config.validate()?;
@@ -98,14 +104,7 @@ where
             })
         }
         _ => {
-            let data = collect_samples_capped(
-                env,
-                policy,
-                episodes,
-                episode_length,
-                config.memory_cap,
-                rng,
-            )?;
+            let data = collect_views(env, policy, episodes, episode_length, q, config, rng)?;
             let report = lspi(q, &data, config)?;
             Ok(CollectedLspi {
                 report,
@@ -113,4 +112,46 @@ where
             })
         }
     }
+}
+
+/// The samples of `policy` in `env` as LSPI reads them: each state stored as its discrete view
+/// (`state.as_ref()`, the values the Q-function reads), within `config.memory_cap`.
+fn collect_views<E, P, R>(
+    env: &E,
+    policy: &P,
+    episodes: usize,
+    episode_length: usize,
+    q: &LinearQFunction,
+    config: &LspiConfig,
+    rng: &mut R,
+) -> Result<SampleCorpus<Vec<usize>>>
+where
+    E: Simulator,
+    E::State: AsRef<[usize]>,
+    P: Policy<E::State>,
+    R: Rng + ?Sized,
+{
+    let samples = (episodes as u128).saturating_mul(episode_length as u128);
+    // Per sample: the sample, its joint action and rewards, and its two state views.
+    let per_sample = (std::mem::size_of::<Sample<Vec<usize>>>() as u128)
+        .saturating_add((env.num_agents() as u128).saturating_mul(16))
+        .saturating_add((q.basis().state_cards().len() as u128).saturating_mul(16));
+    let mut need = MemoryEstimate::new("sample corpus");
+    need.add_bytes(per_sample.saturating_mul(samples));
+    config.memory_cap.check(&need)?;
+    let mut out = Vec::with_capacity(samples.min(1 << 24) as usize);
+    stream_samples(env, policy, episodes, episode_length, rng, |s| {
+        out.push(Sample {
+            state: s.state.as_ref().to_vec(),
+            joint_action: s.joint_action,
+            rewards: s.rewards,
+            next_state: s.next_state.as_ref().to_vec(),
+            terminated: s.terminated,
+            truncated: s.truncated,
+        });
+        Ok(())
+    })?;
+    let mut corpus = SampleCorpus::from_samples(out);
+    corpus.set_discount(Some(env.discount()));
+    Ok(corpus)
 }

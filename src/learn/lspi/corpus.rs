@@ -144,8 +144,9 @@ impl LspiCorpus {
         rng: &mut R,
     ) -> Result<Self>
     where
-        E: Simulator<State = Vec<usize>>,
-        P: Policy<Vec<usize>>,
+        E: Simulator,
+        E::State: AsRef<[usize]>,
+        P: Policy<E::State>,
         R: Rng + ?Sized,
     {
         let total = episodes.saturating_mul(episode_length);
@@ -224,23 +225,23 @@ impl Builder {
         })
     }
 
-    fn push(&mut self, q: &LinearQFunction, s: &Sample<Vec<usize>>) -> Result<()> {
+    fn push<S: AsRef<[usize]>>(&mut self, q: &LinearQFunction, s: &Sample<S>) -> Result<()> {
         // The checks of `features_into` (lengths and ranges), for both states, without
         // computing the features (which cost 2/3 of the collection at n = 1 000).
         let basis = q.basis();
-        check_domain("state", &s.state, basis.state_cards())?;
-        check_domain("next state", &s.next_state, basis.state_cards())?;
+        check_domain("state", s.state.as_ref(), basis.state_cards())?;
+        check_domain("next state", s.next_state.as_ref(), basis.state_cards())?;
         check_domain("joint action", &s.joint_action, basis.action_counts())?;
         let r = s.reward();
-        fn push_to<I: Idx>(t: &mut Tape<I>, s: &Sample<Vec<usize>>, r: f64) {
-            t.push(&s.state, &s.joint_action, r, s.terminated);
+        fn push_to<I: Idx, S: AsRef<[usize]>>(t: &mut Tape<I>, s: &Sample<S>, r: f64) {
+            t.push(s.state.as_ref(), &s.joint_action, r, s.terminated);
         }
         match &mut self.tape {
             AnyTape::U8(t) => push_to(t, s, r),
             AnyTape::U16(t) => push_to(t, s, r),
             AnyTape::U32(t) => push_to(t, s, r),
         }
-        self.next_states.push(&s.next_state);
+        self.next_states.push(s.next_state.as_ref());
         Ok(())
     }
 
