@@ -91,7 +91,8 @@ pub enum Error {
     InvalidAssignment {
         /// What held the value, e.g. "state", "joint action", "evidence".
         what: String,
-        /// The position of the value (the variable, agent or scope position).
+        /// The position of the value (the variable, agent or scope position; 0 for a single
+        /// value such as a flat index or a table row).
         index: usize,
         /// The value found.
         value: usize,

@@ -393,26 +393,11 @@ impl Factor {
     /// [`Error::ShapeMismatch`] for an assignment of the wrong length,
     /// [`Error::InvalidAssignment`] for a value out of range.
     pub fn index_of(&self, assignment: &[usize]) -> Result<usize> {
-        if assignment.len() != self.scope.len() {
-            return Err(Error::ShapeMismatch {
-                what: "number of values of an assignment to a factor's scope".into(),
-                expected: self.scope.len().to_string(),
-                got: assignment.len().to_string(),
-            });
-        }
-        let mut idx = 0;
-        for (i, (&x, &c)) in assignment.iter().zip(&self.cards).enumerate() {
-            if x >= c {
-                return Err(crate::error::out_of_domain(
-                    "assignment to a factor's scope",
-                    i,
-                    x,
-                    c,
-                ));
-            }
-            idx = idx * c + x;
-        }
-        Ok(idx)
+        crate::error::check_domain("assignment to a factor's scope", assignment, &self.cards)?;
+        Ok(assignment
+            .iter()
+            .zip(&self.cards)
+            .fold(0, |idx, (&x, &c)| idx * c + x))
     }
 
     /// The entry for a *full* assignment, indexed by variable index (`full[v.index()]`).

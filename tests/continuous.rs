@@ -6,7 +6,7 @@ use coordinated_rl::basis::{BasisKind, local_basis};
 use coordinated_rl::elimination::PlanOptions;
 use coordinated_rl::env::zoo::{Reservoirs, ReservoirsParams, TiledReservoirs};
 use coordinated_rl::eval::{EvalConfig, evaluate_with_seed, stream_rng};
-use coordinated_rl::learn::lspi::{LspiConfig, lspi_collected};
+use coordinated_rl::learn::lspi::{LspiConfig, LspiSolver, lspi_collected};
 use coordinated_rl::learn::policy_gradient::{PolicyGradientConfig, policy_gradient};
 use coordinated_rl::learn::qlearning::{QLearningConfig, coordinated_q_learning};
 use coordinated_rl::mdp::{Policy, Simulator, StepStatus, UniformRandomPolicy};
@@ -108,6 +108,38 @@ fn learners_on_a_user_state_type_match_the_vector_states_bit_for_bit() {
         &mut stream_rng(3, 0),
     )
     .unwrap();
+    assert_eq!(ra, rb);
+    assert_eq!(a.weights(), b.weights());
+    // The matrix-free solver's path (samples streamed into the feature tape) as well.
+    let krylov = LspiConfig {
+        solver: LspiSolver::Krylov,
+        ..LspiConfig::default()
+    };
+    let (mut a, mut b) = (fresh(), fresh());
+    let ra = lspi_collected(
+        &sys,
+        &random,
+        40,
+        15,
+        &mut a,
+        &krylov,
+        &mut stream_rng(3, 0),
+    )
+    .unwrap();
+    let rb = lspi_collected(
+        &wrapped,
+        &random,
+        40,
+        15,
+        &mut b,
+        &krylov,
+        &mut stream_rng(3, 0),
+    )
+    .unwrap();
+    assert_eq!(
+        ra.report.solver,
+        coordinated_rl::learn::lspi::LspiMethod::Krylov
+    );
     assert_eq!(ra, rb);
     assert_eq!(a.weights(), b.weights());
     // The greedy policy reads the same values from both.
@@ -233,4 +265,38 @@ fn tiled_states_carry_the_tiles_of_their_observation() {
         assert_eq!(rewards, inner_rewards);
         x = next;
     }
+}
+
+/// Bad levels and codings of another line are refused, typed.
+#[test]
+fn reservoirs_refuse_bad_levels_and_foreign_codings() {
+    let r = Reservoirs::new(3, ReservoirsParams::default()).unwrap();
+    let mut rng = stream_rng(7, 0);
+    let (mut next, mut rewards) = (vec![0.0; 3], vec![0.0; 3]);
+    for bad in [f64::NAN, 1.5, -0.1] {
+        assert!(matches!(
+            r.step_into(
+                &vec![0.5, bad, 0.5],
+                &[0, 0, 0],
+                &mut next,
+                &mut rewards,
+                &mut rng
+            ),
+            Err(coordinated_rl::Error::InvalidInput { .. })
+        ));
+    }
+    assert!(matches!(
+        r.step_into(&vec![0.5; 3], &[0, 2, 0], &mut next, &mut rewards, &mut rng),
+        Err(coordinated_rl::Error::InvalidAssignment {
+            index: 1,
+            value: 2,
+            ..
+        })
+    ));
+    let other = Reservoirs::new(4, ReservoirsParams::default()).unwrap();
+    assert!(matches!(
+        r.basis(&other.tile_coding(8).unwrap()),
+        Err(coordinated_rl::Error::ShapeMismatch { .. })
+    ));
+    assert!(r.basis(&r.tile_coding(5).unwrap()).is_ok());
 }

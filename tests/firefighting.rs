@@ -453,19 +453,12 @@ fn bad_inputs_are_typed_errors() {
     ));
     // Values outside their domains: which entry, which value, which cardinality.
     for (x, a, what, index, value, cardinality) in [
-        (
-            vec![0, 3, 0, 0],
-            vec![0, 0, 0],
-            "state (fire level of each house)",
-            1,
-            3,
-            3,
-        ),
+        (vec![0, 3, 0, 0], vec![0, 0, 0], "state", 1, 3, 3),
         (vec![0, 0, 0, 0], vec![0, 2, 0], "joint action", 1, 2, 2),
         (
             vec![0, 0, 0, usize::MAX],
             vec![0, 0, 0],
-            "state (fire level of each house)",
+            "state",
             3,
             usize::MAX,
             3,

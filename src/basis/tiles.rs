@@ -47,6 +47,10 @@ pub struct TileGroup {
 pub const MAX_TILE_DIMS: usize = 8;
 /// Most tiles per dimension of a group.
 pub const MAX_TILES: usize = 1 << 12;
+/// Most tilings of one group.
+pub const MAX_TILINGS: usize = 1 << 10;
+/// Most variables (groups × tilings) of one coding.
+pub const MAX_TILE_VARS: usize = 1 << 20;
 /// Most values of one tiling's variable (tiles per dimension plus one, to the power of the
 /// group's dimensions).
 pub const MAX_TILING_VALUES: usize = 1 << 20;
@@ -68,9 +72,10 @@ impl TileCoding {
     /// # Errors
     /// [`Error::InvalidConfig`] naming the group and field for a group without dimensions, a
     /// dimension outside the observation or repeated, a range that is not finite or empty
-    /// (`high ≤ low`), `low`/`high` not one per dimension, `tiles` or `tilings` of 0, more than
-    /// [`MAX_TILE_DIMS`] dimensions or [`MAX_TILES`] tiles, or a tiling of more than
-    /// [`MAX_TILING_VALUES`] values.
+    /// (`high ≤ low`, or a tile width that is not a normal float), `low`/`high` not one per
+    /// dimension, `tiles` or `tilings` of 0, more than [`MAX_TILE_DIMS`] dimensions,
+    /// [`MAX_TILES`] tiles or [`MAX_TILINGS`] tilings, a tiling of more than
+    /// [`MAX_TILING_VALUES`] values, or more than [`MAX_TILE_VARS`] variables in all.
     pub fn new(observation_len: usize, groups: Vec<TileGroup>) -> Result<Self> {
         let mut starts = vec![0];
         let mut cards = Vec::new();
@@ -105,13 +110,14 @@ impl TileCoding {
                 ));
             }
             if let Some(k) = (0..d).find(|&k| {
-                !(group.low[k].is_finite() && group.high[k].is_finite())
-                    || group.high[k] <= group.low[k]
+                let width = (group.high[k] - group.low[k]) / group.tiles.max(1) as f64;
+                let finite = group.low[k].is_finite() && group.high[k].is_finite();
+                !(finite && width.is_normal() && width > 0.0)
             }) {
                 return Err(bad(
                     "low/high",
                     format!("[{}, {}]", group.low[k], group.high[k]),
-                    "must be finite with high > low",
+                    "must be finite with high > low and a tile width that is a normal float",
                 ));
             }
             if group.tiles == 0 || group.tiles > MAX_TILES {
@@ -121,8 +127,19 @@ impl TileCoding {
                     "must lie in 1..=4096",
                 ));
             }
-            if group.tilings == 0 {
-                return Err(bad("tilings", "0".into(), "must be at least 1"));
+            if group.tilings == 0 || group.tilings > MAX_TILINGS {
+                return Err(bad(
+                    "tilings",
+                    group.tilings.to_string(),
+                    "must lie in 1..=1024",
+                ));
+            }
+            if cards.len() + group.tilings > MAX_TILE_VARS {
+                return Err(bad(
+                    "tilings",
+                    group.tilings.to_string(),
+                    "the coding would have more than 2^20 variables",
+                ));
             }
             let values = (0..d).try_fold(1usize, |acc, _| {
                 acc.checked_mul(group.tiles + 1)
@@ -166,7 +183,7 @@ impl TileCoding {
     /// # Errors
     /// [`Error::InvalidConfig`] for a group that does not exist.
     pub fn vars(&self, group: usize) -> Result<Vec<StateVar>> {
-        if group + 1 >= self.starts.len() {
+        if group >= self.groups.len() {
             return Err(Error::InvalidConfig {
                 field: "group".into(),
                 value: group.to_string(),
@@ -228,7 +245,8 @@ impl TileCoding {
     /// (or with them first).
     ///
     /// # Errors
-    /// As [`TileCoding::vars`] and [`Basis::add_indicator`].
+    /// As [`TileCoding::vars`] and [`Basis::add_indicator`]; [`Error::ShapeMismatch`] when a
+    /// variable of the group has another cardinality in `basis` (or is missing).
     pub fn add_blocks(
         &self,
         basis: &mut Basis,
@@ -236,6 +254,21 @@ impl TileCoding {
         owner: AgentId,
         agents: &[AgentId],
     ) -> Result<()> {
+        for var in self.vars(group)? {
+            let (i, want) = (var.index(), self.cards[var.index()]);
+            match basis.state_cards().get(i) {
+                Some(&c) if c == want => {}
+                got => {
+                    return Err(Error::ShapeMismatch {
+                        what: format!(
+                            "cardinality of state variable {i} of the basis (tiles of group {group})"
+                        ),
+                        expected: want.to_string(),
+                        got: got.map_or("no such variable".into(), |c| c.to_string()),
+                    });
+                }
+            }
+        }
         for (t, var) in self.vars(group)?.into_iter().enumerate() {
             basis.add_indicator(
                 format!("tiles[{group}.{t}]"),
@@ -333,7 +366,12 @@ where
     }
 
     fn state_heap_bytes(&self) -> usize {
-        self.env.state_heap_bytes() + self.coding.cards.len() * std::mem::size_of::<usize>()
+        self.env.state_heap_bytes().saturating_add(
+            self.coding
+                .cards
+                .len()
+                .saturating_mul(std::mem::size_of::<usize>()),
+        )
     }
 
     fn reset(&self, rng: &mut dyn Rng) -> Self::State {
@@ -378,18 +416,28 @@ mod tests {
     /// The tile of every tiling against a direct computation of the offset grids.
     #[test]
     fn encode_matches_the_offset_grids() {
-        let c = TileCoding::new(3, vec![group(4, 3)]).unwrap();
-        assert_eq!(c.cards(), &[25, 25, 25]);
-        let mut out = vec![0; 3];
-        for &(x, y) in &[(0.0, -1.0), (0.3, 0.2), (0.99, 0.99), (0.5, -0.5)] {
+        let c = TileCoding::new(3, vec![group(4, 5)]).unwrap();
+        assert_eq!(c.cards(), &[25; 5]);
+        let mut out = vec![0; 5];
+        for &(x, y) in &[
+            (0.0, -1.0),
+            (0.3, 0.2),
+            (0.99, 0.99),
+            (0.5, -0.5),
+            (0.61, -0.13),
+        ] {
             c.encode(|d| [x, 7.0, y][d], &mut out).unwrap();
             for (t, &o) in out.iter().enumerate() {
-                // Dimension 0 shifts by (t mod 3)/3, dimension 1 by (3t mod 3)/3 = 0.
-                let tx = (x / 0.25 + (t % 3) as f64 / 3.0).floor() as usize;
-                let ty = ((y + 1.0) / 0.5).floor() as usize;
+                // Tiling t shifts dimension 0 by (t mod 5)/5 of a tile, dimension 1 by
+                // (3t mod 5)/5.
+                let tx = (x / 0.25 + (t % 5) as f64 / 5.0).floor() as usize;
+                let ty = ((y + 1.0) / 0.5 + ((3 * t) % 5) as f64 / 5.0).floor() as usize;
                 assert_eq!(o, tx.min(4) * 5 + ty.min(4), "({x}, {y}) tiling {t}");
             }
         }
+        // The tilings differ: some observation falls in different tiles of two tilings.
+        c.encode(|d| [0.61, 7.0, -0.13][d], &mut out).unwrap();
+        assert!(out.windows(2).any(|w| w[0] != w[1]));
         // Outside the range and non-finite: the edges.
         c.encode(|d| [-5.0, 0.0, f64::INFINITY][d], &mut out)
             .unwrap();
@@ -471,5 +519,36 @@ mod tests {
         let c = TileCoding::new(3, vec![group(2, 2), group(3, 1)]).unwrap();
         assert_eq!(c.vars(1).unwrap(), vec![StateVar::new(2)]);
         assert!(c.vars(2).is_err());
+        assert!(c.vars(usize::MAX).is_err());
+        // Huge tilings and degenerate ranges are refused, not allocated or divided by.
+        for g in [
+            group(4, usize::MAX),
+            group(4, 1 << 40),
+            TileGroup {
+                low: vec![-1e308, -1.0],
+                high: vec![1e308, 1.0],
+                ..group(4, 1)
+            },
+            TileGroup {
+                low: vec![0.0, 1.0],
+                high: vec![1e-320, 2.0],
+                ..group(4, 1)
+            },
+        ] {
+            assert!(matches!(
+                TileCoding::new(3, vec![g]),
+                Err(Error::InvalidConfig { .. })
+            ));
+        }
+        // A basis whose variables do not match the coding's is refused by add_blocks.
+        let mut wrong = Basis::new(vec![3, 3, 3], vec![2]).unwrap();
+        assert!(matches!(
+            c.add_blocks(&mut wrong, 0, AgentId::new(0), &[AgentId::new(0)]),
+            Err(Error::ShapeMismatch { .. })
+        ));
+        let mut right = Basis::new(c.cards().to_vec(), vec![2]).unwrap();
+        c.add_blocks(&mut right, 0, AgentId::new(0), &[AgentId::new(0)])
+            .unwrap();
+        assert_eq!(right.blocks().len(), 2);
     }
 }

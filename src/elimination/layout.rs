@@ -242,25 +242,15 @@ impl<'a> FactorLayout<'a> {
     /// [`Error::ShapeMismatch`] for an assignment of the wrong length,
     /// [`Error::InvalidAssignment`] for a value out of range.
     pub fn index_of(&self, assignment: &[usize]) -> Result<usize> {
-        if assignment.len() != self.declared_scope.len() {
-            return Err(Error::ShapeMismatch {
-                what: "number of values of an assignment to a factor's scope".into(),
-                expected: self.declared_scope.len().to_string(),
-                got: assignment.len().to_string(),
-            });
-        }
-        let mut flat = 0;
-        for (i, (&x, &c)) in assignment.iter().zip(self.declared_cards).enumerate() {
-            if x >= c {
-                return Err(crate::error::out_of_domain(
-                    "assignment to a factor's scope",
-                    i,
-                    x,
-                    c,
-                ));
-            }
-            flat = flat * c + x;
-        }
+        crate::error::check_domain(
+            "assignment to a factor's scope",
+            assignment,
+            self.declared_cards,
+        )?;
+        let flat = assignment
+            .iter()
+            .zip(self.declared_cards)
+            .fold(0, |flat, (&x, &c)| flat * c + x);
         Ok(self.map.map_or(flat, |m| m[flat]))
     }
 }

@@ -421,7 +421,7 @@ impl ExactReference {
 #[cold]
 fn house_error(h: usize, level: usize, nf: usize, right_action: usize) -> Error {
     if level >= nf {
-        crate::error::out_of_domain("state (fire level of each house)", h, level, nf)
+        crate::error::out_of_domain("state", h, level, nf)
     } else {
         crate::error::out_of_domain("joint action", h, right_action, FIGHT_RIGHT + 1)
     }

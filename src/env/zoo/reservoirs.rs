@@ -94,8 +94,9 @@ impl ReservoirsParams {
 /// shared main.
 ///
 /// # State, actions
-/// The state is the n levels (`Vec<f64>`, all 0.5 at reset). Agent i runs its pump (action 1)
-/// or not (0).
+/// The state is the n levels (`Vec<f64>`, all 0.5 at reset; a level outside [0, 1] or not
+/// finite is refused with [`Error::InvalidInput`]). Agent i runs its pump (action 1) or not
+/// (0).
 ///
 /// # Transitions (one step)
 /// Reservoir i receives `inflow` · a_i · (1 − `shared_loss` · (a_{i−1} + a_{i+1})) — a
@@ -177,8 +178,29 @@ impl Reservoirs {
     /// i, i + 1 over both their pumps (owner i).
     ///
     /// # Errors
-    /// As [`Basis::add_indicator`] (a coding of another line).
+    /// [`Error::ShapeMismatch`] for a coding that is not [`Reservoirs::tile_coding`]'s shape
+    /// for this line (observation length, number of groups, a group's dimensions); as
+    /// [`TileCoding::add_blocks`].
     pub fn basis(&self, coding: &TileCoding) -> Result<Basis> {
+        let n = self.n;
+        let dims_ok = coding.groups().iter().enumerate().all(|(g, group)| {
+            if g < n {
+                group.dims == [g]
+            } else {
+                group.dims == [g - n, g - n + 1]
+            }
+        });
+        if coding.observation_len() != n || coding.groups().len() != 2 * n - 1 || !dims_ok {
+            return Err(Error::ShapeMismatch {
+                what: format!("tile coding of a line of {n} reservoirs (Reservoirs::tile_coding)"),
+                expected: format!("{n} levels in {} groups", 2 * n - 1),
+                got: format!(
+                    "{} levels in {} groups",
+                    coding.observation_len(),
+                    coding.groups().len()
+                ),
+            });
+        }
         let mut basis = Basis::new(coding.cards().to_vec(), self.action_counts.clone())?;
         basis.add_constant("constant", AgentId::new(0))?;
         for i in 0..self.n {
@@ -269,13 +291,12 @@ impl Simulator for Reservoirs {
                 got: format!("{}, {}, {}", state.len(), joint_action.len(), rewards.len()),
             });
         }
-        if let Some(i) = joint_action.iter().position(|&a| a > 1) {
-            return Err(crate::error::out_of_domain(
-                "joint action",
-                i,
-                joint_action[i],
-                2,
-            ));
+        crate::error::check_domain("joint action", joint_action, &self.action_counts)?;
+        if let Some(i) = state.iter().position(|x| !(0.0..=1.0).contains(x)) {
+            return Err(Error::InvalidInput {
+                what: "Reservoirs state".into(),
+                reason: format!("level {i} is {}, outside [0, 1]", state[i]),
+            });
         }
         let p = &self.params;
         next_state.resize(n, 0.0);

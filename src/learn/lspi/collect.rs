@@ -4,7 +4,7 @@ use rand::Rng;
 use serde::{Deserialize, Serialize};
 
 use super::{LspiConfig, LspiCorpus, LspiMethod, LspiReport, lspi, lspi_corpus};
-use crate::error::Result;
+use crate::error::{Result, check_domain};
 use crate::mdp::{Policy, Sample, SampleCorpus, Simulator, stream_samples};
 use crate::memory::MemoryEstimate;
 use crate::qfunction::LinearQFunction;
@@ -140,7 +140,12 @@ where
     need.add_bytes(per_sample.saturating_mul(samples));
     config.memory_cap.check(&need)?;
     let mut out = Vec::with_capacity(samples.min(1 << 24) as usize);
+    let basis = q.basis();
     stream_samples(env, policy, episodes, episode_length, rng, |s| {
+        // Refused at the first sample that does not fit `q`, not after the collection.
+        check_domain("state", s.state.as_ref(), basis.state_cards())?;
+        check_domain("next state", s.next_state.as_ref(), basis.state_cards())?;
+        check_domain("joint action", &s.joint_action, basis.action_counts())?;
         out.push(Sample {
             state: s.state.as_ref().to_vec(),
             joint_action: s.joint_action,
