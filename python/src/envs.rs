@@ -184,20 +184,9 @@ pub fn _restore_simulator(json: &str) -> PyResult<Simulator> {
         EnvSpec::Factored(mdp) => Env::Factored(*mdp),
     };
     let cards = env.state_cards();
-    if saved.state.len() != cards.len() {
-        return Err(value_error(format!(
-            "a pickled Simulator: its state has {} values, the environment {}",
-            saved.state.len(),
-            cards.len()
-        )));
-    }
-    if let Some(j) = (0..cards.len()).find(|&j| saved.state[j] >= cards[j]) {
-        return Err(value_error(format!(
-            "a pickled Simulator: state variable {j} is {}, outside 0..{}",
-            saved.state[j],
-            cards[j] - 1
-        )));
-    }
+    // The crate's one domain check: a wrong length, or a value outside its variable's domain.
+    coordinated_rl::error::check_domain("state", &saved.state, &cards)
+        .map_err(|e| value_error(format!("a pickled Simulator: {e}")))?;
     let mut sim = Simulator::from_env(env);
     sim.rng = saved.rng;
     sim.state = saved.state;

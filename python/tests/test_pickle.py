@@ -82,13 +82,17 @@ def test_a_corrupt_pickled_simulator_is_a_value_error():
     sim = Simulator.firefighting(n=3)
     reduce_fn, (state,) = sim.__reduce__()
     bad = state.replace('"state":[', '"state":[0,')
-    with pytest.raises(ValueError, match="state has 5 values, the environment 4"):
+    with pytest.raises(
+        ValueError, match="pickled Simulator: number of values of state: expected 4, got 5"
+    ):
         reduce_fn(bad)
     import json
 
     saved = json.loads(state)
     saved["state"][2] = 99
-    with pytest.raises(ValueError, match="pickled Simulator: state variable 2 is 99"):
+    with pytest.raises(
+        ValueError, match=r"pickled Simulator: state: entry 2 is 99, outside its domain 0\.\.3"
+    ):
         reduce_fn(json.dumps(saved))
     saved = json.loads(state)
     saved["rng"]["s"] = [0, 0, 0, 0]
