@@ -6,7 +6,7 @@ use coordinated_rl::basis::{BasisKind, local_basis};
 use coordinated_rl::elimination::PlanOptions;
 use coordinated_rl::env::zoo::{Reservoirs, ReservoirsParams, TiledReservoirs};
 use coordinated_rl::eval::{EvalConfig, evaluate_with_seed, stream_rng};
-use coordinated_rl::learn::lspi::{LspiConfig, LspiSolver, lspi_collected};
+use coordinated_rl::learn::lspi::{LspiConfig, LspiMethod, LspiSolver, lspi_collected};
 use coordinated_rl::learn::policy_gradient::{PolicyGradientConfig, policy_gradient};
 use coordinated_rl::learn::qlearning::{QLearningConfig, coordinated_q_learning};
 use coordinated_rl::mdp::{Policy, Simulator, StepStatus, UniformRandomPolicy};
@@ -95,53 +95,42 @@ fn learners_on_a_user_state_type_match_the_vector_states_bit_for_bit() {
     policy_gradient(&wrapped, &mut b, &pg, &mut stream_rng(2, 0)).unwrap();
     assert_eq!(a.weights(), b.weights());
     let random = UniformRandomPolicy::new(vec![2; 4]).unwrap();
-    let (mut a, mut b) = (fresh(), fresh());
-    let cfg = LspiConfig::default();
-    let ra = lspi_collected(&sys, &random, 40, 15, &mut a, &cfg, &mut stream_rng(3, 0)).unwrap();
-    let rb = lspi_collected(
-        &wrapped,
-        &random,
-        40,
-        15,
-        &mut b,
-        &cfg,
-        &mut stream_rng(3, 0),
-    )
-    .unwrap();
-    assert_eq!(ra, rb);
-    assert_eq!(a.weights(), b.weights());
-    // The matrix-free solver's path (samples streamed into the feature tape) as well.
-    let krylov = LspiConfig {
-        solver: LspiSolver::Krylov,
-        ..LspiConfig::default()
-    };
-    let (mut a, mut b) = (fresh(), fresh());
-    let ra = lspi_collected(
+    // Both storages: sample vectors for the dense solver, the feature tape for Krylov.
+    for (solver, method) in [
+        (LspiSolver::Dense, LspiMethod::Dense),
+        (LspiSolver::Krylov, LspiMethod::Krylov),
+    ] {
+        let cfg = LspiConfig {
+            solver,
+            ..LspiConfig::default()
+        };
+        let (mut a, mut b) = (fresh(), fresh());
+        let ra = lspi_collected(&sys, &random, 40, 15, &mut a, &cfg, &mut stream_rng(3, 0));
+        let rb = lspi_collected(
+            &wrapped,
+            &random,
+            40,
+            15,
+            &mut b,
+            &cfg,
+            &mut stream_rng(3, 0),
+        );
+        let (ra, rb) = (ra.unwrap(), rb.unwrap());
+        assert_eq!(ra.report.solver, method);
+        assert_eq!(ra, rb);
+        assert_eq!(a.weights(), b.weights());
+    }
+    let mut a = fresh();
+    lspi_collected(
         &sys,
         &random,
         40,
         15,
         &mut a,
-        &krylov,
+        &LspiConfig::default(),
         &mut stream_rng(3, 0),
     )
     .unwrap();
-    let rb = lspi_collected(
-        &wrapped,
-        &random,
-        40,
-        15,
-        &mut b,
-        &krylov,
-        &mut stream_rng(3, 0),
-    )
-    .unwrap();
-    assert_eq!(
-        ra.report.solver,
-        coordinated_rl::learn::lspi::LspiMethod::Krylov
-    );
-    assert_eq!(ra, rb);
-    assert_eq!(a.weights(), b.weights());
     // The greedy policy reads the same values from both.
     let mut rng = stream_rng(4, 0);
     let x = wrapped.reset(&mut rng);

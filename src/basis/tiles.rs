@@ -215,19 +215,19 @@ impl TileCoding {
             });
         }
         let mut v = 0;
+        // Each dimension of a group read once, in tile widths from `low` (NaN: none).
+        let mut scaled = [0.0f64; MAX_TILE_DIMS];
         for group in &self.groups {
             let tiles = group.tiles;
+            for (k, &d) in group.dims.iter().enumerate() {
+                let width = (group.high[k] - group.low[k]) / tiles as f64;
+                scaled[k] = (observe(d) - group.low[k]) / width;
+            }
             for t in 0..group.tilings {
                 let mut index = 0;
-                for (k, &d) in group.dims.iter().enumerate() {
-                    let width = (group.high[k] - group.low[k]) / tiles as f64;
+                for (k, &x) in scaled[..group.dims.len()].iter().enumerate() {
                     let shift = (((2 * k + 1) * t) % group.tilings) as f64 / group.tilings as f64;
-                    let x = observe(d);
-                    let pos = if x.is_nan() {
-                        0.0
-                    } else {
-                        (x - group.low[k]) / width + shift
-                    };
+                    let pos = if x.is_nan() { 0.0 } else { x + shift };
                     // Clamped (as f64, so that ±∞ and huge values land on an edge).
                     let tile = pos.floor().clamp(0.0, tiles as f64) as usize;
                     index = index * (tiles + 1) + tile;
@@ -254,7 +254,8 @@ impl TileCoding {
         owner: AgentId,
         agents: &[AgentId],
     ) -> Result<()> {
-        for var in self.vars(group)? {
+        let vars = self.vars(group)?;
+        for &var in &vars {
             let (i, want) = (var.index(), self.cards[var.index()]);
             match basis.state_cards().get(i) {
                 Some(&c) if c == want => {}
@@ -269,7 +270,7 @@ impl TileCoding {
                 }
             }
         }
-        for (t, var) in self.vars(group)?.into_iter().enumerate() {
+        for (t, var) in vars.into_iter().enumerate() {
             basis.add_indicator(
                 format!("tiles[{group}.{t}]"),
                 owner,

@@ -139,7 +139,8 @@ impl FactoredMdp {
     /// P(x' | x, a) = Π_i P_i(x'_i | parents): the product of one entry per CPT.
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong length) when a vector is invalid.
+    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong
+    /// length) when a vector is invalid.
     pub fn transition_prob(
         &self,
         state: &[usize],
@@ -160,7 +161,8 @@ impl FactoredMdp {
     /// The global reward R(x, a) = Σ_k R_k(x, a).
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong length) when a vector is invalid.
+    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong
+    /// length) when a vector is invalid.
     pub fn reward(&self, state: &[usize], joint_action: &[usize]) -> Result<f64> {
         self.check_state(state)?;
         self.check_joint_action(joint_action)?;
@@ -174,7 +176,8 @@ impl FactoredMdp {
     /// Writes each agent's reward (the sum of the local rewards it owns) into `out`.
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong length) when a vector is invalid or `out` is not one per agent.
+    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong
+    /// length) when a vector is invalid or `out` is not one per agent.
     pub fn agent_rewards(
         &self,
         state: &[usize],

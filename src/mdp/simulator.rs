@@ -80,8 +80,9 @@ pub trait Simulator {
     /// is reused) and writes each agent's reward into `rewards` (length `num_agents()`).
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong length) when the state, joint action or reward buffer is invalid
-    /// (implementations may leave the buffers partly written in that case).
+    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong
+    /// length) when the state, joint action or reward buffer is invalid (implementations may leave
+    /// the buffers partly written in that case).
     fn step_into(
         &self,
         state: &Self::State,

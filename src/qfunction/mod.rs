@@ -656,7 +656,8 @@ impl LinearQFunction {
     /// normalised TD step needs.
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong length) for an invalid state or joint action.
+    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong
+    /// length) for an invalid state or joint action.
     pub fn value_and_norm(
         &self,
         ws: &mut QWorkspace,
@@ -683,9 +684,10 @@ impl LinearQFunction {
     /// update of linear TD learning — in two passes over the blocks and without building φ.
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong length) for an invalid state or joint action;
-    /// [`Error::InvalidConfig`] when the step is not finite (a non-finite target or
-    /// step size, or diverged weights), in which case the weights are left unchanged.
+    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong
+    /// length) for an invalid state or joint action; [`Error::InvalidConfig`] when the step is not
+    /// finite (a non-finite target or step size, or diverged weights), in which case the weights
+    /// are left unchanged.
     pub fn lms_step(
         &mut self,
         ws: &mut QWorkspace,
@@ -733,8 +735,9 @@ impl LinearQFunction {
     /// w ← w + `scale` · φ(x, a), without building φ (the linear gradient step).
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong length) for an invalid state or joint action;
-    /// [`Error::InvalidConfig`] for a non-finite `scale` (the weights are left unchanged).
+    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong
+    /// length) for an invalid state or joint action; [`Error::InvalidConfig`] for a non-finite
+    /// `scale` (the weights are left unchanged).
     pub fn add_features(
         &mut self,
         ws: &mut QWorkspace,
@@ -753,7 +756,8 @@ impl LinearQFunction {
     /// Q(x, a).
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong length) for an invalid state or joint action.
+    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong
+    /// length) for an invalid state or joint action.
     pub fn value(&self, state: &[usize], action: &[usize]) -> Result<f64> {
         self.check_state(state)?;
         self.check_action(action)?;
@@ -778,7 +782,8 @@ impl LinearQFunction {
     /// The feature vector φ(x, a), sparse (indicator blocks contribute one entry).
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong length) for an invalid state or joint action.
+    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong
+    /// length) for an invalid state or joint action.
     pub fn features(
         &self,
         state: &[usize],
@@ -793,7 +798,8 @@ impl LinearQFunction {
     /// once `out` has grown to size.
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong length) for an invalid state or joint action.
+    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong
+    /// length) for an invalid state or joint action.
     pub fn features_into(
         &self,
         ws: &mut QWorkspace,
@@ -817,8 +823,9 @@ impl LinearQFunction {
     /// by the max pass. Ties break towards lower actions.
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong length) for an invalid state; [`Error::WorkspaceMismatch`] for a
-    /// workspace of another Q-function structure.
+    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong
+    /// length) for an invalid state; [`Error::WorkspaceMismatch`] for a workspace of another
+    /// Q-function structure.
     ///
     /// # Complexity
     /// Conditioning O(Σ blocks × actions of their scope) plus one max pass; no joint-action

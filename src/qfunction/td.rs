@@ -178,7 +178,8 @@ impl LinearQFunction {
     /// each block's row of x): the start of an episode.
     ///
     /// # Errors
-    /// [`crate::Error::InvalidAssignment`] (a value out of range) or [`crate::Error::ShapeMismatch`] (a wrong length) for an invalid state.
+    /// [`crate::Error::InvalidAssignment`] (a value out of range) or
+    /// [`crate::Error::ShapeMismatch`] (a wrong length) for an invalid state.
     fn td_restart(&self, ws: &mut QWorkspace, state: &[usize]) -> Result<()> {
         self.check_state(state)?;
         self.condition_impl(ws, state, true);
@@ -530,7 +531,9 @@ impl<'q> TdSession<'q> {
     /// Starts an episode at `state` (ending the previous one).
     ///
     /// # Errors
-    /// [`crate::Error::InvalidAssignment`] (a value out of range) or [`crate::Error::ShapeMismatch`] (a wrong length) for a state that does not fit the Q-function.
+    /// [`crate::Error::InvalidAssignment`] (a value out of range) or
+    /// [`crate::Error::ShapeMismatch`] (a wrong length) for a state that does not fit the
+    /// Q-function.
     ///
     /// # Complexity
     /// One conditioning of `state`: O(Σ blocks × actions of their scope).
@@ -643,7 +646,8 @@ impl<'q> TdEpisode<'_, 'q> {
     /// Q(x, a) and ‖φ(x, a)‖² at the current state under the current weights.
     ///
     /// # Errors
-    /// [`crate::Error::InvalidAssignment`] (a value out of range) or [`crate::Error::ShapeMismatch`] (a wrong length) for an invalid joint action.
+    /// [`crate::Error::InvalidAssignment`] (a value out of range) or
+    /// [`crate::Error::ShapeMismatch`] (a wrong length) for an invalid joint action.
     pub fn value(&mut self, action: &[usize]) -> Result<ValueAndNorm> {
         let s = &mut *self.session;
         if s.swept {
@@ -668,8 +672,9 @@ impl<'q> TdEpisode<'_, 'q> {
     /// toward a target. A step dropped without an update changes no weight.
     ///
     /// # Errors
-    /// [`crate::Error::InvalidAssignment`] (a value out of range) or [`crate::Error::ShapeMismatch`] (a wrong length) for an invalid joint action or next state; the
-    /// episode is then unchanged.
+    /// [`crate::Error::InvalidAssignment`] (a value out of range) or
+    /// [`crate::Error::ShapeMismatch`] (a wrong length) for an invalid joint action or next state;
+    /// the episode is then unchanged.
     ///
     /// # Complexity
     /// On the swept path, one pass over the blocks writing the tables of `next`; on the plain
@@ -753,7 +758,8 @@ impl TdStep<'_, '_> {
     /// Q(x', a') and ‖φ(x', a')‖² (SARSA's bootstrap, for the next action a').
     ///
     /// # Errors
-    /// [`crate::Error::InvalidAssignment`] (a value out of range) or [`crate::Error::ShapeMismatch`] (a wrong length) for an invalid joint action.
+    /// [`crate::Error::InvalidAssignment`] (a value out of range) or
+    /// [`crate::Error::ShapeMismatch`] (a wrong length) for an invalid joint action.
     pub fn value(&mut self, next_action: &[usize]) -> Result<ValueAndNorm> {
         let s = &mut *self.session;
         if s.swept {

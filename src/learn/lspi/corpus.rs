@@ -110,9 +110,9 @@ impl LspiCorpus {
     /// Stores `corpus` for `q`'s basis.
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong length) for a sample that does not fit `q`; [`Error::ResourceLimit`]
-    /// above [`LspiConfig::memory_cap`]; [`Error::InvalidConfig`] for a custom block or a bad
-    /// config.
+    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong
+    /// length) for a sample that does not fit `q`; [`Error::ResourceLimit`] above
+    /// [`LspiConfig::memory_cap`]; [`Error::InvalidConfig`] for a custom block or a bad config.
     pub fn from_corpus(
         q: &LinearQFunction,
         corpus: &SampleCorpus<Vec<usize>>,

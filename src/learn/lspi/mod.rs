@@ -128,7 +128,8 @@ use dense::{dense_estimate, lspi_dense};
 /// - [`Error::EmptyCorpus`] for an empty corpus.
 /// - [`Error::ResourceLimit`] for more than [`MAX_LSTDQ_FEATURES`] features (dense), or when
 ///   the predicted memory of the chosen solver exceeds [`LspiConfig::memory_cap`].
-/// - [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong length) for samples that do not fit `q`.
+/// - [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong
+///   length) for samples that do not fit `q`.
 /// - [`Error::Diverged`] when the accumulated system holds a non-finite entry (non-finite
 ///   rewards in the corpus), naming the iteration.
 /// - [`Error::Singular`] when A + λI cannot be solved (add a ridge).

@@ -86,8 +86,9 @@ impl LstdqSystem {
     /// x'.
     ///
     /// # Errors
-    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong length) for a sample whose state or action does not fit `q`;
-    /// [`Error::ResourceLimit`] for more than [`MAX_LSTDQ_FEATURES`] features.
+    /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong
+    /// length) for a sample whose state or action does not fit `q`; [`Error::ResourceLimit`] for
+    /// more than [`MAX_LSTDQ_FEATURES`] features.
     ///
     /// # Complexity
     /// One max pass per sample plus O(n · k²) for the dense block products.
