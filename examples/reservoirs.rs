@@ -25,6 +25,7 @@ use clap::{Parser, ValueEnum};
 use coordinated_rl::elimination::PlanOptions;
 use coordinated_rl::env::zoo::{Reservoirs, ReservoirsParams, TiledReservoirs};
 use coordinated_rl::eval::{EvalConfig, derive_seed, evaluate_with_seed, stream_rng};
+use coordinated_rl::learn::independent::independent_q_learning;
 use coordinated_rl::learn::lspi::{LspiConfig, lspi_collected};
 use coordinated_rl::learn::policy_gradient::{PolicyGradientConfig, policy_gradient};
 use coordinated_rl::learn::qlearning::{QLearningConfig, coordinated_q_learning};
@@ -39,6 +40,8 @@ enum LearnerArg {
     Qlearning,
     Pg,
     Lspi,
+    /// Independent Q-learning on the same tile features, each over its owner's pump only.
+    Independent,
 }
 
 #[derive(Parser, Debug, Serialize)]
@@ -95,7 +98,12 @@ fn run(mut args: Args) -> Result<(), cli::Failure> {
         return Err(cli::Failure::input("--seeds must be at least 1"));
     }
     if args.learners.is_empty() {
-        args.learners = vec![LearnerArg::Qlearning, LearnerArg::Pg, LearnerArg::Lspi];
+        args.learners = vec![
+            LearnerArg::Qlearning,
+            LearnerArg::Pg,
+            LearnerArg::Lspi,
+            LearnerArg::Independent,
+        ];
     }
     let mut rows = Vec::new();
     let mut out = cli::stdout();
@@ -103,7 +111,9 @@ fn run(mut args: Args) -> Result<(), cli::Failure> {
         let line = Reservoirs::new(n, ReservoirsParams::default())?;
         let env = line.clone().tiled()?;
         let basis = line.basis(env.coding())?;
-        let fresh = || LinearQFunction::new(basis.clone(), &PlanOptions::default());
+        let own = basis.own_actions()?;
+        let fresh =
+            |b: &coordinated_rl::Basis| LinearQFunction::new(b.clone(), &PlanOptions::default());
         let random = UniformRandomPolicy::new(vec![2; n])?;
         for s in 0..args.seeds {
             let seed = derive_seed(args.seed, (n as u64) * 1000 + s);
@@ -117,12 +127,24 @@ fn run(mut args: Args) -> Result<(), cli::Failure> {
             }
             let mut learners = Vec::new();
             for (k, &l) in args.learners.iter().enumerate() {
-                let mut q = fresh()?;
+                let mut q = fresh(if l == LearnerArg::Independent {
+                    &own
+                } else {
+                    &basis
+                })?;
                 let mut rng = stream_rng(seed, 1 + k as u64);
                 let t = Instant::now();
                 match l {
                     LearnerArg::Qlearning => {
                         coordinated_q_learning(
+                            &env,
+                            &mut q,
+                            &QLearningConfig::default(),
+                            &mut rng,
+                        )?;
+                    }
+                    LearnerArg::Independent => {
+                        independent_q_learning(
                             &env,
                             &mut q,
                             &QLearningConfig::default(),

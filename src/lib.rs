@@ -121,6 +121,7 @@ pub use mdp::{
 pub use basis::{Basis, BasisKind, IndicatorCoding, local_basis, local_basis_coded};
 pub use eval::{EvalConfig, EvalResult, evaluate, evaluate_with_seed};
 pub use learn::baselines::{DistributedConfig, DistributedScheme, train_distributed};
+pub use learn::independent::independent_q_learning;
 pub use learn::lspi::{
     LspiConfig, LspiCorpus, LspiReport, LspiSolver, LspiStop, LspiStopRule, LstdqSystem, lspi,
     lspi_collected,

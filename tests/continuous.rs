@@ -289,3 +289,39 @@ fn reservoirs_refuse_bad_levels_and_foreign_codings() {
     ));
     assert!(r.basis(&r.tile_coding(5).unwrap()).is_ok());
 }
+
+#[test]
+fn the_yielding_rule_takes_turns_and_beats_the_threshold_rule() {
+    // Levels below 0.3: reservoirs 0, 1, 2 and 4; the lowest (1) pumps and its neighbours 0 and
+    // 2 yield; 4's neighbour 3 does not pump, so 4 pumps too.
+    let levels = vec![0.1, 0.05, 0.1, 0.5, 0.2];
+    let mut a = vec![9; 5];
+    let mut rng = stream_rng(0, 0);
+    Reservoirs::pump_below_yielding(0.3)
+        .act(&levels, &mut a, &mut rng)
+        .unwrap();
+    assert_eq!(a, [0, 1, 0, 0, 1]);
+    // Equal levels: the lower index goes first.
+    Reservoirs::pump_below_yielding(0.3)
+        .act(&vec![0.1; 4], &mut a[..4], &mut rng)
+        .unwrap();
+    assert_eq!(&a[..4], [1, 0, 1, 0]);
+    Reservoirs::pump_below(0.3)
+        .act(&levels, &mut a, &mut rng)
+        .unwrap();
+    assert_eq!(a, [1, 1, 1, 0, 1]);
+    // Taking turns on the main pays, each rule at its best threshold of 0.3 … 0.6: measured
+    // −0.395 against −0.457 per agent at n = 5.
+    let env = Reservoirs::new(5, ReservoirsParams::default())
+        .unwrap()
+        .tiled()
+        .unwrap();
+    // (A reservoir that yields waits a step, so the yielding rule wants a higher threshold:
+    // measured at n = 5, yielding at 0.5 −0.395, at 0.35 −1.38.)
+    let turns = value(&env, &Reservoirs::pump_below_yielding(0.5), 3);
+    let alone = value(&env, &Reservoirs::pump_below(0.35), 3);
+    assert!(
+        turns > alone + 0.02,
+        "yielding {turns} vs threshold {alone}"
+    );
+}

@@ -53,6 +53,15 @@ def q_learning(env: Any, basis: str = "single", seed: int = 0, **config: Any) ->
     return _train_with("qlearning", env, basis, seed, config)
 
 
+def independent_q_learning(env: Any, basis: str = "single", seed: int = 0, **config: Any) -> TrainResult:
+    """Independent Q-learning, the uncoordinated baseline: every agent its own linear Q over its
+    own action, learned from its own reward (the one-hot basis with each block restricted to
+    its owner's action; ``QLearningConfig`` fields as for :func:`q_learning`). A basis whose
+    blocks' values depend on another agent's action (e.g. SysAdmin's "pair" backprojections)
+    cannot be restricted and raises ``ValueError`` naming the block."""
+    return _train_with("independent", env, basis, seed, config)
+
+
 def policy_gradient(env: Any, basis: str = "pair", seed: int = 0, **config: Any) -> TrainResult:
     """Softmax policy gradient, started from LSPI's weights."""
     return _train_with("policy_gradient", env, basis, seed, config)

@@ -8,6 +8,7 @@ use coordinated_rl::eval::{
     EvalConfig, PROTOCOL_EPISODE_LENGTH, PROTOCOL_EPISODES_PER_AGENT, evaluate_with_seed,
     stream_rng,
 };
+use coordinated_rl::learn::independent::independent_q_learning;
 use coordinated_rl::learn::lspi::{LspiConfig, lspi_collected};
 use coordinated_rl::learn::policy_gradient::{PolicyGradientConfig, policy_gradient};
 use coordinated_rl::learn::qlearning::{QLearningConfig, coordinated_q_learning};
@@ -264,8 +265,9 @@ fn report_json<T: serde::Serialize>(r: &T) -> PyResult<String> {
 }
 
 /// Trains a Q-function on a built-in environment: `learner` is "lspi", "qlearning",
-/// "policy_gradient" (seeded with LSPI's weights) or "lp" (the factored approximate LP on the
-/// model); `basis` "single" or "pair"; `config_json` overrides the learner's Rust config fields.
+/// "independent" (independent Q-learning on the one-hot basis restricted to each block's
+/// owner's action), "policy_gradient" (seeded with LSPI's weights) or "lp" (the factored
+/// approximate LP on the model); `basis` "single" or "pair"; `config_json` overrides the learner's Rust config fields.
 /// Returns the Q-function and the learner's report as JSON. Every draw derives from `seed`.
 #[pyfunction]
 #[pyo3(signature = (sim, learner, basis="pair", seed=0, config_json=None))]
@@ -299,6 +301,21 @@ pub fn train(
                 let mut rng = stream_rng(seed, 0);
                 let report =
                     with_env!(&env, e => coordinated_q_learning(e, &mut q, &config, &mut rng))
+                        .py()?;
+                Ok((QFunction::new(q), report_json(&report)?))
+            })
+        }
+        "independent" => {
+            let config: QLearningConfig =
+                config_with_discount(config_json, "QLearningConfig", Some(env.discount()))?;
+            py.detach(|| -> PyResult<_> {
+                // The one-hot basis with each block over its owner's action only.
+                let coordinated = fresh_q(&env, kind, true).py()?;
+                let own = coordinated.basis().own_actions().py()?;
+                let mut q = LinearQFunction::new(own, &PlanOptions::default()).py()?;
+                let mut rng = stream_rng(seed, 0);
+                let report =
+                    with_env!(&env, e => independent_q_learning(e, &mut q, &config, &mut rng))
                         .py()?;
                 Ok((QFunction::new(q), report_json(&report)?))
             })
@@ -353,7 +370,7 @@ pub fn train(
             })
         }
         other => Err(value_error(format!(
-            "unknown learner {other:?} (lspi, qlearning, policy_gradient, lp)"
+            "unknown learner {other:?} (lspi, qlearning, independent, policy_gradient, lp)"
         ))),
     }
 }

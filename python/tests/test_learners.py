@@ -39,7 +39,9 @@ def star(n=4):
     return sysadmin_v0.parallel_env(topology="star", n=n, max_cycles=1000)
 
 
-@pytest.mark.parametrize("learner", ["lspi", "q_learning", "policy_gradient", "lp"])
+@pytest.mark.parametrize(
+    "learner", ["lspi", "q_learning", "independent_q_learning", "policy_gradient", "lp"]
+)
 def test_learners_beat_random_on_sysadmin_star(learner):
     env = star(4)
     result = getattr(learn, learner)(env, seed=1) if learner != "lp" else learn.lp(env)
@@ -54,6 +56,18 @@ def test_learners_beat_random_on_firefighting(learner):
     env = firefighting_v0.parallel_env(n=3, max_cycles=1000)
     result = learn.lspi(env, seed=1) if learner == "lspi" else learn.lp(env)
     assert learn.evaluate(env, result.q, seed=2).mean > random_policy_value(env) + 0.2
+
+
+def test_independent_q_learning_reads_only_own_actions():
+    env = star(4)
+    single = learn.independent_q_learning(env, seed=1, episodes_per_agent=2)
+    # The single basis's blocks already read their owner's action only: the same features.
+    assert single.q.weights.size == learn.q_learning(env, seed=1, episodes_per_agent=2).q.weights.size
+    # SysAdmin's pair backprojections depend on both machines' actions: no restriction exists.
+    with pytest.raises(ValueError, match="only indicator blocks"):
+        learn.independent_q_learning(env, basis="pair", seed=1)
+    with pytest.raises(ValueError, match="QLearningConfig.credit"):
+        learn.independent_q_learning(env, seed=1, credit="team")
 
 
 def test_q_learning_on_firefighting_uses_the_basis_asked_for():

@@ -267,6 +267,52 @@ impl Basis {
         self.blocks.iter().map(FeatureBlock::num_features).sum()
     }
 
+    /// The same features with every agent reading only its own action: the basis of an
+    /// independent learner ([`crate::learn::independent`]) with the information of this one.
+    ///
+    /// Each block keeps its name, owner and state scope. A block that reads no action, or only
+    /// its owner's, is kept as it is; an indicator block that reads other agents' actions
+    /// becomes the indicator block over the same state scope and its owner's action alone
+    /// (its owner sees the same state variables, no longer the others' choices). The result
+    /// has no factor over two agents, so its greedy joint action is every agent's own
+    /// argmax.
+    ///
+    /// # Errors
+    /// [`Error::InvalidBlock`] for a tables or custom block that reads another agent's action
+    /// (its values for the owner's action alone are not defined), naming the block.
+    pub fn own_actions(&self) -> Result<Basis> {
+        let mut out = Basis {
+            state_cards: self.state_cards.clone(),
+            action_counts: self.action_counts.clone(),
+            blocks: Vec::with_capacity(self.blocks.len()),
+        };
+        for b in &self.blocks {
+            if b.agent_scope.iter().all(|&a| a == b.owner) {
+                out.blocks.push(b.clone());
+                continue;
+            }
+            if !matches!(b.kind, BlockKind::Indicator) {
+                let other = b.agent_scope.iter().find(|&&a| a != b.owner);
+                return Err(Error::InvalidBlock {
+                    block: b.name.clone(),
+                    reason: format!(
+                        "it reads the action of {} besides its owner {}; only indicator blocks \
+                         can be restricted to their owner's action",
+                        other.map_or_else(String::new, |a| a.to_string()),
+                        b.owner
+                    ),
+                });
+            }
+            out.add_indicator(
+                b.name.clone(),
+                b.owner,
+                b.state_scope.clone(),
+                vec![b.owner],
+            )?;
+        }
+        Ok(out)
+    }
+
     /// Validates a scope and builds the block skeleton; agent scope sorted, with the permutation
     /// that maps the given agent order to the sorted one.
     fn skeleton(

@@ -215,14 +215,31 @@ impl Reservoirs {
 
     /// The hand rule: pump while the level is below `threshold`.
     pub fn pump_below(threshold: f64) -> PumpBelow {
-        PumpBelow { threshold }
+        PumpBelow {
+            threshold,
+            yielding: false,
+        }
+    }
+
+    /// The coordinated hand rule: of the reservoirs below `threshold`, the lowest pumps first
+    /// (ties: the lower index) and its neighbours yield, then the next lowest that is left,
+    /// and so on (a maximal set of wanting reservoirs with no two neighbours), so that
+    /// neighbours take turns rather than share the main's pressure. It reads every level, which
+    /// the independent rule [`Reservoirs::pump_below`] does not; it allocates a list per step.
+    pub fn pump_below_yielding(threshold: f64) -> PumpBelow {
+        PumpBelow {
+            threshold,
+            yielding: true,
+        }
     }
 }
 
-/// Pump while the level is below a threshold ([`Reservoirs::pump_below`]).
+/// Pump while the level is below a threshold ([`Reservoirs::pump_below`]), optionally
+/// yielding to a lower neighbour ([`Reservoirs::pump_below_yielding`]).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PumpBelow {
     threshold: f64,
+    yielding: bool,
 }
 
 impl Policy<Vec<f64>> for PumpBelow {
@@ -236,6 +253,22 @@ impl Policy<Vec<f64>> for PumpBelow {
         }
         for (a, &x) in joint_action.iter_mut().zip(state) {
             *a = usize::from(x < self.threshold);
+        }
+        if self.yielding {
+            // Greedy by priority: the lowest level first (ties: the lower index) pumps, its
+            // neighbours then yield; the result is a maximal set of wanting reservoirs with no
+            // two neighbours.
+            let mut order: Vec<usize> =
+                (0..state.len()).filter(|&i| joint_action[i] == 1).collect();
+            order.sort_by(|&i, &j| state[i].total_cmp(&state[j]).then(i.cmp(&j)));
+            joint_action.fill(0);
+            for i in order {
+                let left = i > 0 && joint_action[i - 1] == 1;
+                let right = i + 1 < state.len() && joint_action[i + 1] == 1;
+                if !left && !right {
+                    joint_action[i] = 1;
+                }
+            }
         }
         Ok(())
     }

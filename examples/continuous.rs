@@ -1,0 +1,303 @@
+//! Coordinated against independent learning on a simulator with continuous states: the line
+//! of reservoirs of `env::zoo::Reservoirs` (levels in [0, 1]; neighbours pumping together
+//! lose pressure), seen through its tile coding (`basis::tiles`).
+//!
+//! ```text
+//! cargo run --release --example continuous                     # n = 3, 5, 10; 10 seeds
+//! cargo run --release --example continuous -- --learners qlearning,independent --seeds 20
+//! cargo run --release --example continuous -- --sizes 20 --seeds 3 --out /tmp/continuous
+//! ```
+//!
+//! Per size and seed, with every learner's defaults: coordinated Q-learning, policy gradient
+//! from scratch and LSPI (`lspi_collected` on the spec's 40·n random episodes of 15 steps) on
+//! the coordinated tile basis (`Reservoirs::basis`: each level's tiles over its own pump, each
+//! pair of neighbours' tiles over both pumps), and independent Q-learning
+//! (`learn::independent`) on the same tiles over each owner's pump only
+//! (`Basis::own_actions`), with the same budget of steps. References: the uniform random
+//! policy, the best pump-below-a-threshold rule (`rule`: thresholds 0.3, 0.35, 0.4, 0.5,
+//! 0.6) and the best coordinated rule over the same thresholds (`yielding_rule`,
+//! `Reservoirs::pump_below_yielding`: the lowest wanting reservoir pumps, its neighbours
+//! yield). Values per agent by the evaluation protocol (20 runs of 100 steps, an evaluation
+//! seed per seed).
+//!
+//! Printed: mean ± standard deviation over the seeds, each one's share of the way from random to
+//! the better of the two rules, and the gap between coordinated and independent Q-learning in
+//! standard errors. Written to `--out` (default `docs`) as `continuous.{csv,json}` with a manifest,
+//! as one set; the JSON records the configuration. Errors print one `error: …` line and exit 2.
+
+#[path = "shared/cli.rs"]
+mod cli;
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use clap::{Parser, ValueEnum};
+use coordinated_rl::Basis;
+use coordinated_rl::basis::TiledState;
+use coordinated_rl::elimination::PlanOptions;
+use coordinated_rl::env::zoo::{Reservoirs, ReservoirsParams, TiledReservoirs};
+use coordinated_rl::eval::{EvalConfig, derive_seed, evaluate_with_seed, stream_rng};
+use coordinated_rl::learn::independent::independent_q_learning;
+use coordinated_rl::learn::lspi::{LspiConfig, lspi_collected};
+use coordinated_rl::learn::policy_gradient::{PolicyGradientConfig, policy_gradient};
+use coordinated_rl::learn::qlearning::{QLearningConfig, coordinated_q_learning};
+use coordinated_rl::mdp::{Policy, UniformRandomPolicy};
+use coordinated_rl::qfunction::{GreedyPolicy, LinearQFunction};
+use serde::Serialize;
+
+/// The learners.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum, Serialize)]
+#[serde(rename_all = "snake_case")]
+enum LearnerArg {
+    /// Coordinated Q-learning on the coordinated tile basis.
+    Qlearning,
+    /// Independent Q-learning on the same tiles over each owner's pump.
+    Independent,
+    /// Policy gradient from scratch on the coordinated basis.
+    Pg,
+    /// LSPI on the coordinated basis.
+    Lspi,
+}
+
+#[derive(Parser, Debug, Serialize)]
+#[command(about = "Coordinated against independent learners on the continuous reservoirs")]
+struct Args {
+    /// Numbers of reservoirs (comma-separated), each in 2..=1000.
+    #[arg(long, value_delimiter = ',', default_values_t = vec![3, 5, 10])]
+    sizes: Vec<usize>,
+    /// Seeds per size (at least 2, for a standard deviation).
+    #[arg(long, default_value_t = 10)]
+    seeds: u64,
+    /// Master seed; every result is a function of it.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Learners (comma-separated; default: all).
+    #[arg(long, value_enum, value_delimiter = ',')]
+    learners: Vec<LearnerArg>,
+    /// Directory of the result files.
+    #[arg(long, default_value = "docs")]
+    out: PathBuf,
+}
+
+/// One (size, seed, learner or reference).
+#[derive(Serialize)]
+struct Run {
+    size: usize,
+    seed: u64,
+    /// A learner's name, `random` or `rule`.
+    policy: String,
+    value: f64,
+    seconds: f64,
+}
+
+/// One (size, learner or reference) over the seeds.
+#[derive(Serialize)]
+struct Summary {
+    size: usize,
+    policy: String,
+    seeds: usize,
+    mean: f64,
+    std: f64,
+    /// Standard error of the mean, std / √seeds.
+    se: f64,
+    /// (mean − random's mean) / (best rule's mean − random's mean), the best rule being the
+    /// threshold or the yielding rule, whichever has the larger mean at this size.
+    share_of_best_rule: f64,
+    mean_seconds: f64,
+}
+
+fn main() -> std::process::ExitCode {
+    cli::main_with(|| run(cli::parse_args()))
+}
+
+fn value<P>(env: &TiledReservoirs, policy: &P, seed: u64) -> coordinated_rl::Result<f64>
+where
+    P: Policy<TiledState<Vec<f64>>> + Sync,
+{
+    Ok(evaluate_with_seed(env, policy, &EvalConfig::default(), seed)?.mean)
+}
+
+/// Mean and sample standard deviation.
+fn mean_std(v: &[f64]) -> (f64, f64) {
+    let m = v.iter().sum::<f64>() / v.len() as f64;
+    let var = v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (v.len() as f64 - 1.0);
+    (m, var.sqrt())
+}
+
+fn name(l: LearnerArg) -> &'static str {
+    match l {
+        LearnerArg::Qlearning => "qlearning",
+        LearnerArg::Independent => "independent",
+        LearnerArg::Pg => "pg",
+        LearnerArg::Lspi => "lspi",
+    }
+}
+
+/// Trains learner `l` from zero weights and returns its greedy policy's Q-function.
+fn train(
+    l: LearnerArg,
+    env: &TiledReservoirs,
+    basis: &Basis,
+    own: &Basis,
+    n: usize,
+    seed: u64,
+) -> coordinated_rl::Result<LinearQFunction> {
+    let b = if l == LearnerArg::Independent {
+        own
+    } else {
+        basis
+    };
+    let mut q = LinearQFunction::new(b.clone(), &PlanOptions::default())?;
+    // The same training stream for every learner of a seed.
+    let mut rng = stream_rng(seed, 1);
+    match l {
+        LearnerArg::Qlearning => {
+            coordinated_q_learning(env, &mut q, &QLearningConfig::default(), &mut rng)?;
+        }
+        LearnerArg::Independent => {
+            independent_q_learning(env, &mut q, &QLearningConfig::default(), &mut rng)?;
+        }
+        LearnerArg::Pg => {
+            policy_gradient(env, &mut q, &PolicyGradientConfig::default(), &mut rng)?;
+        }
+        LearnerArg::Lspi => {
+            let random = UniformRandomPolicy::new(vec![2; n])?;
+            lspi_collected(
+                env,
+                &random,
+                40 * n,
+                15,
+                &mut q,
+                &LspiConfig::default(),
+                &mut rng,
+            )?;
+        }
+    }
+    Ok(q)
+}
+
+fn run(mut args: Args) -> Result<(), cli::Failure> {
+    if let Some(&n) = args.sizes.iter().find(|&&n| !(2..=1000).contains(&n)) {
+        return Err(cli::Failure::input(format!(
+            "--sizes: {n} is outside 2..=1000"
+        )));
+    }
+    if args.seeds < 2 {
+        return Err(cli::Failure::input("--seeds must be at least 2"));
+    }
+    if args.learners.is_empty() {
+        args.learners = vec![
+            LearnerArg::Qlearning,
+            LearnerArg::Independent,
+            LearnerArg::Pg,
+            LearnerArg::Lspi,
+        ];
+    }
+    let out_dir = cli::prepare_out_dir(&args.out)?;
+    let mut out = cli::stdout();
+    let mut runs = Vec::new();
+    let mut summaries = Vec::new();
+    for &n in &args.sizes {
+        let line = Reservoirs::new(n, ReservoirsParams::default())?;
+        let env = line.clone().tiled()?;
+        let basis = line.basis(env.coding())?;
+        let own = basis.own_actions()?;
+        let random = UniformRandomPolicy::new(vec![2; n])?;
+        let thresholds = [0.3, 0.35, 0.4, 0.5, 0.6];
+        // Per policy: per seed (value, seconds).
+        let mut names: Vec<String> = vec!["random".into(), "rule".into(), "yielding_rule".into()];
+        names.extend(args.learners.iter().map(|&l| name(l).to_string()));
+        let mut table: Vec<Vec<(f64, f64)>> = vec![Vec::new(); names.len()];
+        for s in 0..args.seeds {
+            let seed = derive_seed(args.seed, (n as u64) * 1000 + s);
+            table[0].push((value(&env, &random, seed)?, 0.0));
+            let (mut rule, mut yielding) = (f64::NEG_INFINITY, f64::NEG_INFINITY);
+            for t in thresholds {
+                rule = rule.max(value(&env, &Reservoirs::pump_below(t), seed)?);
+                yielding = yielding.max(value(&env, &Reservoirs::pump_below_yielding(t), seed)?);
+            }
+            table[1].push((rule, 0.0));
+            table[2].push((yielding, 0.0));
+            for (k, &l) in args.learners.iter().enumerate() {
+                let t = Instant::now();
+                let q = train(l, &env, &basis, &own, n, seed)?;
+                let secs = t.elapsed().as_secs_f64();
+                table[3 + k].push((value(&env, &GreedyPolicy::new(&q), seed)?, secs));
+            }
+            for (p, column) in names.iter().zip(&table) {
+                let (v, secs) = column[column.len() - 1];
+                runs.push(Run {
+                    size: n,
+                    seed,
+                    policy: p.clone(),
+                    value: v,
+                    seconds: secs,
+                });
+            }
+        }
+        let stats: Vec<(f64, f64)> = table
+            .iter()
+            .map(|c| mean_std(&c.iter().map(|r| r.0).collect::<Vec<_>>()))
+            .collect();
+        let (random_mean, rule_mean) = (stats[0].0, stats[1].0.max(stats[2].0));
+        let root = (args.seeds as f64).sqrt();
+        for ((p, column), &(mean, std)) in names.iter().zip(&table).zip(&stats) {
+            let s = Summary {
+                size: n,
+                policy: p.clone(),
+                seeds: column.len(),
+                mean,
+                std,
+                se: std / root,
+                share_of_best_rule: (mean - random_mean) / (rule_mean - random_mean),
+                mean_seconds: column.iter().map(|r| r.1).sum::<f64>() / column.len() as f64,
+            };
+            out.write_fmt(format_args!(
+                "n {n:3} {:13} {:8.4} ± {:.4} (se {:.4}), {:5.2} of the way to the best rule, {:.2} s\n",
+                s.policy, s.mean, s.std, s.se, s.share_of_best_rule, s.mean_seconds
+            ));
+            summaries.push(s);
+        }
+        let find = |p: &str| {
+            summaries
+                .iter()
+                .rev()
+                .find(|s| s.size == n && s.policy == p)
+        };
+        if let (Some(c), Some(i)) = (find("qlearning"), find("independent")) {
+            let gap = (c.mean - i.mean) / (c.se * c.se + i.se * i.se).sqrt();
+            out.write_fmt(format_args!(
+                "n {n:3} coordinated − independent Q-learning: {:.4} per agent = {gap:.1} standard errors\n",
+                c.mean - i.mean
+            ));
+        }
+    }
+    let mut csv = String::from("size,policy,seeds,mean,std,se,share_of_best_rule,mean_seconds\n");
+    for s in &summaries {
+        csv.push_str(&format!(
+            "{},{},{},{},{},{},{},{}\n",
+            s.size, s.policy, s.seeds, s.mean, s.std, s.se, s.share_of_best_rule, s.mean_seconds
+        ));
+    }
+    let json = serde_json::to_string_pretty(&serde_json::json!({
+        "name": "continuous",
+        "config": &args,
+        "params": ReservoirsParams::default(),
+        "tile_coding": "Reservoirs::tile_coding(8)",
+        "thresholds": [0.3, 0.35, 0.4, 0.5, 0.6],
+        "qlearning": QLearningConfig::default(),
+        "policy_gradient": PolicyGradientConfig::default(),
+        "lspi": LspiConfig::default(),
+        "lspi_episodes": "40·n random episodes of 15 steps",
+        "eval": EvalConfig::default(),
+        "summary": summaries,
+        "runs": runs,
+    }))
+    .map_err(|e| cli::Failure::internal(format!("cannot serialise the results: {e}")))?;
+    let mut set = cli::ResultSet::new(&out_dir, "continuous");
+    set.add("continuous.csv", csv.as_bytes())?;
+    set.add("continuous.json", json.as_bytes())?;
+    set.commit()?;
+    out.flush();
+    Ok(())
+}
