@@ -5,15 +5,17 @@
 //! ```text
 //! cargo run --release --example continuous                     # n = 3, 5, 10; 10 seeds
 //! cargo run --release --example continuous -- --learners qlearning,independent --seeds 20
-//! cargo run --release --example continuous -- --sizes 20 --seeds 3 --out /tmp/continuous
+//! cargo run --release --example continuous -- --features rbf --sizes 20 --seeds 3 --out /tmp/c
 //! ```
 //!
-//! Per size and seed, with every learner's defaults: coordinated Q-learning, policy gradient
-//! from scratch and LSPI (`lspi_collected` on the spec's 40·n random episodes of 15 steps) on
-//! the coordinated tile basis (`Reservoirs::basis`: each level's tiles over its own pump, each
-//! pair of neighbours' tiles over both pumps), and independent Q-learning
-//! (`learn::independent`) on the same tiles over each owner's pump only
-//! (`Basis::own_actions`), with the same budget of steps. References: the uniform random
+//! Per size, seed and feature family (`--features`: `tiles`, the tile coding of
+//! `Reservoirs::basis`, and `rbf`, the normalised radial basis functions of
+//! `Reservoirs::rbf_basis` read from the `Vec<f64>` state directly; each level's features over
+//! its own pump, each pair of neighbours' over both pumps), with every learner's defaults:
+//! coordinated Q-learning, policy gradient from scratch and LSPI (`lspi_collected` on the
+//! spec's 40·n random episodes of 15 steps) on the coordinated basis, and independent
+//! Q-learning (`learn::independent`) on the same features over each owner's pump only
+//! (`Basis::own_actions`), with the same budget of steps. Rows are named `learner_features`. References: the uniform random
 //! policy, the best pump-below-a-threshold rule (`rule`: thresholds 0.3, 0.35, 0.4, 0.5,
 //! 0.6) and the best coordinated rule over the same thresholds (`yielding_rule`,
 //! `Reservoirs::pump_below_yielding`: the lowest wanting reservoir pumps, its neighbours
@@ -33,15 +35,15 @@ use std::time::Instant;
 
 use clap::{Parser, ValueEnum};
 use coordinated_rl::Basis;
-use coordinated_rl::basis::TiledState;
+use coordinated_rl::basis::QState;
 use coordinated_rl::elimination::PlanOptions;
-use coordinated_rl::env::zoo::{Reservoirs, ReservoirsParams, TiledReservoirs};
+use coordinated_rl::env::zoo::{Reservoirs, ReservoirsParams};
 use coordinated_rl::eval::{EvalConfig, derive_seed, evaluate_with_seed, stream_rng};
 use coordinated_rl::learn::independent::independent_q_learning;
 use coordinated_rl::learn::lspi::{LspiConfig, lspi_collected};
 use coordinated_rl::learn::policy_gradient::{PolicyGradientConfig, policy_gradient};
 use coordinated_rl::learn::qlearning::{QLearningConfig, coordinated_q_learning};
-use coordinated_rl::mdp::{Policy, UniformRandomPolicy};
+use coordinated_rl::mdp::{Policy, Simulator, UniformRandomPolicy};
 use coordinated_rl::qfunction::{GreedyPolicy, LinearQFunction};
 use serde::Serialize;
 
@@ -59,6 +61,16 @@ enum LearnerArg {
     Lspi,
 }
 
+/// The feature families.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum, Serialize)]
+#[serde(rename_all = "snake_case")]
+enum FeaturesArg {
+    /// Tile coding of the levels (`Reservoirs::basis`).
+    Tiles,
+    /// Normalised radial basis functions of the levels (`Reservoirs::rbf_basis`).
+    Rbf,
+}
+
 #[derive(Parser, Debug, Serialize)]
 #[command(about = "Coordinated against independent learners on the continuous reservoirs")]
 struct Args {
@@ -74,6 +86,9 @@ struct Args {
     /// Learners (comma-separated; default: all).
     #[arg(long, value_enum, value_delimiter = ',')]
     learners: Vec<LearnerArg>,
+    /// Feature families (comma-separated; default: both).
+    #[arg(long, value_enum, value_delimiter = ',')]
+    features: Vec<FeaturesArg>,
     /// Directory of the result files.
     #[arg(long, default_value = "docs")]
     out: PathBuf,
@@ -110,9 +125,10 @@ fn main() -> std::process::ExitCode {
     cli::main_with(|| run(cli::parse_args()))
 }
 
-fn value<P>(env: &TiledReservoirs, policy: &P, seed: u64) -> coordinated_rl::Result<f64>
+fn value<E, P>(env: &E, policy: &P, seed: u64) -> coordinated_rl::Result<f64>
 where
-    P: Policy<TiledState<Vec<f64>>> + Sync,
+    E: Simulator + Sync,
+    P: Policy<E::State> + Sync,
 {
     Ok(evaluate_with_seed(env, policy, &EvalConfig::default(), seed)?.mean)
 }
@@ -134,14 +150,18 @@ fn name(l: LearnerArg) -> &'static str {
 }
 
 /// Trains learner `l` from zero weights and returns its greedy policy's Q-function.
-fn train(
+fn train<E>(
     l: LearnerArg,
-    env: &TiledReservoirs,
+    env: &E,
     basis: &Basis,
     own: &Basis,
     n: usize,
     seed: u64,
-) -> coordinated_rl::Result<LinearQFunction> {
+) -> coordinated_rl::Result<LinearQFunction>
+where
+    E: Simulator + Sync,
+    E::State: QState,
+{
     let b = if l == LearnerArg::Independent {
         own
     } else {
@@ -193,6 +213,9 @@ fn run(mut args: Args) -> Result<(), cli::Failure> {
             LearnerArg::Lspi,
         ];
     }
+    if args.features.is_empty() {
+        args.features = vec![FeaturesArg::Tiles, FeaturesArg::Rbf];
+    }
     let out_dir = cli::prepare_out_dir(&args.out)?;
     let mut out = cli::stdout();
     let mut runs = Vec::new();
@@ -200,13 +223,37 @@ fn run(mut args: Args) -> Result<(), cli::Failure> {
     for &n in &args.sizes {
         let line = Reservoirs::new(n, ReservoirsParams::default())?;
         let env = line.clone().tiled()?;
-        let basis = line.basis(env.coding())?;
-        let own = basis.own_actions()?;
+        let tiles = line.basis(env.coding())?;
+        let rbf = line.rbf_basis()?;
+        let bases: Vec<(FeaturesArg, Basis, Basis)> = args
+            .features
+            .iter()
+            .map(|&f| {
+                let b = if f == FeaturesArg::Tiles {
+                    tiles.clone()
+                } else {
+                    rbf.clone()
+                };
+                let own = b.own_actions()?;
+                Ok((f, b, own))
+            })
+            .collect::<coordinated_rl::Result<_>>()?;
         let random = UniformRandomPolicy::new(vec![2; n])?;
         let thresholds = [0.3, 0.35, 0.4, 0.5, 0.6];
         // Per policy: per seed (value, seconds).
         let mut names: Vec<String> = vec!["random".into(), "rule".into(), "yielding_rule".into()];
-        names.extend(args.learners.iter().map(|&l| name(l).to_string()));
+        for (f, ..) in &bases {
+            let suffix = if *f == FeaturesArg::Tiles {
+                "tiles"
+            } else {
+                "rbf"
+            };
+            names.extend(
+                args.learners
+                    .iter()
+                    .map(|&l| format!("{}_{suffix}", name(l))),
+            );
+        }
         let mut table: Vec<Vec<(f64, f64)>> = vec![Vec::new(); names.len()];
         for s in 0..args.seeds {
             let seed = derive_seed(args.seed, (n as u64) * 1000 + s);
@@ -218,11 +265,24 @@ fn run(mut args: Args) -> Result<(), cli::Failure> {
             }
             table[1].push((rule, 0.0));
             table[2].push((yielding, 0.0));
-            for (k, &l) in args.learners.iter().enumerate() {
-                let t = Instant::now();
-                let q = train(l, &env, &basis, &own, n, seed)?;
-                let secs = t.elapsed().as_secs_f64();
-                table[3 + k].push((value(&env, &GreedyPolicy::new(&q), seed)?, secs));
+            let mut column = 3;
+            for (f, basis, own) in &bases {
+                for &l in &args.learners {
+                    let t = Instant::now();
+                    // The same simulator: the tiled one carries each state's tiles, the plain
+                    // one its levels (the same draws, so the same evaluation runs).
+                    let (v, secs) = if *f == FeaturesArg::Tiles {
+                        let q = train(l, &env, basis, own, n, seed)?;
+                        let secs = t.elapsed().as_secs_f64();
+                        (value(&env, &GreedyPolicy::new(&q), seed)?, secs)
+                    } else {
+                        let q = train(l, &line, basis, own, n, seed)?;
+                        let secs = t.elapsed().as_secs_f64();
+                        (value(&line, &GreedyPolicy::new(&q), seed)?, secs)
+                    };
+                    table[column].push((v, secs));
+                    column += 1;
+                }
             }
             for (p, column) in names.iter().zip(&table) {
                 let (v, secs) = column[column.len() - 1];
@@ -253,7 +313,7 @@ fn run(mut args: Args) -> Result<(), cli::Failure> {
                 mean_seconds: column.iter().map(|r| r.1).sum::<f64>() / column.len() as f64,
             };
             out.write_fmt(format_args!(
-                "n {n:3} {:13} {:8.4} ± {:.4} (se {:.4}), {:5.2} of the way to the best rule, {:.2} s\n",
+                "n {n:3} {:17} {:8.4} ± {:.4} (se {:.4}), {:5.2} of the way to the best rule, {:.2} s\n",
                 s.policy, s.mean, s.std, s.se, s.share_of_best_rule, s.mean_seconds
             ));
             summaries.push(s);
@@ -264,12 +324,19 @@ fn run(mut args: Args) -> Result<(), cli::Failure> {
                 .rev()
                 .find(|s| s.size == n && s.policy == p)
         };
-        if let (Some(c), Some(i)) = (find("qlearning"), find("independent")) {
-            let gap = (c.mean - i.mean) / (c.se * c.se + i.se * i.se).sqrt();
-            out.write_fmt(format_args!(
-                "n {n:3} coordinated − independent Q-learning: {:.4} per agent = {gap:.1} standard errors\n",
-                c.mean - i.mean
-            ));
+        for suffix in ["tiles", "rbf"] {
+            let (c, i) = (
+                find(&format!("qlearning_{suffix}")),
+                find(&format!("independent_{suffix}")),
+            );
+            if let (Some(c), Some(i)) = (c, i) {
+                let gap = (c.mean - i.mean) / (c.se * c.se + i.se * i.se).sqrt();
+                out.write_fmt(format_args!(
+                    "n {n:3} {suffix}: coordinated − independent Q-learning {:.4} per agent = \
+                     {gap:.1} standard errors\n",
+                    c.mean - i.mean
+                ));
+            }
         }
     }
     let mut csv = String::from("size,policy,seeds,mean,std,se,share_of_best_rule,mean_seconds\n");
@@ -284,6 +351,7 @@ fn run(mut args: Args) -> Result<(), cli::Failure> {
         "config": &args,
         "params": ReservoirsParams::default(),
         "tile_coding": "Reservoirs::tile_coding(8)",
+        "rbf": "Reservoirs::rbf_basis: RbfGrid::default per level, a normalised 4 x 4 grid per pair",
         "thresholds": [0.3, 0.35, 0.4, 0.5, 0.6],
         "qlearning": QLearningConfig::default(),
         "policy_gradient": PolicyGradientConfig::default(),

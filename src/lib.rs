@@ -56,13 +56,15 @@
 //! - [`mdp`]: factored MDPs (CPTs, rewards, initial distributions), the object-safe
 //!   [`Simulator`] and [`Policy`] traits, samples, generic local views, an exact solver.
 //! - [`basis`]: basis functions with scopes (indicators, tables, closures, backprojections)
-//!   and the generic local bases of any factored MDP ([`local_basis`]); tile coding of
-//!   continuous observations ([`basis::tiles`]) for simulators without discrete states.
+//!   and the generic local bases of any factored MDP ([`local_basis`]); for simulators
+//!   without discrete states, real-valued features of their observation ([`basis::real`]:
+//!   radial basis functions, polynomials, read through [`QState`]) and tile coding
+//!   ([`basis::tiles`]).
 //! - [`env`](mod@env): applications of the library — the SysAdmin and FireFightingGraph benchmarks. The generic
 //!   layers above never import it.
 //! - [`qfunction`]: linear factored Q-functions; greedy and softmax queries through the engine.
 //! - [`learn`]: multiagent LSPI, coordinated Q-learning, softmax policy gradient, and the
-//!   distributed baselines DR and DVF.
+//!   baselines: independent linear Q-learning and the distributed DR and DVF.
 //! - [`eval`]: the Monte-Carlo evaluation protocol (deterministic in parallel) and the spec's
 //!   sample protocol.
 //! - [`rng`]: the seed streams the library derives from a caller's seed.
@@ -118,7 +120,10 @@ pub use mdp::{
 };
 
 // The RL core: bases, Q-functions, learners, planner, evaluation.
-pub use basis::{Basis, BasisKind, IndicatorCoding, local_basis, local_basis_coded};
+pub use basis::{
+    Basis, BasisKind, IndicatorCoding, QState, RbfGrid, RealFeatures, local_basis,
+    local_basis_coded,
+};
 pub use eval::{EvalConfig, EvalResult, evaluate, evaluate_with_seed};
 pub use learn::baselines::{DistributedConfig, DistributedScheme, train_distributed};
 pub use learn::independent::independent_q_learning;

@@ -1,8 +1,8 @@
 //! Learners on simulators whose states are not discrete (issue 22, in part): every learner
-//! takes any state that shows the Q-function its discrete values through `AsRef<[usize]>`;
-//! continuous observations get there by tile coding (`basis::tiles`).
+//! takes any state the Q-function reads through `QState`; continuous observations get there
+//! by tile coding (`basis::tiles`) or real feature blocks (`tests/real_features.rs`).
 
-use coordinated_rl::basis::{BasisKind, local_basis};
+use coordinated_rl::basis::{BasisKind, QState, local_basis};
 use coordinated_rl::elimination::PlanOptions;
 use coordinated_rl::env::zoo::{Reservoirs, ReservoirsParams, TiledReservoirs};
 use coordinated_rl::eval::{EvalConfig, evaluate_with_seed, stream_rng};
@@ -21,8 +21,8 @@ struct Wrapped {
     steps: u32,
 }
 
-impl AsRef<[usize]> for Wrapped {
-    fn as_ref(&self) -> &[usize] {
+impl QState for Wrapped {
+    fn discrete(&self) -> &[usize] {
         &self.values
     }
 }

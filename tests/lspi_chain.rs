@@ -324,7 +324,11 @@ fn bad_data_gets_typed_errors() {
     let c = chain();
     let mut q = q_function(&c, Kind::Tabular);
     assert!(matches!(
-        lspi(&mut q, &SampleCorpus::new(), &config(LspiStopRule::Classic)),
+        lspi(
+            &mut q,
+            &SampleCorpus::<Vec<usize>>::new(),
+            &config(LspiStopRule::Classic)
+        ),
         Err(Error::EmptyCorpus { .. })
     ));
     let mut data = corpus(&c, 1);

@@ -313,7 +313,7 @@ fn typed_errors_of_the_krylov_path() {
     assert!(matches!(
         lspi(
             &mut q0.clone(),
-            &SampleCorpus::new(),
+            &SampleCorpus::<Vec<usize>>::new(),
             &with(LspiSolver::Krylov)
         ),
         Err(Error::EmptyCorpus { .. })

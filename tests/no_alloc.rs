@@ -207,3 +207,92 @@ fn hub_steps_do_not_allocate() {
     assert_eq!(allocations, 0);
     assert!(!ws.sum_in_log_space(), "the hub stayed in linear space");
 }
+
+#[test]
+fn real_feature_queries_do_not_allocate() {
+    use coordinated_rl::basis::{Basis, RbfGrid, RealFeatures, StateParts};
+    use coordinated_rl::mdp::AgentId;
+    use coordinated_rl::qfunction::{LinearQFunction, SparseFeatures, TdSession};
+    // A line of 20 agents, each with an RBF grid over its own level and a polynomial over its
+    // and its neighbour's levels across both actions.
+    let n = 20;
+    let rbf = RealFeatures::rbf(RbfGrid::default()).unwrap();
+    let poly = RealFeatures::polynomial(2, vec![0.0; 2], vec![1.0; 2]).unwrap();
+    let mut basis = Basis::with_real_inputs(vec![], n, vec![2; n]).unwrap();
+    basis.add_constant("c", AgentId::new(0)).unwrap();
+    for i in 0..n {
+        let a = AgentId::new(i);
+        basis
+            .add_real("rbf", a, vec![i], vec![a], rbf.clone())
+            .unwrap();
+        if i + 1 < n {
+            let b = AgentId::new(i + 1);
+            basis
+                .add_real("poly", a, vec![i, i + 1], vec![a, b], poly.clone())
+                .unwrap();
+        }
+    }
+    let mut q = LinearQFunction::new(basis, &PlanOptions::default()).unwrap();
+    let w: Vec<f64> = (0..q.num_features())
+        .map(|k| ((k * 37) % 11) as f64 * 0.1 - 0.5)
+        .collect();
+    q.set_weights(&w).unwrap();
+    let mut ws = q.workspace();
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
+    let states: Vec<StateParts> = (0..4)
+        .map(|s| StateParts {
+            discrete: vec![],
+            real: (0..n)
+                .map(|i| ((i * 7 + s * 3) % 10) as f64 / 10.0)
+                .collect(),
+        })
+        .collect();
+    let mut phi = SparseFeatures::default();
+    let mut expected = vec![0.0; q.num_features()];
+    let action = vec![1; n];
+    // Warm-up: the sparse feature buffer grows once.
+    q.features_into(&mut ws, &states[0], &action, &mut phi)
+        .unwrap();
+    let allocations = count(|| {
+        for x in &states {
+            q.greedy(&mut ws, x).unwrap();
+            q.max_value(&mut ws, x).unwrap();
+            q.expected_features(&mut ws, x, 1.0, &mut expected).unwrap();
+            q.sample_action(&mut ws, x, 1.0, &mut rng).unwrap();
+            q.features_into(&mut ws, x, &action, &mut phi).unwrap();
+            q.value_and_norm(&mut ws, x, &action).unwrap();
+        }
+    });
+    assert_eq!(
+        allocations, 0,
+        "{allocations} allocations in real-feature queries"
+    );
+    // A TD session on the plain path: its state buffers grow in the first episode only.
+    let mut session = TdSession::new(&mut q);
+    let episode = |session: &mut TdSession<'_>| {
+        let mut ep = session.start(&states[0]).unwrap();
+        for x in &states[1..] {
+            ep.greedy().unwrap();
+            let a = ep.action().to_vec();
+            let mut step = ep.step(&a, x).unwrap();
+            let target = -1.0 + 0.9 * step.max_value().unwrap();
+            step.update(target, 0.1).unwrap();
+        }
+    };
+    episode(&mut session);
+    let mut a = vec![0; n];
+    let allocations = count(|| {
+        let mut ep = session.start(&states[0]).unwrap();
+        for x in &states[1..] {
+            ep.greedy().unwrap();
+            a.copy_from_slice(ep.action());
+            let mut step = ep.step(&a, x).unwrap();
+            let target = -1.0 + 0.9 * step.max_value().unwrap();
+            step.update(target, 0.1).unwrap();
+        }
+    });
+    assert_eq!(
+        allocations, 0,
+        "{allocations} allocations in TD steps on real features"
+    );
+}

@@ -2,11 +2,13 @@
 //!
 //! A [`Basis`] is a list of [`FeatureBlock`]s. Each block reads a few state variables and a few
 //! agents' actions (its *scope*), provides one or more features, and is owned by one agent (the
-//! local term Q_j it belongs to). Blocks come in three kinds:
+//! local term Q_j it belongs to). Blocks come in four kinds:
 //! - **indicator**: one feature per joint value of the scope, exactly one of them 1 (stored
 //!   sparsely: one active index per (x, a));
 //! - **tables**: real-valued tables over the scope — backprojections, local rewards, a constant;
-//! - **custom**: a user closure with a declared scope and feature count.
+//! - **custom**: a user closure with a declared scope and feature count;
+//! - **real**: functions of a few entries of a real-valued observation (radial basis functions,
+//!   polynomials, a closure: [`real`]), one copy per joint action of the agent scope.
 //!
 //! Tables over a scope are laid out row-major over the state scope (in the order given) and then
 //! the agent scope (sorted), and for several features, feature-minor:
@@ -16,14 +18,16 @@
 //! g_h(x, a) = Σ_{x'_h} P(x'_h | x, a) h(x'_h) = Σ_{x'_h} Π_{i ∈ h} P(x'_i | pa_i) h(x'_h),
 //! computed exactly from the CPTs over the union of the parents of X'_h (never the full state).
 //!
-//! For a simulator whose states are not discrete, [`tiles`] turns continuous observations into
-//! discrete variables (tile coding) that indicator blocks read.
+//! For a simulator whose states are not discrete, real blocks read its observation directly
+//! (through [`QState`]), and [`tiles`] turns continuous observations into discrete variables
+//! (tile coding) that indicator blocks read.
 
 use std::collections::BTreeSet;
 use std::fmt;
 
 mod backproject;
 mod local;
+pub mod real;
 pub mod tiles;
 
 pub use backproject::{Backprojection, backproject};
@@ -31,6 +35,8 @@ pub use local::{
     BasisKind, IndicatorBlock, IndicatorCoding, MAX_SCOPE_VARS, local_basis, local_basis_coded,
     local_indicator_blocks, local_indicator_blocks_coded, pair_scopes,
 };
+pub(crate) use real::Obs;
+pub use real::{MAX_REAL_FEATURES, MAX_REAL_INPUTS, QState, RbfGrid, RealFeatures, StateParts};
 use std::sync::Arc;
 pub use tiles::{TileCoding, TileGroup, Tiled, TiledState};
 
@@ -81,6 +87,14 @@ pub enum BlockKind {
         num_features: usize,
         /// The function.
         f: CustomFeatures,
+    },
+    /// Real functions g of observation entries, one copy per joint action of the agent
+    /// scope: feature a' · m + k is g_k(x) · 1[a = a'] ([`real`]).
+    Real {
+        /// The observation entries read, in the family's input order.
+        inputs: Vec<usize>,
+        /// The family g (m = `features.len()` functions).
+        features: RealFeatures,
     },
 }
 
@@ -148,6 +162,7 @@ impl FeatureBlock {
             BlockKind::Tables { num_features, .. } | BlockKind::Custom { num_features, .. } => {
                 *num_features
             }
+            BlockKind::Real { features, .. } => features.len() * self.action_entries,
         }
     }
 
@@ -216,6 +231,8 @@ impl FeatureBlock {
 #[derive(Clone, Debug)]
 pub struct Basis {
     state_cards: Vec<usize>,
+    /// Length of the real observation that real blocks read (0: none).
+    real_inputs: usize,
     action_counts: Vec<usize>,
     blocks: Vec<FeatureBlock>,
 }
@@ -226,6 +243,22 @@ impl Basis {
     /// # Errors
     /// [`Error::ZeroCardinality`] for a zero entry.
     pub fn new(state_cards: Vec<usize>, action_counts: Vec<usize>) -> Result<Self> {
+        Basis::with_real_inputs(state_cards, 0, action_counts)
+    }
+
+    /// An empty basis over states with `state_cards` discrete values and a real observation
+    /// of `real_inputs` entries ([`QState::real`]), for agents with `action_counts`: the basis
+    /// of a simulator with continuous states, whose real blocks ([`Basis::add_real`]) read
+    /// observation entries. A Q-function over a basis with real inputs refuses a state whose
+    /// observation has another length or an entry that is not finite.
+    ///
+    /// # Errors
+    /// [`Error::ZeroCardinality`] for a zero cardinality.
+    pub fn with_real_inputs(
+        state_cards: Vec<usize>,
+        real_inputs: usize,
+        action_counts: Vec<usize>,
+    ) -> Result<Self> {
         for (var, &c) in state_cards.iter().chain(&action_counts).enumerate() {
             if c == 0 {
                 return Err(Error::ZeroCardinality { var });
@@ -233,15 +266,22 @@ impl Basis {
         }
         Ok(Basis {
             state_cards,
+            real_inputs,
             action_counts,
             blocks: Vec::new(),
         })
+    }
+
+    /// Length of the real observation the real blocks read (0: the basis reads none).
+    pub fn real_inputs(&self) -> usize {
+        self.real_inputs
     }
 
     /// An empty basis over the variables of `mdp`.
     pub fn for_mdp(mdp: &FactoredMdp) -> Self {
         Basis {
             state_cards: mdp.state_cards().to_vec(),
+            real_inputs: 0,
             action_counts: mdp.action_counts().to_vec(),
             blocks: Vec::new(),
         }
@@ -271,9 +311,10 @@ impl Basis {
     /// independent learner ([`crate::learn::independent`]) with the information of this one.
     ///
     /// Each block keeps its name, owner and state scope. A block that reads no action, or only
-    /// its owner's, is kept as it is; an indicator block that reads other agents' actions
-    /// becomes the indicator block over the same state scope and its owner's action alone
-    /// (its owner sees the same state variables, no longer the others' choices). The result
+    /// its owner's, is kept as it is; an indicator or real block that reads other agents'
+    /// actions becomes the block of the same kind over the same state scope (or observation
+    /// entries and family) and its owner's action alone (its owner sees the same state, no
+    /// longer the others' choices). The result
     /// has no factor over two agents, so its greedy joint action is every agent's own
     /// argmax.
     ///
@@ -283,12 +324,23 @@ impl Basis {
     pub fn own_actions(&self) -> Result<Basis> {
         let mut out = Basis {
             state_cards: self.state_cards.clone(),
+            real_inputs: self.real_inputs,
             action_counts: self.action_counts.clone(),
             blocks: Vec::with_capacity(self.blocks.len()),
         };
         for b in &self.blocks {
             if b.agent_scope.iter().all(|&a| a == b.owner) {
                 out.blocks.push(b.clone());
+                continue;
+            }
+            if let BlockKind::Real { inputs, features } = &b.kind {
+                out.add_real(
+                    b.name.clone(),
+                    b.owner,
+                    inputs.clone(),
+                    vec![b.owner],
+                    features.clone(),
+                )?;
                 continue;
             }
             if !matches!(b.kind, BlockKind::Indicator) {
@@ -505,6 +557,63 @@ impl Basis {
             agent_scope,
             BlockKind::Custom { num_features, f },
         )?;
+        self.blocks.push(block);
+        Ok(self)
+    }
+
+    /// Adds a real block: the family `features` of the observation entries `inputs` (in the
+    /// family's input order), one copy per joint action of `agent_scope` (see [`real`]).
+    ///
+    /// # Errors
+    /// [`Error::InvalidBlock`] for an unknown owner or agent, a repeated agent or input, an
+    /// input outside the basis's [`real_inputs`](Basis::real_inputs), a family that reads
+    /// another number of inputs, or more than [`MAX_BLOCK_ENTRIES`] features.
+    pub fn add_real(
+        &mut self,
+        name: impl Into<String>,
+        owner: AgentId,
+        inputs: Vec<usize>,
+        agent_scope: Vec<AgentId>,
+        features: RealFeatures,
+    ) -> Result<&mut Self> {
+        let name = name.into();
+        let bad = |reason: String| Error::InvalidBlock {
+            block: name.clone(),
+            reason,
+        };
+        if inputs.len() != features.inputs() {
+            return Err(bad(format!(
+                "its family reads {} inputs, {} are given",
+                features.inputs(),
+                inputs.len()
+            )));
+        }
+        if let Some(&i) = inputs.iter().find(|&&i| i >= self.real_inputs) {
+            return Err(bad(format!(
+                "observation entry {i} does not exist (the basis reads {} real inputs: \
+                 Basis::with_real_inputs)",
+                self.real_inputs
+            )));
+        }
+        if inputs.iter().collect::<BTreeSet<_>>().len() != inputs.len() {
+            return Err(bad("an observation entry is listed twice".into()));
+        }
+        let mut agent_scope = agent_scope;
+        agent_scope.sort_unstable();
+        let m = features.len();
+        let (block, _) = self.skeleton(
+            name.clone(),
+            owner,
+            Vec::new(),
+            agent_scope,
+            BlockKind::Real { inputs, features },
+        )?;
+        if m.saturating_mul(block.action_entries) > MAX_BLOCK_ENTRIES {
+            return Err(bad(format!(
+                "{m} functions × {} joint actions is above {MAX_BLOCK_ENTRIES} features",
+                block.action_entries
+            )));
+        }
         self.blocks.push(block);
         Ok(self)
     }

@@ -14,17 +14,17 @@
 //! model.
 //!
 //! [`Tiled`] wraps any simulator with an observation function and carries, next to each
-//! simulator state, its tile indices ([`TiledState`], whose [`AsRef<[usize]>`] is what the
+//! simulator state, its tile indices ([`TiledState`], whose [`QState::discrete`] is what the
 //! learners read). The learners need nothing else: coordinated Q-learning, policy gradient,
 //! [`lspi_collected`](crate::learn::lspi::lspi_collected) and the greedy policy accept any
-//! simulator whose state shows them its discrete values through `AsRef<[usize]>`.
+//! simulator whose state implements [`QState`].
 //!
-//! Real-valued feature families (radial basis functions, polynomials) need features that are
-//! not indicators; they are not here.
+//! Real-valued feature families (radial basis functions, polynomials) read the observation
+//! itself instead: [`super::real`].
 
 use rand::Rng;
 
-use super::Basis;
+use super::{Basis, QState};
 use crate::error::{Error, Result};
 use crate::mdp::{AgentId, Simulator, StateVar, StepStatus};
 
@@ -282,8 +282,9 @@ impl TileCoding {
     }
 }
 
-/// A simulator state with its tile indices: what [`Tiled`] steps. The learners read
-/// [`AsRef<[usize]>`], the tile indices; `inner` is the wrapped simulator's own state.
+/// A simulator state with its tile indices: what [`Tiled`] steps. The learners read its
+/// [`QState::discrete`] (also [`AsRef<[usize]>`]), the tile indices; `inner` is the wrapped
+/// simulator's own state.
 #[derive(Clone, Debug, PartialEq)]
 pub struct TiledState<S> {
     /// The wrapped simulator's state.
@@ -294,6 +295,13 @@ pub struct TiledState<S> {
 
 impl<S> AsRef<[usize]> for TiledState<S> {
     fn as_ref(&self) -> &[usize] {
+        &self.tiles
+    }
+}
+
+impl<S> QState for TiledState<S> {
+    /// The tile indices.
+    fn discrete(&self) -> &[usize] {
         &self.tiles
     }
 }

@@ -35,7 +35,7 @@ const LEARNER: &str = "independent Q-learning";
 /// from its current weights, and returns the run's report.
 ///
 /// `q`'s basis must read no action but each block's owner's ([`crate::basis::Basis::own_actions`]
-/// makes one from any indicator basis). `config` is read as by [`coordinated_q_learning`]; its
+/// makes one from any basis of indicator and real blocks). `config` is read as by [`coordinated_q_learning`]; its
 /// credit must be local (the default): a team error would couple every agent's weights.
 ///
 /// # Errors
@@ -53,7 +53,7 @@ pub fn independent_q_learning<E, R>(
 ) -> Result<QLearningReport>
 where
     E: Simulator,
-    E::State: AsRef<[usize]>,
+    E::State: crate::basis::QState,
     R: Rng + ?Sized,
 {
     if let Some(b) = q

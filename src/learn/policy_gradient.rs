@@ -235,7 +235,7 @@ pub struct PolicyGradientReport {
 pub fn score_function(
     q: &LinearQFunction,
     ws: &mut crate::qfunction::QWorkspace,
-    state: &[usize],
+    state: &(impl crate::basis::QState + ?Sized),
     action: &[usize],
     beta: f64,
     phi: &mut SparseFeatures,
@@ -264,10 +264,10 @@ pub fn score_function(
 /// higher ([`PolicyGradientReport::best_iteration`] is then 0): the iteration returns measure
 /// the softmax policy, while a seed from LSPI is usually used greedily.
 ///
-/// `env` may have any state type that shows the Q-function its discrete values through
-/// `AsRef<[usize]>`: `Vec<usize>` for factored models, a state type of the user's own, or a
-/// [`TiledState`](crate::basis::TiledState) of a simulator with continuous observations
-/// ([`crate::basis::tiles`]).
+/// `env` may have any state type the Q-function reads ([`crate::basis::QState`]):
+/// `Vec<usize>` for factored models, `Vec<f64>` for real feature blocks
+/// ([`crate::basis::real`]), a [`TiledState`](crate::basis::TiledState) of a simulator with
+/// tile-coded observations ([`crate::basis::tiles`]), or a state type of the user's own.
 ///
 /// # Errors
 /// [`Error::InvalidConfig`] for a bad config; [`Error::ResourceLimit`] when
@@ -290,7 +290,7 @@ pub fn policy_gradient<E, R>(
 ) -> Result<PolicyGradientReport>
 where
     E: Simulator,
-    E::State: AsRef<[usize]>,
+    E::State: crate::basis::QState,
     R: Rng + ?Sized,
 {
     config.validate()?;
@@ -358,7 +358,7 @@ where
                 let i = e * h + t;
                 entropy += q.sample_with_score(
                     &mut ws,
-                    state.as_ref(),
+                    crate::basis::Obs::of(&state),
                     config.beta,
                     rng,
                     &layout,
@@ -517,7 +517,7 @@ fn greedy_return<E>(
 ) -> Result<f64>
 where
     E: Simulator,
-    E::State: AsRef<[usize]>,
+    E::State: crate::basis::QState,
 {
     let n = env.num_agents().max(1) as f64;
     let mut state = env.reset(rng);
@@ -526,7 +526,7 @@ where
     let (mut ret, mut disc) = (0.0, 1.0);
     let mut action = Vec::with_capacity(env.num_agents());
     for _ in 0..config.episode_length {
-        q.greedy(ws, state.as_ref())?;
+        q.greedy(ws, &state)?;
         action.clear();
         action.extend_from_slice(ws.action());
         let status = env.step_into(&state, &action, &mut next_state, &mut rewards, rng)?;

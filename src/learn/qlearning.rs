@@ -250,10 +250,10 @@ pub struct QLearningReport {
 /// (summed over the agents' r̄_j with local credit) added to its constant feature when it has
 /// one.
 ///
-/// `env` may have any state type that shows the Q-function its discrete values through
-/// `AsRef<[usize]>`: `Vec<usize>` for factored models, a state type of the user's own, or a
-/// [`TiledState`](crate::basis::TiledState) of a simulator with continuous observations
-/// ([`crate::basis::tiles`]).
+/// `env` may have any state type the Q-function reads ([`crate::basis::QState`]):
+/// `Vec<usize>` for factored models, `Vec<f64>` for real feature blocks
+/// ([`crate::basis::real`]), a [`TiledState`](crate::basis::TiledState) of a simulator with
+/// tile-coded observations ([`crate::basis::tiles`]), or a state type of the user's own.
 ///
 /// # Errors
 /// [`Error::InvalidConfig`] for a bad config; [`Error::Diverged`] when a TD error becomes
@@ -274,7 +274,7 @@ pub fn coordinated_q_learning<E, R>(
 ) -> Result<QLearningReport>
 where
     E: Simulator,
-    E::State: AsRef<[usize]>,
+    E::State: crate::basis::QState,
     R: Rng + ?Sized,
 {
     config.validate()?;
@@ -516,7 +516,7 @@ impl Run {
     ) -> Result<()>
     where
         E: Simulator,
-        E::State: AsRef<[usize]>,
+        E::State: crate::basis::QState,
         R: Rng + ?Sized,
     {
         let mut session = TdSession::new(q);
@@ -526,7 +526,7 @@ impl Run {
             let mut state = env.reset(&mut &mut *rng);
             // The next state's buffer, reused across episodes.
             let mut next = spare.take().unwrap_or_else(|| state.clone());
-            let mut ep = session.start(state.as_ref())?;
+            let mut ep = session.start(&state)?;
             let mut ret = (0.0, 1.0);
             for _ in 0..config.episode_length {
                 if !self.explore(eps, rng) {
@@ -535,7 +535,7 @@ impl Run {
                 }
                 let (r, alpha, status) = self.act(env, &state, &mut next, config, &mut ret, rng)?;
                 let r = self.centre(0, r, config);
-                let mut step = ep.step(&self.action, next.as_ref())?;
+                let mut step = ep.step(&self.action, &next)?;
                 self.check_explosion(step.current().value, config, episode)?;
                 let target = if status.terminated {
                     r
@@ -573,7 +573,7 @@ impl Run {
     ) -> Result<()>
     where
         E: Simulator,
-        E::State: AsRef<[usize]>,
+        E::State: crate::basis::QState,
         R: Rng + ?Sized,
     {
         let mut session = TdSession::with_local_credit(q, credit);
@@ -584,7 +584,7 @@ impl Run {
             let mut state = env.reset(&mut &mut *rng);
             // The next state's buffer, reused across episodes.
             let mut next = spare.take().unwrap_or_else(|| state.clone());
-            let mut ep = session.start(state.as_ref())?;
+            let mut ep = session.start(&state)?;
             let mut ret = (0.0, 1.0);
             for _ in 0..config.episode_length {
                 if !self.explore(eps, rng) {
@@ -598,7 +598,7 @@ impl Run {
                     team += *c;
                 }
                 self.reward_scale = self.reward_scale.max(team.abs());
-                let step = ep.step(&self.action, next.as_ref())?;
+                let step = ep.step(&self.action, &next)?;
                 self.check_explosion(step.current().value, config, episode)?;
                 let steps = self.report.steps;
                 let up = step

@@ -14,8 +14,15 @@ struct QFile {
     format_version: u32,
     state_cards: Vec<usize>,
     action_counts: Vec<usize>,
+    /// Length of the real observation (absent, 0, in files without real blocks).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    real_inputs: usize,
     blocks: Vec<BlockSpec>,
     weights: Vec<f64>,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 #[derive(Serialize, Deserialize, PartialEq, Debug)]
@@ -28,6 +35,12 @@ struct BlockSpec {
     num_features: usize,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     values: Option<Vec<f64>>,
+    /// A real block's observation entries.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    inputs: Option<Vec<usize>>,
+    /// A real block's family ([`crate::basis::RealFeatures::describe`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    family: Option<String>,
 }
 
 impl BlockSpec {
@@ -36,6 +49,13 @@ impl BlockSpec {
             BlockKind::Indicator => ("indicator", None),
             BlockKind::Tables { values, .. } => ("tables", Some(values.clone())),
             BlockKind::Custom { .. } => ("custom", None),
+            BlockKind::Real { .. } => ("real", None),
+        };
+        let (inputs, family) = match b.kind() {
+            BlockKind::Real { inputs, features } => {
+                (Some(inputs.clone()), Some(features.describe().to_string()))
+            }
+            _ => (None, None),
         };
         BlockSpec {
             name: b.name().to_string(),
@@ -45,6 +65,8 @@ impl BlockSpec {
             kind: kind.into(),
             num_features: b.num_features(),
             values,
+            inputs,
+            family,
         }
     }
 }
@@ -58,7 +80,8 @@ fn format_error(reason: impl Into<String>) -> Error {
 
 impl LinearQFunction {
     /// Serialises structure (scopes, kinds, tables), weights and a format version as JSON.
-    /// Custom blocks are recorded by name and size; see [`LinearQFunction::load_weights_json`].
+    /// Custom and real blocks are recorded by name and size; see
+    /// [`LinearQFunction::load_weights_json`].
     ///
     /// # Errors
     /// Never for a valid Q-function (serde_json cannot fail on these types).
@@ -67,6 +90,7 @@ impl LinearQFunction {
             format_version: QFUNCTION_FORMAT_VERSION,
             state_cards: self.basis.state_cards().to_vec(),
             action_counts: self.basis.action_counts().to_vec(),
+            real_inputs: self.basis.real_inputs(),
             blocks: self.basis.blocks().iter().map(BlockSpec::of).collect(),
             weights: self.weights.clone(),
         };
@@ -87,7 +111,7 @@ impl LinearQFunction {
     /// Rebuilds a Q-function from [`to_json`](LinearQFunction::to_json) output.
     ///
     /// # Errors
-    /// [`Error::Format`] for malformed JSON, another format version, or custom blocks
+    /// [`Error::Format`] for malformed JSON, another format version, or custom or real blocks
     /// (closures cannot be saved: rebuild the basis and use
     /// [`load_weights_json`](LinearQFunction::load_weights_json)); the basis errors otherwise.
     pub fn from_json(json: &str, options: &PlanOptions) -> Result<Self> {
@@ -108,10 +132,11 @@ impl LinearQFunction {
                         values,
                     )?;
                 }
-                ("custom", _) => {
+                ("custom", _) | ("real", _) => {
                     return Err(format_error(format!(
-                        "block {:?} is a custom closure: rebuild the basis and call load_weights_json",
-                        b.name
+                        "block {:?} is a {} block (a closure): rebuild the basis and call \
+                         load_weights_json",
+                        b.name, b.kind
                     )));
                 }
                 (kind, _) => return Err(format_error(format!("unknown block kind {kind:?}"))),
@@ -131,6 +156,7 @@ impl LinearQFunction {
         let file = Self::parse_file(json)?;
         if file.state_cards != self.basis.state_cards()
             || file.action_counts != self.basis.action_counts()
+            || file.real_inputs != self.basis.real_inputs()
         {
             return Err(format_error("the file is for other state or action spaces"));
         }

@@ -125,7 +125,7 @@ impl LinearQFunction {
         let prog = &self.program;
         for (k, st) in prog.steps.iter().enumerate() {
             q[k] = match st.kind {
-                StepKind::Custom => 0.0,
+                StepKind::Custom | StepKind::Real => 0.0,
                 _ => ws.block_q[self.block_phi_offsets[k] + prog.entry(st, action)],
             };
         }
@@ -167,7 +167,7 @@ impl LinearQFunction {
                     }
                 }
                 StepKind::Indicator => self.weights[ws.entries[k]] += c,
-                StepKind::Custom => {}
+                StepKind::Custom | StepKind::Real => {}
             }
         }
     }

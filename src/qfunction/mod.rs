@@ -16,7 +16,7 @@ use std::collections::BTreeMap;
 
 use rand::Rng;
 
-use crate::basis::{Basis, BlockKind, FeatureBlock};
+use crate::basis::{Basis, BlockKind, FeatureBlock, Obs, QState};
 use crate::elimination::{EliminationPlan, PlanOptions, Workspace};
 use crate::error::{Error, Result, check_domain};
 use crate::factor::{Factor, VarId};
@@ -115,6 +115,22 @@ fn custom_features<'w>(
     buf
 }
 
+/// g(x) of real block `b` into the first m entries of `out` (its inputs gathered from the
+/// observation `r` into `inp`); empty for another kind.
+#[inline]
+fn real_values<'o>(b: &FeatureBlock, r: &[f64], inp: &mut [f64], out: &'o mut [f64]) -> &'o [f64] {
+    let BlockKind::Real { inputs, features } = b.kind() else {
+        return &[];
+    };
+    let inp = &mut inp[..inputs.len()];
+    for (v, &i) in inp.iter_mut().zip(inputs) {
+        *v = r[i];
+    }
+    let out = &mut out[..features.len()];
+    features.eval_unchecked(inp, out);
+    out
+}
+
 /// Refuses a non-finite gradient-step scale.
 fn check_scale(scale: f64) -> Result<()> {
     if scale.is_finite() {
@@ -166,6 +182,14 @@ pub struct LmsStep {
     pub squared_norm: f64,
 }
 
+/// The workspace buffers that conditioning lends to each block.
+struct Bufs<'a> {
+    state: &'a mut [usize],
+    action: &'a mut [usize],
+    feat: &'a mut [f64],
+    real: &'a mut [f64],
+}
+
 /// Blocks reading the same agents: one factor of the coordination graph.
 #[derive(Clone, Debug)]
 struct Group {
@@ -204,6 +228,8 @@ pub struct QWorkspace {
     state_buf: Vec<usize>,
     action_buf: Vec<usize>,
     feat_buf: Vec<f64>,
+    /// The inputs of a real block, gathered from the observation.
+    real_buf: Vec<f64>,
     /// ‖φ(x, a)‖² per factor, laid out like the factor tables (TD conditioning only).
     norms: Vec<f64>,
     /// The state-only blocks' share of ‖φ‖².
@@ -459,6 +485,7 @@ impl LinearQFunction {
             state_buf: vec![0; self.max_scope],
             action_buf: vec![0; self.max_scope],
             feat_buf: vec![0.0; max_k],
+            real_buf: vec![0.0; crate::basis::MAX_REAL_INPUTS],
             norms: vec![0.0; self.norm_offsets.last().copied().unwrap_or(0)],
             norm_constant: 0.0,
             entries: vec![0; self.program.steps.len()],
@@ -474,8 +501,43 @@ impl LinearQFunction {
         }
     }
 
-    fn check_state(&self, state: &[usize]) -> Result<()> {
-        check_domain("state", state, self.basis.state_cards())
+    fn check_state(&self, x: Obs<'_>) -> Result<()> {
+        check_domain("state", x.d, self.basis.state_cards())?;
+        self.check_real(x)
+    }
+
+    /// Checks the real observation of a state: its length when the basis reads one, and that
+    /// every entry is finite (a basis without real inputs ignores it).
+    fn check_real(&self, x: Obs<'_>) -> Result<()> {
+        let want = self.basis.real_inputs();
+        if want > 0 {
+            if x.r.len() != want {
+                return Err(Error::ShapeMismatch {
+                    what: "real observation of a state (QState::real)".into(),
+                    expected: want.to_string(),
+                    got: x.r.len().to_string(),
+                });
+            }
+            if let Some(i) = x.r.iter().position(|v| !v.is_finite()) {
+                return Err(Error::InvalidInput {
+                    what: "real observation of a state (QState::real)".into(),
+                    reason: format!("entry {i} is {}, not finite", x.r[i]),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Checks a stored state against the basis as every query does, its domain errors naming
+    /// it `what` (a sample's "state" or "next state").
+    pub(crate) fn check_state_parts<S: QState + ?Sized>(
+        &self,
+        what: &'static str,
+        s: &S,
+    ) -> Result<()> {
+        let x = Obs::of(s);
+        check_domain(what, x.d, self.basis.state_cards())?;
+        self.check_real(x)
     }
 
     fn check_action(&self, action: &[usize]) -> Result<()> {
@@ -483,15 +545,17 @@ impl LinearQFunction {
     }
 
     /// w · φ for one block at scope entry `entry` (= state index · |A| + action index), using
-    /// the workspace buffers for custom blocks.
+    /// the workspace buffers for custom and real blocks.
+    #[allow(clippy::too_many_arguments)]
     fn block_value(
         &self,
         k: usize,
-        state: &[usize],
+        x: Obs<'_>,
         entry: usize,
         action_values: &[usize],
         state_buf: &mut [usize],
         feat_buf: &mut [f64],
+        real_buf: &mut [f64],
     ) -> f64 {
         let b = &self.basis.blocks()[k];
         let w = &self.weights[self.offsets[k]..self.offsets[k + 1]];
@@ -509,30 +573,47 @@ impl LinearQFunction {
             }
             BlockKind::Custom { num_features, f } => {
                 let sb = &mut state_buf[..b.state_scope().len()];
-                b.gather_state(state, sb);
+                b.gather_state(x.d, sb);
                 let out = &mut feat_buf[..*num_features];
                 (f.0)(sb, action_values, out);
                 w.iter().zip(out.iter()).map(|(w, v)| w * v).sum()
+            }
+            // A real block has one state entry: `entry` is the action index.
+            BlockKind::Real { .. } => {
+                let g = real_values(b, x.r, real_buf, feat_buf);
+                let m = g.len();
+                w[entry * m..(entry + 1) * m]
+                    .iter()
+                    .zip(g)
+                    .map(|(w, v)| w * v)
+                    .sum()
             }
         }
     }
 
     /// Writes the local tables of `state` into the plan's workspace and returns the per-state
     /// constant (state-only blocks). The state must be valid.
-    fn condition(&self, ws: &mut QWorkspace, state: &[usize]) -> f64 {
-        self.condition_impl(ws, state, false)
+    fn condition(&self, ws: &mut QWorkspace, x: Obs<'_>) -> f64 {
+        self.condition_impl(ws, x, false)
     }
 
     /// [`condition`](Self::condition), with `norms` also the tables of ‖φ(x, a)‖².
-    fn condition_impl(&self, ws: &mut QWorkspace, state: &[usize], norms: bool) -> f64 {
+    fn condition_impl(&self, ws: &mut QWorkspace, x: Obs<'_>, norms: bool) -> f64 {
         let QWorkspace {
             elim,
             state_buf,
             action_buf,
             feat_buf,
+            real_buf,
             norms: norm_tables,
             ..
         } = ws;
+        let mut bufs = Bufs {
+            state: state_buf,
+            action: action_buf,
+            feat: feat_buf,
+            real: real_buf,
+        };
         for (g, group) in self.groups.iter().enumerate() {
             let table = elim.sorted_values_mut(FactorId::new(g));
             table.fill(0.0);
@@ -543,13 +624,13 @@ impl LinearQFunction {
             });
             for &k in &group.blocks {
                 let n = norm.as_deref_mut();
-                self.add_block(k, state, table, n, state_buf, action_buf, feat_buf);
+                self.add_block(k, x, table, n, &mut bufs);
             }
         }
         let (mut constant, mut norm) = ([0.0], [0.0]);
         for &k in &self.state_only {
             let n = norms.then_some(&mut norm[..]);
-            self.add_block(k, state, &mut constant, n, state_buf, action_buf, feat_buf);
+            self.add_block(k, x, &mut constant, n, &mut bufs);
         }
         ws.constant = constant[0];
         ws.norm_constant = norm[0];
@@ -559,17 +640,15 @@ impl LinearQFunction {
     /// Adds block `k`'s values w · φ(x, a) for every joint action of its agent scope to
     /// `table` (one entry for a state-only block), and ‖φ(x, a)‖² to `norms` if given.
     #[inline]
-    #[allow(clippy::too_many_arguments)]
     fn add_block(
         &self,
         k: usize,
-        state: &[usize],
+        x: Obs<'_>,
         table: &mut [f64],
         norms: Option<&mut [f64]>,
-        state_buf: &mut [usize],
-        action_buf: &mut [usize],
-        feat_buf: &mut [f64],
+        bufs: &mut Bufs<'_>,
     ) {
+        let state = x.d;
         let prog = &self.program;
         let st = &prog.steps[k];
         let ae = st.action_entries;
@@ -599,11 +678,11 @@ impl LinearQFunction {
                     return;
                 };
                 let w = &self.weights[st.weights..st.weights + st.k];
-                let sb = &mut state_buf[..b.state_scope().len()];
+                let sb = &mut bufs.state[..b.state_scope().len()];
                 b.gather_state(state, sb);
-                let out = &mut feat_buf[..st.k];
+                let out = &mut bufs.feat[..st.k];
                 let mut norms = norms;
-                b.for_each_action(action_buf, |a, av| {
+                b.for_each_action(bufs.action, |a, av| {
                     (f.0)(sb, av, out);
                     table[a] += w.iter().zip(out.iter()).map(|(w, v)| w * v).sum::<f64>();
                     if let Some(n) = norms.as_deref_mut() {
@@ -611,20 +690,35 @@ impl LinearQFunction {
                     }
                 });
             }
+            // g(x) once, then one dot product of length m per joint action.
+            StepKind::Real => {
+                let b = &self.basis.blocks()[k];
+                let g = real_values(b, x.r, bufs.real, bufs.feat);
+                let m = st.k;
+                let w = &self.weights[st.weights..st.weights + m * ae];
+                for (t, wa) in table.iter_mut().zip(w.chunks_exact(m)) {
+                    *t += wa.iter().zip(g).map(|(w, v)| w * v).sum::<f64>();
+                }
+                if let Some(n) = norms {
+                    let g2: f64 = g.iter().map(|v| v * v).sum();
+                    n.iter_mut().for_each(|n| *n += g2);
+                }
+            }
         }
     }
 
     /// Calls `visit(feature, value)` for every feature of φ(x, a) in increasing feature order
-    /// (tables entries that are 0 included), using the workspace's buffers for custom blocks.
-    /// State and action must be valid.
+    /// (tables entries that are 0 included), using the workspace's buffers for custom and real
+    /// blocks. State and action must be valid.
     #[inline]
     fn for_each_feature(
         &self,
         ws: &mut QWorkspace,
-        state: &[usize],
+        x: Obs<'_>,
         action: &[usize],
         mut visit: impl FnMut(usize, f64),
     ) {
+        let state = x.d;
         let prog = &self.program;
         for (k, st) in prog.steps.iter().enumerate() {
             match st.kind {
@@ -648,6 +742,14 @@ impl LinearQFunction {
                         visit(st.weights + j, v);
                     }
                 }
+                StepKind::Real => {
+                    let first = st.weights + prog.entry(st, action) * st.k;
+                    let b = &self.basis.blocks()[k];
+                    let g = real_values(b, x.r, &mut ws.real_buf, &mut ws.feat_buf);
+                    for (j, &v) in g.iter().enumerate() {
+                        visit(first + j, v);
+                    }
+                }
             }
         }
     }
@@ -658,18 +760,19 @@ impl LinearQFunction {
     /// # Errors
     /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong
     /// length) for an invalid state or joint action.
-    pub fn value_and_norm(
+    pub fn value_and_norm<S: QState + ?Sized>(
         &self,
         ws: &mut QWorkspace,
-        state: &[usize],
+        state: &S,
         action: &[usize],
     ) -> Result<ValueAndNorm> {
+        let x = Obs::of(state);
         self.plan.check(&ws.elim)?;
-        self.check_state(state)?;
+        self.check_state(x)?;
         self.check_action(action)?;
         let (mut value, mut squared_norm) = (0.0, 0.0);
         let w = &self.weights;
-        self.for_each_feature(ws, state, action, |i, v| {
+        self.for_each_feature(ws, x, action, |i, v| {
             value += w[i] * v;
             squared_norm += v * v;
         });
@@ -688,10 +791,10 @@ impl LinearQFunction {
     /// length) for an invalid state or joint action; [`Error::InvalidConfig`] when the step is not
     /// finite (a non-finite target or step size, or diverged weights), in which case the weights
     /// are left unchanged.
-    pub fn lms_step(
+    pub fn lms_step<S: QState + ?Sized>(
         &mut self,
         ws: &mut QWorkspace,
-        state: &[usize],
+        state: &S,
         action: &[usize],
         target: f64,
         step_size: f64,
@@ -699,12 +802,13 @@ impl LinearQFunction {
         self.plan.check(&ws.elim)?;
         let current = self.value_and_norm(ws, state, action)?;
         let step = lms_scale(current, target, step_size)?;
-        self.add_scaled(ws, state, action, step.1);
+        self.add_scaled(ws, Obs::of(state), action, step.1);
         Ok(step.0)
     }
 
     /// w ← w + `scale` · φ(x, a) for valid inputs, block by block.
-    fn add_scaled(&mut self, ws: &mut QWorkspace, state: &[usize], action: &[usize], scale: f64) {
+    fn add_scaled(&mut self, ws: &mut QWorkspace, x: Obs<'_>, action: &[usize], scale: f64) {
+        let state = x.d;
         for k in 0..self.program.steps.len() {
             let st = self.program.steps[k];
             let prog = &self.program;
@@ -728,6 +832,14 @@ impl LinearQFunction {
                         *w += scale * v;
                     }
                 }
+                StepKind::Real => {
+                    let first = st.weights + prog.entry(&st, action) * st.k;
+                    let b = &self.basis.blocks()[k];
+                    let g = real_values(b, x.r, &mut ws.real_buf, &mut ws.feat_buf);
+                    for (w, v) in self.weights[first..first + st.k].iter_mut().zip(g) {
+                        *w += scale * v;
+                    }
+                }
             }
         }
     }
@@ -738,18 +850,19 @@ impl LinearQFunction {
     /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong
     /// length) for an invalid state or joint action; [`Error::InvalidConfig`] for a non-finite
     /// `scale` (the weights are left unchanged).
-    pub fn add_features(
+    pub fn add_features<S: QState + ?Sized>(
         &mut self,
         ws: &mut QWorkspace,
-        state: &[usize],
+        state: &S,
         action: &[usize],
         scale: f64,
     ) -> Result<()> {
+        let x = Obs::of(state);
         self.plan.check(&ws.elim)?;
-        self.check_state(state)?;
+        self.check_state(x)?;
         self.check_action(action)?;
         check_scale(scale)?;
-        self.add_scaled(ws, state, action, scale);
+        self.add_scaled(ws, x, action, scale);
         Ok(())
     }
 
@@ -758,12 +871,15 @@ impl LinearQFunction {
     /// # Errors
     /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong
     /// length) for an invalid state or joint action.
-    pub fn value(&self, state: &[usize], action: &[usize]) -> Result<f64> {
-        self.check_state(state)?;
+    pub fn value<S: QState + ?Sized>(&self, state: &S, action: &[usize]) -> Result<f64> {
+        let x = Obs::of(state);
+        let state = x.d;
+        self.check_state(x)?;
         self.check_action(action)?;
         let mut state_buf = vec![0; self.max_scope];
         let mut action_buf = vec![0; self.max_scope];
         let mut feat_buf = vec![0.0; self.weights.len().min(1 << 16)];
+        let mut real_buf = vec![0.0; crate::basis::MAX_REAL_INPUTS];
         let mut q = 0.0;
         for (k, b) in self.basis.blocks().iter().enumerate() {
             if feat_buf.len() < b.num_features() {
@@ -774,7 +890,15 @@ impl LinearQFunction {
             let av = &mut action_buf[..b.agent_scope().len()];
             b.gather_action(action, av);
             let entry = s * b.action_entries() + a;
-            q += self.block_value(k, state, entry, av, &mut state_buf, &mut feat_buf);
+            q += self.block_value(
+                k,
+                x,
+                entry,
+                av,
+                &mut state_buf,
+                &mut feat_buf,
+                &mut real_buf,
+            );
         }
         Ok(q)
     }
@@ -784,9 +908,9 @@ impl LinearQFunction {
     /// # Errors
     /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong
     /// length) for an invalid state or joint action.
-    pub fn features(
+    pub fn features<S: QState + ?Sized>(
         &self,
-        state: &[usize],
+        state: &S,
         action: &[usize],
         out: &mut SparseFeatures,
     ) -> Result<()> {
@@ -800,18 +924,19 @@ impl LinearQFunction {
     /// # Errors
     /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong
     /// length) for an invalid state or joint action.
-    pub fn features_into(
+    pub fn features_into<S: QState + ?Sized>(
         &self,
         ws: &mut QWorkspace,
-        state: &[usize],
+        state: &S,
         action: &[usize],
         out: &mut SparseFeatures,
     ) -> Result<()> {
+        let x = Obs::of(state);
         self.plan.check(&ws.elim)?;
-        self.check_state(state)?;
+        self.check_state(x)?;
         self.check_action(action)?;
         out.clear();
-        self.for_each_feature(ws, state, action, |i, v| {
+        self.for_each_feature(ws, x, action, |i, v| {
             if v != 0.0 {
                 out.push(i, v);
             }
@@ -830,10 +955,11 @@ impl LinearQFunction {
     /// # Complexity
     /// Conditioning O(Σ blocks × actions of their scope) plus one max pass; no joint-action
     /// enumeration and no allocation.
-    pub fn greedy(&self, ws: &mut QWorkspace, state: &[usize]) -> Result<f64> {
+    pub fn greedy<S: QState + ?Sized>(&self, ws: &mut QWorkspace, state: &S) -> Result<f64> {
+        let x = Obs::of(state);
         self.plan.check(&ws.elim)?;
-        self.check_state(state)?;
-        let c = self.condition(ws, state);
+        self.check_state(x)?;
+        let c = self.condition(ws, x);
         let v = self.plan.max(&mut ws.elim)?;
         ws.action.copy_from_slice(ws.elim.assignment());
         Ok(v + c)
@@ -845,10 +971,11 @@ impl LinearQFunction {
     ///
     /// # Errors
     /// As [`LinearQFunction::greedy`].
-    pub fn max_value(&self, ws: &mut QWorkspace, state: &[usize]) -> Result<f64> {
+    pub fn max_value<S: QState + ?Sized>(&self, ws: &mut QWorkspace, state: &S) -> Result<f64> {
+        let x = Obs::of(state);
         self.plan.check(&ws.elim)?;
-        self.check_state(state)?;
-        let c = self.condition(ws, state);
+        self.check_state(x)?;
+        let c = self.condition(ws, x);
         Ok(self.plan.max_value(&mut ws.elim)? + c)
     }
 
@@ -856,10 +983,16 @@ impl LinearQFunction {
     ///
     /// # Errors
     /// As [`LinearQFunction::greedy`], plus [`Error::InvalidBeta`].
-    pub fn ln_partition(&self, ws: &mut QWorkspace, state: &[usize], beta: f64) -> Result<f64> {
+    pub fn ln_partition<S: QState + ?Sized>(
+        &self,
+        ws: &mut QWorkspace,
+        state: &S,
+        beta: f64,
+    ) -> Result<f64> {
+        let x = Obs::of(state);
         self.plan.check(&ws.elim)?;
-        self.check_state(state)?;
-        let c = self.condition(ws, state);
+        self.check_state(x)?;
+        let c = self.condition(ws, x);
         Ok(self.plan.ln_partition(&mut ws.elim, beta)? + beta * c)
     }
 
@@ -867,16 +1000,17 @@ impl LinearQFunction {
     ///
     /// # Errors
     /// As [`LinearQFunction::ln_partition`].
-    pub fn sample_action<'w, R: Rng + ?Sized>(
+    pub fn sample_action<'w, S: QState + ?Sized, R: Rng + ?Sized>(
         &self,
         ws: &'w mut QWorkspace,
-        state: &[usize],
+        state: &S,
         beta: f64,
         rng: &mut R,
     ) -> Result<&'w [usize]> {
+        let x = Obs::of(state);
         self.plan.check(&ws.elim)?;
-        self.check_state(state)?;
-        self.condition(ws, state);
+        self.check_state(x)?;
+        self.condition(ws, x);
         let a = self.plan.sample(&mut ws.elim, beta, rng)?;
         ws.action.copy_from_slice(a);
         Ok(&ws.action)
@@ -888,13 +1022,15 @@ impl LinearQFunction {
     /// # Errors
     /// As [`LinearQFunction::ln_partition`], plus [`Error::TableLength`] if `out` is not
     /// [`num_features`](LinearQFunction::num_features) long.
-    pub fn expected_features(
+    pub fn expected_features<S: QState + ?Sized>(
         &self,
         ws: &mut QWorkspace,
-        state: &[usize],
+        state: &S,
         beta: f64,
         out: &mut [f64],
     ) -> Result<f64> {
+        let x = Obs::of(state);
+        let state = x.d;
         self.plan.check(&ws.elim)?;
         if out.len() != self.weights.len() {
             return Err(Error::TableLength {
@@ -903,8 +1039,8 @@ impl LinearQFunction {
                 got: out.len(),
             });
         }
-        self.check_state(state)?;
-        let c = self.condition(ws, state);
+        self.check_state(x)?;
+        let c = self.condition(ws, x);
         let ln_z = self.plan.marginals(&mut ws.elim, beta)? + beta * c;
         out.fill(0.0);
         let QWorkspace {
@@ -912,6 +1048,7 @@ impl LinearQFunction {
             state_buf,
             action_buf,
             feat_buf,
+            real_buf,
             ..
         } = ws;
         let prog = &self.program;
@@ -950,6 +1087,15 @@ impl LinearQFunction {
                             }
                         });
                     }
+                    BlockKind::Real { .. } => {
+                        let g = real_values(b, x.r, real_buf, feat_buf);
+                        let m = g.len();
+                        for (o, pa) in out[off..off + m * ae].chunks_exact_mut(m).zip(p) {
+                            for (o, v) in o.iter_mut().zip(g) {
+                                *o = pa * v;
+                            }
+                        }
+                    }
                 }
             }
         }
@@ -969,6 +1115,10 @@ impl LinearQFunction {
                     let sb = &mut state_buf[..b.state_scope().len()];
                     b.gather_state(state, sb);
                     (f.0)(sb, &[], &mut out[off..off + num_features]);
+                }
+                BlockKind::Real { .. } => {
+                    let g = real_values(b, x.r, real_buf, feat_buf);
+                    out[off..off + g.len()].copy_from_slice(g);
                 }
             }
         }

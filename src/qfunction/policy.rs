@@ -65,7 +65,11 @@ impl<Q: Borrow<LinearQFunction>> GreedyPolicy<Q> {
     /// # Errors
     /// As [`LinearQFunction::greedy`], and [`Error::ShapeMismatch`] when `out` does not have
     /// one slot per agent of the Q-function.
-    pub fn action_into(&self, state: &[usize], out: &mut [usize]) -> Result<()> {
+    pub fn action_into<S: crate::basis::QState + ?Sized>(
+        &self,
+        state: &S,
+        out: &mut [usize],
+    ) -> Result<()> {
         let q = self.q.borrow();
         let n = q.basis().action_counts().len();
         if out.len() != n {
@@ -92,16 +96,16 @@ impl<Q: Borrow<LinearQFunction>> GreedyPolicy<Q> {
     }
 }
 
-/// Any state that shows the Q-function its discrete values (`Vec<usize>`, `[usize]`, a
-/// tile-coded state, ...): the greedy joint action of `state.as_ref()`.
+/// Any state the Q-function reads ([`crate::basis::QState`]: `Vec<usize>`, `Vec<f64>`, a
+/// tile-coded state, a state type of your own): its greedy joint action.
 impl<S, Q> Policy<S> for GreedyPolicy<Q>
 where
-    S: AsRef<[usize]> + ?Sized,
+    S: crate::basis::QState + ?Sized,
     Q: Borrow<LinearQFunction>,
 {
     /// The greedy joint action.
     fn act(&self, state: &S, joint_action: &mut [usize], _rng: &mut dyn Rng) -> Result<()> {
-        self.action_into(state.as_ref(), joint_action)
+        self.action_into(state, joint_action)
     }
 
     fn check_action_counts(&self, action_counts: &[usize]) -> Result<()> {

@@ -22,6 +22,9 @@ pub(super) enum StepKind {
     Tables,
     /// A closure: evaluated through the basis.
     Custom,
+    /// Real functions g of the observation (`k` = m of them), one copy per joint action:
+    /// the features of action entry a are `weights + a · k ..`.
+    Real,
 }
 
 /// One block, compiled.
@@ -69,6 +72,7 @@ impl Program {
                 BlockKind::Tables { num_features, .. } => {
                     (StepKind::Tables, *num_features, ae * (num_features + 1))
                 }
+                BlockKind::Real { features, .. } => (StepKind::Real, features.len(), 0),
                 _ => (StepKind::Custom, b.num_features(), 0),
             };
             let start = terms.len();

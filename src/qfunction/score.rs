@@ -11,8 +11,9 @@
 use rand::Rng;
 
 use super::program::StepKind;
-use super::{LinearQFunction, QWorkspace};
+use super::{LinearQFunction, QWorkspace, real_values};
 use crate::basis::BlockKind;
+use crate::basis::Obs;
 use crate::error::Result;
 use crate::graph::FactorId;
 
@@ -106,6 +107,8 @@ impl LinearQFunction {
                 let len = match st.kind {
                     StepKind::Indicator => st.action_entries,
                     StepKind::Tables | StepKind::Custom => st.k,
+                    // Every joint action's copy of g: E_π moves them all.
+                    StepKind::Real => st.k * st.action_entries,
                 };
                 // A block of no features has no score (and no segment).
                 if len > 0 {
@@ -132,16 +135,17 @@ impl LinearQFunction {
     pub(crate) fn sample_with_score<R: Rng + ?Sized>(
         &self,
         ws: &mut QWorkspace,
-        state: &[usize],
+        x: Obs<'_>,
         beta: f64,
         rng: &mut R,
         layout: &ScoreLayout,
         starts: &mut [usize],
         values: &mut [f64],
     ) -> Result<f64> {
+        let state = x.d;
         self.plan.check(&ws.elim)?;
-        self.check_state(state)?;
-        let c = self.condition(ws, state);
+        self.check_state(x)?;
+        let c = self.condition(ws, x);
         // Marginals first: the draw reuses their forward messages (same numbers, same action).
         let ln_z = self.plan.marginals(&mut ws.elim, beta)? + beta * c;
         let a = self.plan.sample(&mut ws.elim, beta, rng)?;
@@ -206,6 +210,23 @@ impl LinearQFunction {
                         *o += beta * v;
                     }
                 }
+                StepKind::Real => {
+                    starts[i] = st.weights;
+                    let b = &self.basis.blocks()[k];
+                    let g = real_values(b, x.r, &mut ws.real_buf, &mut ws.feat_buf);
+                    let m = st.k;
+                    let w = &self.weights[st.weights..st.weights + m * ae];
+                    for ((o, pa), wa) in seg.chunks_exact_mut(m).zip(p).zip(w.chunks_exact(m)) {
+                        for ((o, v), w) in o.iter_mut().zip(g).zip(wa) {
+                            expected_q += pa * v * w;
+                            *o = pa * v * -beta;
+                        }
+                    }
+                    let a = prog.entry(st, &ws.action);
+                    for (o, v) in seg[a * m..(a + 1) * m].iter_mut().zip(g) {
+                        *o += beta * v;
+                    }
+                }
             }
         }
         // The state-only blocks: E_π of a per-state constant is the constant.
@@ -219,7 +240,7 @@ mod tests {
     use rand::{RngExt, SeedableRng, rngs::Xoshiro256PlusPlus};
 
     use super::*;
-    use crate::basis::{Basis, CustomFeatures};
+    use crate::basis::{Basis, CustomFeatures, RbfGrid, RealFeatures, StateParts};
     use crate::elimination::PlanOptions;
     use crate::learn::policy_gradient::score_function;
     use crate::mdp::{AgentId, StateVar};
@@ -233,7 +254,15 @@ mod tests {
     fn sparse_scores_equal_the_dense_score_and_the_same_draw() {
         let (a0, a1, a2) = (AgentId::new(0), AgentId::new(1), AgentId::new(2));
         let (x0, x1) = (StateVar::new(0), StateVar::new(1));
-        let mut basis = Basis::new(vec![3, 2], vec![2, 3, 2]).unwrap();
+        let mut basis = Basis::with_real_inputs(vec![3, 2], 2, vec![2, 3, 2]).unwrap();
+        let rbf = RealFeatures::rbf(RbfGrid {
+            low: vec![0.0, 0.0],
+            high: vec![1.0, 1.0],
+            centres: vec![2, 3],
+            width: 0.7,
+            normalized: true,
+        })
+        .unwrap();
         let tables: Vec<f64> = (0..3 * 2 * 3 * 2)
             .map(|i| ((i * 7 % 11) as f64) / 5.0 - 1.0)
             .collect();
@@ -265,6 +294,10 @@ mod tests {
             .unwrap()
             .add_indicator("state", a1, vec![x0], vec![])
             .unwrap()
+            .add_real("real", a1, vec![1, 0], vec![a0, a1], rbf.clone())
+            .unwrap()
+            .add_real("real state", a2, vec![0, 1], vec![], rbf)
+            .unwrap()
             .add_constant("c", a0)
             .unwrap();
         let mut q = LinearQFunction::new(basis, &PlanOptions::default()).unwrap();
@@ -280,7 +313,11 @@ mod tests {
         let (mut dense, mut sparse) = (vec![0.0; k], vec![0.0; k]);
         let mut phi = SparseFeatures::default();
         let beta = 1.7;
-        for (i, state) in [[0, 0], [1, 1], [2, 0], [2, 1]].iter().enumerate() {
+        for (i, d) in [[0, 0], [1, 1], [2, 0], [2, 1]].iter().enumerate() {
+            let state = &StateParts {
+                discrete: d.to_vec(),
+                real: vec![0.2 * i as f64, 0.9 - 0.3 * i as f64],
+            };
             let (mut r1, mut r2) = (
                 Xoshiro256PlusPlus::seed_from_u64(i as u64),
                 Xoshiro256PlusPlus::seed_from_u64(i as u64),
@@ -288,7 +325,7 @@ mod tests {
             let h = q
                 .sample_with_score(
                     &mut ws,
-                    state,
+                    Obs::of(state),
                     beta,
                     &mut r1,
                     &layout,

@@ -15,8 +15,8 @@
 //! previous step, with the tables of ‖φ(x, ·)‖²) by one lookup per factor.
 //!
 //! The results equal those of the three sweeps up to floating-point association (the tables
-//! are sums of the same products in another order). Bases with custom blocks are not swept:
-//! their sessions take the plain path of `LinearQFunction::max_value` and `lms_step`.
+//! are sums of the same products in another order). Bases with custom or real blocks are not
+//! swept: their sessions take the plain path of `LinearQFunction::max_value` and `lms_step`.
 //!
 //! The session types own what the sweep leaves between calls — the workspace holding the
 //! tables of the current state, and the pending update — so that the order the sweep needs
@@ -26,6 +26,7 @@
 use super::local_td::{LocalCredit, Sharing};
 use super::program::StepKind;
 use super::{LinearQFunction, LmsStep, QWorkspace, STATE_ONLY, SparseFeatures, ValueAndNorm};
+use crate::basis::{Obs, QState, StateParts};
 use crate::error::{Error, Result};
 
 /// One tables block of a sweep: its weights `w`, where its φ is at the current (x, a) (`e`)
@@ -166,12 +167,12 @@ pub(super) fn sweep_shape(k: usize, ae: usize) -> u8 {
 }
 
 impl LinearQFunction {
-    /// Whether [`td_sweep`](Self::td_sweep) applies (no custom blocks).
+    /// Whether [`td_sweep`](Self::td_sweep) applies (no custom or real blocks).
     fn supports_td_sweep(&self) -> bool {
         self.program
             .steps
             .iter()
-            .all(|s| s.kind != StepKind::Custom)
+            .all(|s| !matches!(s.kind, StepKind::Custom | StepKind::Real))
     }
 
     /// Conditions `ws` on `state` for a TD step (the tables of Q(x, ·) and ‖φ(x, ·)‖², and
@@ -180,11 +181,11 @@ impl LinearQFunction {
     /// # Errors
     /// [`crate::Error::InvalidAssignment`] (a value out of range) or
     /// [`crate::Error::ShapeMismatch`] (a wrong length) for an invalid state.
-    fn td_restart(&self, ws: &mut QWorkspace, state: &[usize]) -> Result<()> {
-        self.check_state(state)?;
-        self.condition_impl(ws, state, true);
+    fn td_restart(&self, ws: &mut QWorkspace, x: Obs<'_>) -> Result<()> {
+        self.check_state(x)?;
+        self.condition_impl(ws, x, true);
         for (r, st) in ws.rows.iter_mut().zip(&self.program.steps) {
-            *r = self.program.row(st, state);
+            *r = self.program.row(st, x.d);
         }
         Ok(())
     }
@@ -327,9 +328,9 @@ impl LinearQFunction {
                         &mut block_cur[k],
                     );
                 }
-                // Excluded by `supports_td_sweep`: sessions with custom blocks take the plain
-                // path.
-                StepKind::Custom => {}
+                // Excluded by `supports_td_sweep`: sessions with custom or real blocks take
+                // the plain path.
+                StepKind::Custom | StepKind::Real => {}
             }
         }
         ws.constant = constant[0];
@@ -382,8 +383,8 @@ impl LinearQFunction {
 /// [`LinearQFunction::greedy`], [`LinearQFunction::max_value`] and
 /// [`LinearQFunction::lms_step`] up to floating-point association.
 ///
-/// A basis with custom blocks cannot be swept; its session takes that plain path, with the
-/// same interface (see [`swept`](Self::swept)).
+/// A basis with custom or real blocks cannot be swept; its session takes that plain path,
+/// with the same interface (see [`swept`](Self::swept)).
 ///
 /// # Examples
 /// Q-learning with a schedule of one's own on a two-state, one-agent chain: the agent's
@@ -426,15 +427,15 @@ impl LinearQFunction {
 pub struct TdSession<'q> {
     q: &'q mut LinearQFunction,
     ws: QWorkspace,
-    /// Whether steps run as one sweep over the blocks (no custom blocks).
+    /// Whether steps run as one sweep over the blocks (no custom or real blocks).
     swept: bool,
     /// Swept path: the scale c of the deferred update w += c · φ(x, a) of the last step's
     /// (x, a), whose features the workspace saved; 0 when nothing is pending.
     pending: f64,
     /// Plain path: the state the episode is at, the state before the last step, and the
     /// last step's action.
-    state: Vec<usize>,
-    previous: Vec<usize>,
+    state: StateParts,
+    previous: StateParts,
     action: Vec<usize>,
     /// Updates applied so far.
     updates: u64,
@@ -481,8 +482,8 @@ impl<'q> TdSession<'q> {
             ws,
             swept,
             pending: 0.0,
-            state: Vec::new(),
-            previous: Vec::new(),
+            state: StateParts::default(),
+            previous: StateParts::default(),
             action: Vec::new(),
             updates: 0,
             q,
@@ -537,20 +538,20 @@ impl<'q> TdSession<'q> {
     ///
     /// # Complexity
     /// One conditioning of `state`: O(Σ blocks × actions of their scope).
-    pub fn start(&mut self, state: &[usize]) -> Result<TdEpisode<'_, 'q>> {
+    pub fn start<S: QState + ?Sized>(&mut self, state: &S) -> Result<TdEpisode<'_, 'q>> {
+        let x = Obs::of(state);
         if self.swept {
             self.flush();
-            self.q.td_restart(&mut self.ws, state)?;
+            self.q.td_restart(&mut self.ws, x)?;
         } else {
-            self.q.check_state(state)?;
-            self.state.clear();
-            self.state.extend_from_slice(state);
+            self.q.check_state(x)?;
+            self.state.set(x);
         }
         Ok(TdEpisode { session: self })
     }
 
     /// Whether steps run as one sweep over the blocks (the fast path); `false` for a basis
-    /// with custom blocks, whose steps take the plain path of
+    /// with custom or real blocks, whose steps take the plain path of
     /// [`LinearQFunction::max_value`] and [`LinearQFunction::lms_step`].
     pub fn swept(&self) -> bool {
         self.swept
@@ -679,10 +680,16 @@ impl<'q> TdEpisode<'_, 'q> {
     /// # Complexity
     /// On the swept path, one pass over the blocks writing the tables of `next`; on the plain
     /// path, one pass computing Q(x, a) and ‖φ(x, a)‖².
-    pub fn step<'e>(&'e mut self, action: &[usize], next: &[usize]) -> Result<TdStep<'e, 'q>> {
+    pub fn step<'e, S: QState + ?Sized>(
+        &'e mut self,
+        action: &[usize],
+        next: &S,
+    ) -> Result<TdStep<'e, 'q>> {
+        let x = Obs::of(next);
+        let next = x.d;
         let s = &mut *self.session;
         s.q.check_action(action)?;
-        s.q.check_state(next)?;
+        s.q.check_state(x)?;
         let current = if s.swept {
             // From the tables of x, before the sweep replaces them with those of x'.
             let current = s.q.conditioned_value_and_norm(&s.ws, action)?;
@@ -692,8 +699,7 @@ impl<'q> TdEpisode<'_, 'q> {
         } else {
             let current = s.q.value_and_norm(&mut s.ws, &s.state, action)?;
             std::mem::swap(&mut s.previous, &mut s.state);
-            s.state.clear();
-            s.state.extend_from_slice(next);
+            s.state.set(x);
             s.action.clear();
             s.action.extend_from_slice(action);
             current
@@ -1011,7 +1017,9 @@ mod tests {
         let scales = [0.37, -0.8, 0.05];
         let mut pending = 0.0;
         let mut phi = SparseFeatures::default();
-        swept.td_restart(&mut ws, &path[0].0).unwrap();
+        swept
+            .td_restart(&mut ws, Obs::discrete(&path[0].0))
+            .unwrap();
         for (i, &c) in scales.iter().enumerate() {
             let ((x, a), (next, _)) = (path[i], path[i + 1]);
             // The lookup at (x, a) agrees with the plain value and feature norm.

@@ -5,7 +5,7 @@ use rand::{Rng, RngExt};
 use serde::{Deserialize, Serialize};
 
 use super::{MAX_ZOO_AGENTS, check_agents, check_cost};
-use crate::basis::{Basis, TileCoding, TileGroup, Tiled, TiledState};
+use crate::basis::{Basis, RbfGrid, RealFeatures, TileCoding, TileGroup, Tiled, TiledState};
 use crate::error::{Error, Result};
 use crate::mdp::{AgentId, Policy, Simulator, StepStatus};
 
@@ -208,6 +208,41 @@ impl Reservoirs {
             coding.add_blocks(&mut basis, i, a, &[a])?;
             if i + 1 < self.n {
                 coding.add_blocks(&mut basis, self.n + i, a, &[a, AgentId::new(i + 1)])?;
+            }
+        }
+        Ok(basis)
+    }
+
+    /// The radial-basis basis over the levels (the state itself, `Vec<f64>`; no tile coding):
+    /// a constant, and per reservoir i [`RbfGrid::default`] (8 normalised Gaussians on
+    /// [0, 1]) of level i over its own pump and a normalised 4 × 4 grid of levels i, i + 1 over
+    /// both pumps (owner i).
+    ///
+    /// # Errors
+    /// As [`Basis::add_real`] (none for a valid line).
+    pub fn rbf_basis(&self) -> Result<Basis> {
+        let n = self.n;
+        let single = RealFeatures::rbf(RbfGrid::default())?;
+        let pair = RealFeatures::rbf(RbfGrid {
+            low: vec![0.0; 2],
+            high: vec![1.0; 2],
+            centres: vec![4, 4],
+            ..RbfGrid::default()
+        })?;
+        let mut basis = Basis::with_real_inputs(Vec::new(), n, self.action_counts.clone())?;
+        basis.add_constant("constant", AgentId::new(0))?;
+        for i in 0..n {
+            let a = AgentId::new(i);
+            basis.add_real(format!("level[{i}]"), a, vec![i], vec![a], single.clone())?;
+            if i + 1 < n {
+                let b = AgentId::new(i + 1);
+                basis.add_real(
+                    format!("pair[{i}]"),
+                    a,
+                    vec![i, i + 1],
+                    vec![a, b],
+                    pair.clone(),
+                )?;
             }
         }
         Ok(basis)

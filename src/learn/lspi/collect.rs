@@ -1,5 +1,6 @@
 //! LSPI on samples collected from a simulator, stored the way the chosen solver wants them.
 
+use crate::basis::StateParts;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
@@ -36,9 +37,9 @@ pub struct CollectedLspi {
 /// example and the Python bindings call this; `lspi_scaling`, which times the collection
 /// apart, asks [`LspiConfig::method_for`]).
 ///
-/// `env` may have any state type that shows the Q-function its discrete values through
-/// `AsRef<[usize]>` (see [`crate::basis::tiles`] for continuous observations); the samples
-/// keep those values only.
+/// `env` may have any state type the Q-function reads ([`crate::basis::QState`]: discrete
+/// values, a real observation for real feature blocks, or tiles of one, see
+/// [`crate::basis::tiles`]); the samples keep those parts only ([`StateParts`]).
 ///
 /// # Errors
 /// As [`lspi`] and [`lspi_corpus`], plus the policy's and the simulator's errors. Before
@@ -78,7 +79,7 @@ pub fn lspi_collected<E, P, R>(
 ) -> Result<CollectedLspi>
 where
     E: Simulator,
-    E::State: AsRef<[usize]>,
+    E::State: crate::basis::QState,
     P: Policy<E::State>,
     R: Rng + ?Sized,
 {
@@ -114,8 +115,9 @@ where
     }
 }
 
-/// The samples of `policy` in `env` as LSPI reads them: each state stored as its discrete view
-/// (`state.as_ref()`, the values the Q-function reads), within `config.memory_cap`.
+/// The samples of `policy` in `env` as LSPI reads them: each state stored as the parts the
+/// Q-function reads ([`StateParts`]: its discrete values and its real observation), within
+/// `config.memory_cap`.
 fn collect_views<E, P, R>(
     env: &E,
     policy: &P,
@@ -124,18 +126,19 @@ fn collect_views<E, P, R>(
     q: &LinearQFunction,
     config: &LspiConfig,
     rng: &mut R,
-) -> Result<SampleCorpus<Vec<usize>>>
+) -> Result<SampleCorpus<StateParts>>
 where
     E: Simulator,
-    E::State: AsRef<[usize]>,
+    E::State: crate::basis::QState,
     P: Policy<E::State>,
     R: Rng + ?Sized,
 {
     let samples = (episodes as u128).saturating_mul(episode_length as u128);
     // Per sample: the sample, its joint action and rewards, and its two state views.
-    let per_sample = (std::mem::size_of::<Sample<Vec<usize>>>() as u128)
+    let per_sample = (std::mem::size_of::<Sample<StateParts>>() as u128)
         .saturating_add((env.num_agents() as u128).saturating_mul(16))
-        .saturating_add((q.basis().state_cards().len() as u128).saturating_mul(16));
+        .saturating_add((q.basis().state_cards().len() as u128).saturating_mul(16))
+        .saturating_add((q.basis().real_inputs() as u128).saturating_mul(16));
     let mut need = MemoryEstimate::new("sample corpus");
     need.add_bytes(per_sample.saturating_mul(samples));
     config.memory_cap.check(&need)?;
@@ -143,14 +146,15 @@ where
     let basis = q.basis();
     stream_samples(env, policy, episodes, episode_length, rng, |s| {
         // Refused at the first sample that does not fit `q`, not after the collection.
-        check_domain("state", s.state.as_ref(), basis.state_cards())?;
-        check_domain("next state", s.next_state.as_ref(), basis.state_cards())?;
+        let (state, next_state) = (StateParts::of(&s.state), StateParts::of(&s.next_state));
+        q.check_state_parts("state", &state)?;
+        q.check_state_parts("next state", &next_state)?;
         check_domain("joint action", &s.joint_action, basis.action_counts())?;
         out.push(Sample {
-            state: s.state.as_ref().to_vec(),
+            state,
             joint_action: s.joint_action,
             rewards: s.rewards,
-            next_state: s.next_state.as_ref().to_vec(),
+            next_state,
             terminated: s.terminated,
             truncated: s.truncated,
         });

@@ -334,7 +334,7 @@ impl LspiConfig {
     /// The solver [`lspi`] uses for `q` on a corpus of `samples` samples under this config
     /// (and [`lspi_collected`](super::lspi_collected) stores samples for):
     /// [`LspiSolver::Dense`] and [`LspiSolver::Krylov`] as named; [`LspiSolver::Auto`] the
-    /// dense solver for a basis with a custom block (the feature tape stores tabulated
+    /// dense solver for a basis with a custom or real block (the feature tape stores tabulated
     /// blocks only), else the matrix-free one from [`KRYLOV_MIN_FEATURES`] features or when
     /// the dense systems would exceed [`memory_cap`](Self::memory_cap), else the dense one.
     ///

@@ -93,7 +93,8 @@ impl LspiCorpus {
     /// [`LspiConfig::memory_cap`]).
     ///
     /// # Errors
-    /// [`Error::InvalidConfig`] when the basis has a custom block (closures are not tabulated).
+    /// [`Error::InvalidConfig`] when the basis has a custom or real block (closures are not
+    /// tabulated).
     pub fn estimate(
         q: &LinearQFunction,
         samples: usize,
@@ -112,10 +113,10 @@ impl LspiCorpus {
     /// # Errors
     /// [`Error::InvalidAssignment`] (a value out of range) or [`Error::ShapeMismatch`] (a wrong
     /// length) for a sample that does not fit `q`; [`Error::ResourceLimit`] above
-    /// [`LspiConfig::memory_cap`]; [`Error::InvalidConfig`] for a custom block or a bad config.
-    pub fn from_corpus(
+    /// [`LspiConfig::memory_cap`]; [`Error::InvalidConfig`] for a custom or real block or a bad config.
+    pub fn from_corpus<S: crate::basis::QState + Sync>(
         q: &LinearQFunction,
-        corpus: &SampleCorpus<Vec<usize>>,
+        corpus: &SampleCorpus<S>,
         config: &LspiConfig,
     ) -> Result<Self> {
         let mut b = Builder::new(q, corpus.len(), config)?;
@@ -145,7 +146,7 @@ impl LspiCorpus {
     ) -> Result<Self>
     where
         E: Simulator,
-        E::State: AsRef<[usize]>,
+        E::State: crate::basis::QState,
         P: Policy<E::State>,
         R: Rng + ?Sized,
     {
@@ -187,7 +188,7 @@ pub(super) fn layout_of(q: &LinearQFunction) -> Result<Layout> {
         bad_field(
             "solver",
             "Krylov",
-            "the matrix-free solver tabulates every block; this basis has a custom block",
+            "the matrix-free solver tabulates every block; this basis has a custom or real block",
         )
     })
 }
@@ -225,23 +226,23 @@ impl Builder {
         })
     }
 
-    fn push<S: AsRef<[usize]>>(&mut self, q: &LinearQFunction, s: &Sample<S>) -> Result<()> {
+    fn push<S: crate::basis::QState>(&mut self, q: &LinearQFunction, s: &Sample<S>) -> Result<()> {
         // The checks of `features_into` (lengths and ranges), for both states, without
         // computing the features (which cost 2/3 of the collection at n = 1 000).
         let basis = q.basis();
-        check_domain("state", s.state.as_ref(), basis.state_cards())?;
-        check_domain("next state", s.next_state.as_ref(), basis.state_cards())?;
+        q.check_state_parts("state", &s.state)?;
+        q.check_state_parts("next state", &s.next_state)?;
         check_domain("joint action", &s.joint_action, basis.action_counts())?;
         let r = s.reward();
-        fn push_to<I: Idx, S: AsRef<[usize]>>(t: &mut Tape<I>, s: &Sample<S>, r: f64) {
-            t.push(s.state.as_ref(), &s.joint_action, r, s.terminated);
+        fn push_to<I: Idx, S: crate::basis::QState>(t: &mut Tape<I>, s: &Sample<S>, r: f64) {
+            t.push(s.state.discrete(), &s.joint_action, r, s.terminated);
         }
         match &mut self.tape {
             AnyTape::U8(t) => push_to(t, s, r),
             AnyTape::U16(t) => push_to(t, s, r),
             AnyTape::U32(t) => push_to(t, s, r),
         }
-        self.next_states.push(s.next_state.as_ref());
+        self.next_states.push(s.next_state.discrete());
         Ok(())
     }
 

@@ -118,9 +118,9 @@ fn ridge_errors(
 /// The sums of every fold for the next actions `actions`: the shards accumulated in parallel
 /// and added into their fold in shard order.
 #[allow(clippy::too_many_arguments)]
-fn accumulate_folds(
+fn accumulate_folds<S: crate::basis::QState + Sync>(
     q: &LinearQFunction,
-    samples: &[Sample<Vec<usize>>],
+    samples: &[Sample<S>],
     ranges: &[std::ops::Range<usize>],
     fold_of: &[usize],
     folds: usize,
@@ -157,9 +157,9 @@ fn total_of(folds: &[FoldStats]) -> FoldStats {
 }
 
 /// [`super::lspi`] with the dense solver.
-pub(super) fn lspi_dense(
+pub(super) fn lspi_dense<S: crate::basis::QState + Sync>(
     q: &mut LinearQFunction,
-    corpus: &SampleCorpus<Vec<usize>>,
+    corpus: &SampleCorpus<S>,
     config: &LspiConfig,
 ) -> Result<LspiReport> {
     let samples = corpus.samples();

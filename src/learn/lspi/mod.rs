@@ -140,9 +140,9 @@ use dense::{dense_estimate, lspi_dense};
 /// Per iteration: one max pass per sample. Dense: for the samples whose greedy action changed,
 /// O(nnz(φ) · (nnz(φ') + nnz(φ'_old))) (the first iteration accumulates every sample), and an
 /// O(k³) solve. Krylov: O(samples · scopes + Σ table entries · features) per product.
-pub fn lspi(
+pub fn lspi<S: crate::basis::QState + Sync>(
     q: &mut LinearQFunction,
-    corpus: &SampleCorpus<Vec<usize>>,
+    corpus: &SampleCorpus<S>,
     config: &LspiConfig,
 ) -> Result<LspiReport> {
     config.validate()?;

@@ -92,9 +92,9 @@ impl LstdqSystem {
     ///
     /// # Complexity
     /// One max pass per sample plus O(n · k²) for the dense block products.
-    pub fn accumulate(
+    pub fn accumulate<S: crate::basis::QState + Sync>(
         q: &LinearQFunction,
-        samples: &[Sample<Vec<usize>>],
+        samples: &[Sample<S>],
         discount: f64,
     ) -> Result<Self> {
         let n = q.basis().action_counts().len();
@@ -411,9 +411,9 @@ impl FoldStats {
 
 /// The sums of [`FoldStats`] over `samples`, with φ' at the next actions `actions`
 /// (flattened, one joint action per sample): dense blocks of rows multiplied by faer's GEMM.
-pub(super) fn accumulate_dense(
+pub(super) fn accumulate_dense<S: crate::basis::QState + Sync>(
     q: &LinearQFunction,
-    samples: &[Sample<Vec<usize>>],
+    samples: &[Sample<S>],
     actions: &[usize],
     gamma: f64,
     with_d: bool,
@@ -463,9 +463,9 @@ pub(super) fn accumulate_dense(
 /// The change of a fold's sums when the next actions of samples `idxs` move from `old` to
 /// `new`: A by −γ Σ φ (φ'_new − φ'_old)ᵀ, and (with `with_d`) D by Σ v_new v_newᵀ − v_old
 /// v_oldᵀ, e by −γ Σ (φ'_new − φ'_old) r and s' by Σ (φ'_new − φ'_old); added into `st`.
-pub(super) fn delta_dense(
+pub(super) fn delta_dense<S: crate::basis::QState + Sync>(
     q: &LinearQFunction,
-    samples: &[Sample<Vec<usize>>],
+    samples: &[Sample<S>],
     idxs: &[usize],
     old: &[usize],
     new: &[usize],
@@ -535,9 +535,9 @@ pub(super) fn delta_dense(
 
 /// Greedy next joint actions for every sample (flattened, `num_agents` per sample), computed
 /// in parallel over shards; `None` entries (terminal samples) are left as zeros.
-pub(super) fn greedy_actions(
+pub(super) fn greedy_actions<S: crate::basis::QState + Sync>(
     q: &LinearQFunction,
-    samples: &[Sample<Vec<usize>>],
+    samples: &[Sample<S>],
     ranges: &[std::ops::Range<usize>],
     out: &mut [usize],
 ) -> Result<()> {
