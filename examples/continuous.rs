@@ -35,14 +35,15 @@ use std::time::Instant;
 
 use clap::{Parser, ValueEnum};
 use coordinated_rl::Basis;
+use coordinated_rl::Learner;
 use coordinated_rl::basis::QState;
 use coordinated_rl::elimination::PlanOptions;
 use coordinated_rl::env::zoo::{Reservoirs, ReservoirsParams};
 use coordinated_rl::eval::{EvalConfig, derive_seed, evaluate_with_seed, stream_rng};
-use coordinated_rl::learn::independent::independent_q_learning;
-use coordinated_rl::learn::lspi::{LspiConfig, lspi_collected};
-use coordinated_rl::learn::policy_gradient::{PolicyGradientConfig, policy_gradient};
-use coordinated_rl::learn::qlearning::{QLearningConfig, coordinated_q_learning};
+use coordinated_rl::learn::fit::{Independent, SampledLspi};
+use coordinated_rl::learn::lspi::LspiConfig;
+use coordinated_rl::learn::policy_gradient::PolicyGradientConfig;
+use coordinated_rl::learn::qlearning::QLearningConfig;
 use coordinated_rl::mdp::{Policy, Simulator, UniformRandomPolicy};
 use coordinated_rl::qfunction::{GreedyPolicy, LinearQFunction};
 use serde::Serialize;
@@ -155,7 +156,6 @@ fn train<E>(
     env: &E,
     basis: &Basis,
     own: &Basis,
-    n: usize,
     seed: u64,
 ) -> coordinated_rl::Result<LinearQFunction>
 where
@@ -168,31 +168,17 @@ where
         basis
     };
     let mut q = LinearQFunction::new(b.clone(), &PlanOptions::default())?;
-    // The same training stream for every learner of a seed.
-    let mut rng = stream_rng(seed, 1);
+    // The same training stream for every learner of a seed; one call shape for all four.
+    let rng = &mut stream_rng(seed, 1);
     match l {
-        LearnerArg::Qlearning => {
-            coordinated_q_learning(env, &mut q, &QLearningConfig::default(), &mut rng)?;
-        }
-        LearnerArg::Independent => {
-            independent_q_learning(env, &mut q, &QLearningConfig::default(), &mut rng)?;
-        }
-        LearnerArg::Pg => {
-            policy_gradient(env, &mut q, &PolicyGradientConfig::default(), &mut rng)?;
-        }
-        LearnerArg::Lspi => {
-            let random = UniformRandomPolicy::new(vec![2; n])?;
-            lspi_collected(
-                env,
-                &random,
-                40 * n,
-                15,
-                &mut q,
-                &LspiConfig::default(),
-                &mut rng,
-            )?;
-        }
-    }
+        LearnerArg::Qlearning => QLearningConfig::default().fit(env, &mut q, rng).map(drop),
+        LearnerArg::Independent => Independent::default().fit(env, &mut q, rng).map(drop),
+        LearnerArg::Pg => PolicyGradientConfig::default()
+            .fit(env, &mut q, rng)
+            .map(drop),
+        // The spec's 40·n random episodes of 15 steps.
+        LearnerArg::Lspi => SampledLspi::default().fit(env, &mut q, rng).map(drop),
+    }?;
     Ok(q)
 }
 
@@ -272,11 +258,11 @@ fn run(mut args: Args) -> Result<(), cli::Failure> {
                     // The same simulator: the tiled one carries each state's tiles, the plain
                     // one its levels (the same draws, so the same evaluation runs).
                     let (v, secs) = if *f == FeaturesArg::Tiles {
-                        let q = train(l, &env, basis, own, n, seed)?;
+                        let q = train(l, &env, basis, own, seed)?;
                         let secs = t.elapsed().as_secs_f64();
                         (value(&env, &GreedyPolicy::new(&q), seed)?, secs)
                     } else {
-                        let q = train(l, &line, basis, own, n, seed)?;
+                        let q = train(l, &line, basis, own, seed)?;
                         let secs = t.elapsed().as_secs_f64();
                         (value(&line, &GreedyPolicy::new(&q), seed)?, secs)
                     };

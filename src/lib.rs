@@ -126,6 +126,7 @@ pub use basis::{
 };
 pub use eval::{EvalConfig, EvalResult, evaluate, evaluate_with_seed};
 pub use learn::baselines::{DistributedConfig, DistributedScheme, train_distributed};
+pub use learn::fit::Learner;
 pub use learn::independent::independent_q_learning;
 pub use learn::lspi::{
     LspiConfig, LspiCorpus, LspiReport, LspiSolver, LspiStop, LspiStopRule, LstdqSystem, lspi,

@@ -240,6 +240,8 @@ fn tiled_states_carry_the_tiles_of_their_observation() {
     for t in 0..50 {
         env.coding().encode(|d| x.inner[d], &mut tiles).unwrap();
         assert_eq!(x.tiles, tiles, "step {t}");
+        // The observation the tiles came from, for real blocks of a mixed basis.
+        assert_eq!(QState::real(&x), &x.inner[..]);
         let a = [t % 2, (t / 2) % 2, 1];
         let mut next = x.clone();
         let mut inner_next = x.inner.clone();

@@ -6,10 +6,12 @@
 
 mod common;
 
+use coordinated_rl::Learner;
 use coordinated_rl::basis::{Basis, QState, RbfGrid, RealFeatures, StateParts};
 use coordinated_rl::elimination::PlanOptions;
 use coordinated_rl::env::zoo::{Reservoirs, ReservoirsParams};
 use coordinated_rl::eval::{EvalConfig, evaluate_with_seed, stream_rng};
+use coordinated_rl::learn::fit::{Independent, SampledLspi};
 use coordinated_rl::learn::independent::independent_q_learning;
 use coordinated_rl::learn::lspi::{LspiConfig, LspiSolver, lspi_collected};
 use coordinated_rl::learn::policy_gradient::{PolicyGradientConfig, policy_gradient};
@@ -582,4 +584,89 @@ fn weight_files_name_the_real_features() {
         ));
     }
     one(vec![0], rbf, 2).load_weights_json(&saved).unwrap();
+}
+
+/// `learner.fit` and the learner's own function from the same seed: the same weights.
+fn fit_matches<L, F>(learner: &L, basis: &Basis, direct: F)
+where
+    L: Learner<Reservoirs>,
+    F: FnOnce(&Reservoirs, &mut LinearQFunction, &mut Xoshiro256PlusPlus),
+{
+    let env = Reservoirs::new(3, ReservoirsParams::default()).unwrap();
+    let mut a = LinearQFunction::new(basis.clone(), &PlanOptions::default()).unwrap();
+    let mut b = a.clone();
+    learner.fit(&env, &mut a, &mut stream_rng(8, 0)).unwrap();
+    direct(&env, &mut b, &mut stream_rng(8, 0));
+    assert_eq!(a.weights(), b.weights());
+    assert!(a.weights().iter().any(|&w| w != 0.0));
+}
+
+#[test]
+fn one_call_shape_trains_every_model_free_learner() {
+    let basis = rbf_basis(3);
+    let own = basis.own_actions().unwrap();
+    let ql = QLearningConfig::default();
+    fit_matches(&ql, &basis, |e, q, r| {
+        coordinated_q_learning(e, q, &ql, r).unwrap();
+    });
+    fit_matches(&Independent(ql.clone()), &own, |e, q, r| {
+        independent_q_learning(e, q, &ql, r).unwrap();
+    });
+    let pg = PolicyGradientConfig::default();
+    fit_matches(&pg, &basis, |e, q, r| {
+        policy_gradient(e, q, &pg, r).unwrap();
+    });
+    fit_matches(&SampledLspi::default(), &basis, |e, q, r| {
+        let random = UniformRandomPolicy::new(vec![2; 3]).unwrap();
+        lspi_collected(e, &random, 120, 15, q, &LspiConfig::default(), r).unwrap();
+    });
+    // Held as trait objects of one report type.
+    let learners: Vec<Box<dyn Learner<Reservoirs, Report = _>>> =
+        vec![Box::new(ql.clone()), Box::new(Independent(ql))];
+    let env = Reservoirs::new(3, ReservoirsParams::default()).unwrap();
+    for (l, b) in learners.iter().zip([&basis, &own]) {
+        let mut q = LinearQFunction::new(b.clone(), &PlanOptions::default()).unwrap();
+        let report = l.fit(&env, &mut q, &mut stream_rng(9, 0)).unwrap();
+        assert!(report.steps > 0);
+    }
+}
+
+#[test]
+fn tiles_and_radial_basis_functions_mix_on_a_tiled_simulator() {
+    // The tiled reservoirs' states carry their levels too: one basis of the tile blocks and
+    // an RBF block per level, each over its own pump.
+    let n = 3;
+    let line = Reservoirs::new(n, ReservoirsParams::default()).unwrap();
+    let env = line.clone().tiled().unwrap();
+    let tiles = line.basis(env.coding()).unwrap();
+    let mut basis = Basis::with_real_inputs(env.coding().cards().to_vec(), n, vec![2; n]).unwrap();
+    for b in tiles.blocks() {
+        if matches!(b.kind(), coordinated_rl::basis::BlockKind::Indicator) {
+            let (vars, agents) = (b.state_scope().to_vec(), b.agent_scope().to_vec());
+            basis
+                .add_indicator(b.name(), b.owner(), vars, agents)
+                .unwrap();
+        } else {
+            // The constant, a tables block.
+            basis.add_constant(b.name(), b.owner()).unwrap();
+        }
+    }
+    let rbf = RealFeatures::rbf(RbfGrid::default()).unwrap();
+    for i in 0..n {
+        basis
+            .add_real(format!("rbf[{i}]"), a(i), vec![i], vec![a(i)], rbf.clone())
+            .unwrap();
+    }
+    let mut q = LinearQFunction::new(basis, &PlanOptions::default()).unwrap();
+    coordinated_q_learning(
+        &env,
+        &mut q,
+        &QLearningConfig::default(),
+        &mut stream_rng(1, 0),
+    )
+    .unwrap();
+    let learned = value(&env, &GreedyPolicy::new(&q));
+    let rule = value(&env, &Reservoirs::pump_below(0.35));
+    println!("tiles + RBF, n = {n}: {learned:.3} vs the threshold rule's {rule:.3}");
+    assert!(learned > rule, "{learned} vs {rule}");
 }

@@ -1,18 +1,16 @@
 //! Q-functions and the learners on the built-in environments.
 
+use coordinated_rl::Learner;
 use coordinated_rl::basis::{BasisKind, IndicatorCoding, local_basis_coded};
 use coordinated_rl::elimination::PlanOptions;
 use coordinated_rl::env::firefighting::{firefighting_basis, firefighting_state_basis};
 use coordinated_rl::env::sysadmin::{sysadmin_basis_coded, sysadmin_state_basis};
-use coordinated_rl::eval::{
-    EvalConfig, PROTOCOL_EPISODE_LENGTH, PROTOCOL_EPISODES_PER_AGENT, evaluate_with_seed,
-    stream_rng,
-};
+use coordinated_rl::eval::{EvalConfig, evaluate_with_seed, stream_rng};
+use coordinated_rl::learn::fit::SampledLspi;
 use coordinated_rl::learn::independent::independent_q_learning;
-use coordinated_rl::learn::lspi::{LspiConfig, lspi_collected};
+use coordinated_rl::learn::lspi::LspiConfig;
 use coordinated_rl::learn::policy_gradient::{PolicyGradientConfig, policy_gradient};
 use coordinated_rl::learn::qlearning::{QLearningConfig, coordinated_q_learning};
-use coordinated_rl::mdp::UniformRandomPolicy;
 use coordinated_rl::planning::{FactoredLp, LpConfig, local_state_basis, lp_q_function};
 use coordinated_rl::qfunction::{GreedyPolicy, LinearQFunction, QWorkspace};
 use numpy::{IntoPyArray, PyArray1};
@@ -241,19 +239,12 @@ where
     E: coordinated_rl::Simulator<State = Vec<usize>> + Sync,
 {
     // The spec's sample protocol (40·n random episodes of 15 steps), stored as the library's
-    // solver choice wants (streamed into the compact corpus where LSPI goes matrix-free).
-    let n = env.num_agents();
-    let policy = UniformRandomPolicy::new(env.action_counts().to_vec())?;
-    let report = lspi_collected(
-        env,
-        &policy,
-        PROTOCOL_EPISODES_PER_AGENT.saturating_mul(n),
-        PROTOCOL_EPISODE_LENGTH,
-        q,
-        config,
-        &mut stream_rng(seed, 0),
-    )?
-    .report;
+    // solver choice wants.
+    let sampled = SampledLspi {
+        config: config.clone(),
+        ..SampledLspi::default()
+    };
+    let report = sampled.fit(env, q, &mut stream_rng(seed, 0))?.report;
     serde_json::to_string(&report).map_err(|e| coordinated_rl::Error::Format {
         what: "LSPI report",
         reason: e.to_string(),

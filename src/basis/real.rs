@@ -26,9 +26,8 @@ pub const MAX_REAL_INPUTS: usize = 16;
 ///
 /// Implemented for `[usize]`, `Vec<usize>` and `[usize; N]` (discrete states), `[f64]` and
 /// `Vec<f64>` (continuous ones), [`StateParts`] (both), references to any of them, and
-/// [`super::TiledState`] (its tiles only: the wrapped state's observation is not forwarded,
-/// so a tiled simulator's basis has no real blocks); a state type of your own implements one
-/// or both methods:
+/// [`super::TiledState`] (its tiles and the observation they came from, so tile and real
+/// blocks can share a basis); a state type of your own implements one or both methods:
 /// ```
 /// use coordinated_rl::basis::QState;
 /// struct Robot { cell: Vec<usize>, pose: Vec<f64> }

@@ -55,6 +55,9 @@ pub const MAX_TILE_VARS: usize = 1 << 20;
 /// group's dimensions).
 pub const MAX_TILING_VALUES: usize = 1 << 20;
 
+/// Most dimensions of a tiled observation (each tiled state stores its observation).
+pub const MAX_OBSERVATION_LEN: usize = 1 << 20;
+
 /// The tilings of an observation: one discrete state variable per (group, tiling), in group
 /// order, each group's tilings consecutive.
 #[derive(Clone, Debug, PartialEq)]
@@ -75,8 +78,16 @@ impl TileCoding {
     /// (`high ≤ low`, or a tile width that is not a normal float), `low`/`high` not one per
     /// dimension, `tiles` or `tilings` of 0, more than [`MAX_TILE_DIMS`] dimensions,
     /// [`MAX_TILES`] tiles or [`MAX_TILINGS`] tilings, a tiling of more than
-    /// [`MAX_TILING_VALUES`] values, or more than [`MAX_TILE_VARS`] variables in all.
+    /// [`MAX_TILING_VALUES`] values, more than [`MAX_TILE_VARS`] variables in all, or an
+    /// observation of more than [`MAX_OBSERVATION_LEN`] dimensions.
     pub fn new(observation_len: usize, groups: Vec<TileGroup>) -> Result<Self> {
+        if observation_len > MAX_OBSERVATION_LEN {
+            return Err(Error::InvalidConfig {
+                field: "TileCoding observation_len".into(),
+                value: observation_len.to_string(),
+                reason: format!("must be at most {MAX_OBSERVATION_LEN}"),
+            });
+        }
         let mut starts = vec![0];
         let mut cards = Vec::new();
         for (g, group) in groups.iter().enumerate() {
@@ -283,14 +294,18 @@ impl TileCoding {
 }
 
 /// A simulator state with its tile indices: what [`Tiled`] steps. The learners read its
-/// [`QState::discrete`] (also [`AsRef<[usize]>`]), the tile indices; `inner` is the wrapped
-/// simulator's own state.
+/// [`QState::discrete`] (also [`AsRef<[usize]>`]), the tile indices, and its
+/// [`QState::real`], the observation the tiles were computed from (so that a basis can mix
+/// tile blocks with real blocks of the same observation: [`super::real`]); `inner` is the
+/// wrapped simulator's own state.
 #[derive(Clone, Debug, PartialEq)]
 pub struct TiledState<S> {
     /// The wrapped simulator's state.
     pub inner: S,
     /// Its tile indices ([`TileCoding::encode`] of its observation).
     pub tiles: Vec<usize>,
+    /// Its observation: dimension d for every d below [`TileCoding::observation_len`].
+    pub observation: Vec<f64>,
 }
 
 impl<S> AsRef<[usize]> for TiledState<S> {
@@ -303,6 +318,11 @@ impl<S> QState for TiledState<S> {
     /// The tile indices.
     fn discrete(&self) -> &[usize] {
         &self.tiles
+    }
+
+    /// The observation.
+    fn real(&self) -> &[f64] {
+        &self.observation
     }
 }
 
@@ -344,14 +364,29 @@ where
 
     /// The tiled state of one of the wrapped simulator's states.
     pub fn tiled(&self, inner: E::State) -> TiledState<E::State> {
-        let mut tiles = vec![0; self.coding.cards.len()];
-        self.encode(&inner, &mut tiles);
-        TiledState { inner, tiles }
+        let mut state = TiledState {
+            inner,
+            tiles: Vec::new(),
+            observation: Vec::new(),
+        };
+        self.encode(&mut state);
+        state
     }
 
-    fn encode(&self, s: &E::State, out: &mut [usize]) {
-        // `out` has one slot per variable by construction (`tiled`, `step_into`).
-        let _ = self.coding.encode(|d| (self.observe)(s, d), out);
+    /// Writes the observation and the tiles of `state.inner` (no allocation once the
+    /// buffers have grown).
+    fn encode(&self, state: &mut TiledState<E::State>) {
+        let TiledState {
+            inner,
+            tiles,
+            observation,
+        } = state;
+        observation.clear();
+        observation.extend((0..self.coding.observation_len()).map(|d| (self.observe)(inner, d)));
+        tiles.resize(self.coding.cards.len(), 0);
+        // `tiles` has one slot per variable and `observation` every dimension the groups read
+        // (checked by `TileCoding::new`).
+        let _ = self.coding.encode(|d| observation[d], tiles);
     }
 }
 
@@ -375,12 +410,19 @@ where
     }
 
     fn state_heap_bytes(&self) -> usize {
-        self.env.state_heap_bytes().saturating_add(
-            self.coding
-                .cards
-                .len()
-                .saturating_mul(std::mem::size_of::<usize>()),
-        )
+        self.env
+            .state_heap_bytes()
+            .saturating_add(
+                self.coding
+                    .cards
+                    .len()
+                    .saturating_mul(std::mem::size_of::<usize>()),
+            )
+            .saturating_add(
+                self.coding
+                    .observation_len()
+                    .saturating_mul(std::mem::size_of::<f64>()),
+            )
     }
 
     fn reset(&self, rng: &mut dyn Rng) -> Self::State {
@@ -402,8 +444,7 @@ where
             rewards,
             rng,
         )?;
-        next_state.tiles.resize(self.coding.cards.len(), 0);
-        self.encode(&next_state.inner, &mut next_state.tiles);
+        self.encode(next_state);
         Ok(status)
     }
 }

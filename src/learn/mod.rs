@@ -4,12 +4,14 @@
 //! - [`qlearning`]: coordinated Q-learning, online, maximisations by the max pass.
 //! - [`independent`]: independent linear Q-learning, every agent its own Q over its own action
 //!   (the uncoordinated baseline with the same features).
+//! - [`fit`]: one call shape for the model-free learners, [`fit::Learner::fit`].
 //! - [`policy_gradient`]: softmax policy search; sampling and ∇ ln π through the engine.
 //! - [`baselines`]: the distributed baselines of Schneider, Wong, Moore & Riedmiller (1999),
 //!   DR (distributed reward) and DVF (distributed value function): local tabular Q-learning per
 //!   agent, coupled to its neighbours through rewards or values.
 
 pub mod baselines;
+pub mod fit;
 pub mod independent;
 pub mod lspi;
 pub mod policy_gradient;

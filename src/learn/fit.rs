@@ -1,0 +1,133 @@
+//! One call shape for the model-free learners: a config trains a linear Q-function on a
+//! simulator, `config.fit(&env, &mut q, &mut rng) -> Result<Report>`.
+//!
+//! [`Learner`] is implemented by the configs of coordinated Q-learning
+//! ([`QLearningConfig`]), policy gradient ([`PolicyGradientConfig`]), independent
+//! Q-learning ([`Independent`]) and LSPI on samples it collects ([`SampledLspi`]), for every
+//! simulator whose state the Q-function reads ([`QState`]). Each call equals the learner's
+//! own function on the same arguments, bit for bit (`tests/real_features.rs`), so code that
+//! compares learners can hold them as `&dyn Learner<E, Report = …>` or iterate over them
+//! without knowing which one runs. The learners of other shapes keep theirs: the factored LP
+//! ([`crate::planning::FactoredLp`]) needs a model and builds its own basis, and DR / DVF
+//! ([`super::baselines::train_distributed`]) learn tables, not a linear Q-function.
+
+use rand::Rng;
+
+use super::independent::independent_q_learning;
+use super::lspi::{CollectedLspi, LspiConfig, lspi_collected};
+use super::policy_gradient::{PolicyGradientConfig, PolicyGradientReport, policy_gradient};
+use super::qlearning::{QLearningConfig, QLearningReport, coordinated_q_learning};
+use crate::basis::QState;
+use crate::error::Result;
+use crate::eval::{PROTOCOL_EPISODE_LENGTH, PROTOCOL_EPISODES_PER_AGENT};
+use crate::mdp::{Simulator, UniformRandomPolicy};
+use crate::qfunction::LinearQFunction;
+
+/// A learner's config: trains a linear Q-function on a simulator (see the module docs).
+pub trait Learner<E: Simulator> {
+    /// What a run reports.
+    type Report;
+
+    /// Trains `q` on `env` from its current weights, every draw from `rng`, and returns the
+    /// run's report.
+    ///
+    /// # Errors
+    /// Those of the learner's function (a bad config, a state or action that does not fit
+    /// `q`, divergence, a memory cap).
+    fn fit(&self, env: &E, q: &mut LinearQFunction, rng: &mut dyn Rng) -> Result<Self::Report>;
+}
+
+impl<E> Learner<E> for QLearningConfig
+where
+    E: Simulator,
+    E::State: QState,
+{
+    type Report = QLearningReport;
+
+    /// [`coordinated_q_learning`].
+    fn fit(&self, env: &E, q: &mut LinearQFunction, rng: &mut dyn Rng) -> Result<Self::Report> {
+        coordinated_q_learning(env, q, self, rng)
+    }
+}
+
+impl<E> Learner<E> for PolicyGradientConfig
+where
+    E: Simulator,
+    E::State: QState,
+{
+    type Report = PolicyGradientReport;
+
+    /// [`policy_gradient`].
+    fn fit(&self, env: &E, q: &mut LinearQFunction, rng: &mut dyn Rng) -> Result<Self::Report> {
+        policy_gradient(env, q, self, rng)
+    }
+}
+
+/// Independent Q-learning with a [`QLearningConfig`] ([`independent_q_learning`]): the
+/// uncoordinated baseline as a [`Learner`].
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Independent(pub QLearningConfig);
+
+impl<E> Learner<E> for Independent
+where
+    E: Simulator,
+    E::State: QState,
+{
+    type Report = QLearningReport;
+
+    /// [`independent_q_learning`].
+    fn fit(&self, env: &E, q: &mut LinearQFunction, rng: &mut dyn Rng) -> Result<Self::Report> {
+        independent_q_learning(env, q, &self.0, rng)
+    }
+}
+
+/// LSPI on samples it collects from the simulator with the uniform random policy
+/// ([`lspi_collected`]): `episodes_per_agent` · n episodes of `episode_length` steps.
+///
+/// Defaults: the spec's protocol ([`PROTOCOL_EPISODES_PER_AGENT`] = 40 episodes per agent of
+/// [`PROTOCOL_EPISODE_LENGTH`] = 15 steps) and [`LspiConfig::default`], whose
+/// [`LspiSolver::Auto`](super::lspi::LspiSolver::Auto) decides how the samples are stored.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SampledLspi {
+    /// LSPI's settings.
+    pub config: LspiConfig,
+    /// Episodes per agent (episodes = this × the number of agents, at least 1 agent).
+    pub episodes_per_agent: usize,
+    /// Steps per episode.
+    pub episode_length: usize,
+}
+
+impl Default for SampledLspi {
+    fn default() -> Self {
+        SampledLspi {
+            config: LspiConfig::default(),
+            episodes_per_agent: PROTOCOL_EPISODES_PER_AGENT,
+            episode_length: PROTOCOL_EPISODE_LENGTH,
+        }
+    }
+}
+
+impl<E> Learner<E> for SampledLspi
+where
+    E: Simulator,
+    E::State: QState,
+{
+    type Report = CollectedLspi;
+
+    /// [`lspi_collected`] with the uniform random policy over `env`'s actions.
+    fn fit(&self, env: &E, q: &mut LinearQFunction, rng: &mut dyn Rng) -> Result<Self::Report> {
+        let random = UniformRandomPolicy::new(env.action_counts().to_vec())?;
+        let episodes = self
+            .episodes_per_agent
+            .saturating_mul(env.num_agents().max(1));
+        lspi_collected(
+            env,
+            &random,
+            episodes,
+            self.episode_length,
+            q,
+            &self.config,
+            rng,
+        )
+    }
+}
