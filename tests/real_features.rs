@@ -584,6 +584,15 @@ fn weight_files_name_the_real_features() {
         ));
     }
     one(vec![0], rbf, 2).load_weights_json(&saved).unwrap();
+    // A basis that declares an observation but has no real block round-trips whole.
+    let mut b = Basis::with_real_inputs(vec![2], 3, vec![2]).unwrap();
+    b.add_indicator("x", a(0), vec![StateVar::new(0)], vec![a(0)])
+        .unwrap();
+    let q = LinearQFunction::new(b, &PlanOptions::default()).unwrap();
+    let json = q.to_json().unwrap();
+    let mut back = LinearQFunction::from_json(&json, &PlanOptions::default()).unwrap();
+    assert_eq!(back.basis().real_inputs(), 3);
+    back.load_weights_json(&json).unwrap();
 }
 
 /// `learner.fit` and the learner's own function from the same seed: the same weights.

@@ -240,10 +240,7 @@ where
 {
     // The spec's sample protocol (40·n random episodes of 15 steps), stored as the library's
     // solver choice wants.
-    let sampled = SampledLspi {
-        config: config.clone(),
-        ..SampledLspi::default()
-    };
+    let sampled = SampledLspi::with_config(config.clone());
     let report = sampled.fit(env, q, &mut stream_rng(seed, 0))?.report;
     serde_json::to_string(&report).map_err(|e| coordinated_rl::Error::Format {
         what: "LSPI report",

@@ -14,8 +14,8 @@
 //! model.
 //!
 //! [`Tiled`] wraps any simulator with an observation function and carries, next to each
-//! simulator state, its tile indices ([`TiledState`], whose [`QState::discrete`] is what the
-//! learners read). The learners need nothing else: coordinated Q-learning, policy gradient,
+//! simulator state, its tile indices and its observation ([`TiledState`], whose
+//! [`QState::discrete`] tile blocks read and whose [`QState::real`] real blocks may read). The learners need nothing else: coordinated Q-learning, policy gradient,
 //! [`lspi_collected`](crate::learn::lspi::lspi_collected) and the greedy policy accept any
 //! simulator whose state implements [`QState`].
 //!
@@ -327,10 +327,11 @@ impl<S> QState for TiledState<S> {
 }
 
 /// A simulator seen through a tile coding of its observations: the same transitions and
-/// rewards, states carried with their tile indices ([`TiledState`]).
+/// rewards, states carried with their observation and tile indices ([`TiledState`]).
 ///
-/// `observe(state, d)` is dimension d of the state's observation, for d below
-/// [`TileCoding::observation_len`].
+/// `observe(state, d)` is dimension d of the state's observation; it is called for every d
+/// below [`TileCoding::observation_len`] at each reset and step (the observation is stored
+/// whole, whether or not a group tiles that dimension).
 #[derive(Clone, Debug)]
 pub struct Tiled<E, F> {
     env: E,

@@ -88,10 +88,11 @@ where
 /// [`PROTOCOL_EPISODE_LENGTH`] = 15 steps) and [`LspiConfig::default`], whose
 /// [`LspiSolver::Auto`](super::lspi::LspiSolver::Auto) decides how the samples are stored.
 #[derive(Clone, Debug, PartialEq)]
+#[non_exhaustive]
 pub struct SampledLspi {
     /// LSPI's settings.
     pub config: LspiConfig,
-    /// Episodes per agent (episodes = this × the number of agents, at least 1 agent).
+    /// Episodes per agent (episodes = this × the number of agents).
     pub episodes_per_agent: usize,
     /// Steps per episode.
     pub episode_length: usize,
@@ -99,8 +100,15 @@ pub struct SampledLspi {
 
 impl Default for SampledLspi {
     fn default() -> Self {
+        SampledLspi::with_config(LspiConfig::default())
+    }
+}
+
+impl SampledLspi {
+    /// The spec's protocol with LSPI settings `config`.
+    pub fn with_config(config: LspiConfig) -> Self {
         SampledLspi {
-            config: LspiConfig::default(),
+            config,
             episodes_per_agent: PROTOCOL_EPISODES_PER_AGENT,
             episode_length: PROTOCOL_EPISODE_LENGTH,
         }
@@ -117,9 +125,7 @@ where
     /// [`lspi_collected`] with the uniform random policy over `env`'s actions.
     fn fit(&self, env: &E, q: &mut LinearQFunction, rng: &mut dyn Rng) -> Result<Self::Report> {
         let random = UniformRandomPolicy::new(env.action_counts().to_vec())?;
-        let episodes = self
-            .episodes_per_agent
-            .saturating_mul(env.num_agents().max(1));
+        let episodes = self.episodes_per_agent.saturating_mul(env.num_agents());
         lspi_collected(
             env,
             &random,

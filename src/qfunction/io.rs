@@ -80,7 +80,8 @@ fn format_error(reason: impl Into<String>) -> Error {
 
 impl LinearQFunction {
     /// Serialises structure (scopes, kinds, tables), weights and a format version as JSON.
-    /// Custom and real blocks are recorded by name and size; see
+    /// Custom blocks are recorded by name and size, real blocks also by their observation
+    /// entries and family ([`crate::basis::RealFeatures::describe`], part of the format); see
     /// [`LinearQFunction::load_weights_json`].
     ///
     /// # Errors
@@ -116,7 +117,8 @@ impl LinearQFunction {
     /// [`load_weights_json`](LinearQFunction::load_weights_json)); the basis errors otherwise.
     pub fn from_json(json: &str, options: &PlanOptions) -> Result<Self> {
         let file = Self::parse_file(json)?;
-        let mut basis = Basis::new(file.state_cards, file.action_counts)?;
+        let mut basis =
+            Basis::with_real_inputs(file.state_cards, file.real_inputs, file.action_counts)?;
         for b in file.blocks {
             match (b.kind.as_str(), b.values) {
                 ("indicator", None) => {
@@ -150,8 +152,9 @@ impl LinearQFunction {
     /// Loads the weights of a file written for this very structure.
     ///
     /// # Errors
-    /// [`Error::Format`] when the file's version, variables or blocks (names, owners,
-    /// scopes, kinds, sizes, tables) differ from this Q-function's.
+    /// [`Error::Format`] when the file's version, variables (state cardinalities, actions,
+    /// length of the real observation) or blocks (names, owners, scopes, kinds, sizes,
+    /// tables, a real block's inputs and family) differ from this Q-function's.
     pub fn load_weights_json(&mut self, json: &str) -> Result<()> {
         let file = Self::parse_file(json)?;
         if file.state_cards != self.basis.state_cards()

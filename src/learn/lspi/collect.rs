@@ -1,6 +1,6 @@
 //! LSPI on samples collected from a simulator, stored the way the chosen solver wants them.
 
-use crate::basis::StateParts;
+use crate::basis::{QState, StateParts};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
@@ -144,9 +144,19 @@ where
     config.memory_cap.check(&need)?;
     let mut out = Vec::with_capacity(samples.min(1 << 24) as usize);
     let basis = q.basis();
+    let reads_real = basis.real_inputs() > 0;
     stream_samples(env, policy, episodes, episode_length, rng, |s| {
         // Refused at the first sample that does not fit `q`, not after the collection.
-        let (state, next_state) = (StateParts::of(&s.state), StateParts::of(&s.next_state));
+        // The observation only when the basis reads one (a tiled state carries its own).
+        let parts = |x: &E::State| StateParts {
+            discrete: x.discrete().to_vec(),
+            real: if reads_real {
+                x.real().to_vec()
+            } else {
+                Vec::new()
+            },
+        };
+        let (state, next_state) = (parts(&s.state), parts(&s.next_state));
         q.check_state_parts("state", &state)?;
         q.check_state_parts("next state", &next_state)?;
         check_domain("joint action", &s.joint_action, basis.action_counts())?;
