@@ -24,11 +24,16 @@
 //!
 //! Printed: mean ± standard deviation over the seeds, each one's share of the way from random to
 //! the better of the two rules, and the gap between coordinated and independent Q-learning in
-//! standard errors. Written to `--out` (default `docs`) as `continuous.{csv,json}` with a manifest,
-//! as one set; the JSON records the configuration. Errors print one `error: …` line and exit 2.
+//! standard errors. Written to `--out` (default `docs`) as `continuous.{csv,json,svg}` with a
+//! manifest, as one set; the JSON records the configuration. Errors print one `error: …` line and
+//! exit 2.
 
 #[path = "shared/cli.rs"]
 mod cli;
+#[path = "shared/figure.rs"]
+// Only the chart writer (`plot_chart`) of the figures' module.
+#[allow(dead_code)]
+mod figure;
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -139,6 +144,40 @@ fn mean_std(v: &[f64]) -> (f64, f64) {
     let m = v.iter().sum::<f64>() / v.len() as f64;
     let var = v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (v.len() as f64 - 1.0);
     (m, var.sqrt())
+}
+
+/// Value per agent against the number of reservoirs: Q-learning and policy gradient on both
+/// feature families, the independent learners, the threshold rule, and the yielding rule as
+/// the reference line (random acting and LSPI, far below, would flatten the rest).
+fn chart(summaries: &[Summary]) -> Result<String, std::fmt::Error> {
+    let line = |policy: &str, label: &str| figure::Line {
+        label: label.to_string(),
+        points: summaries
+            .iter()
+            .filter(|s| s.policy == policy)
+            .map(|s| (s.size as f64, s.mean, s.std))
+            .collect(),
+    };
+    let lines: Vec<figure::Line> = [
+        ("qlearning_tiles", "coordinated Q-learning, tiles"),
+        ("qlearning_rbf", "coordinated Q-learning, RBF"),
+        ("pg_tiles", "policy gradient, tiles"),
+        ("pg_rbf", "policy gradient, RBF"),
+        ("independent_tiles", "independent Q-learning, tiles"),
+        ("independent_rbf", "independent Q-learning, RBF"),
+        ("rule", "best threshold rule"),
+    ]
+    .iter()
+    .map(|(p, l)| line(p, l))
+    .filter(|l| !l.points.is_empty())
+    .collect();
+    figure::plot_chart(&figure::Chart {
+        title: "Reservoirs: coordinated and independent learners".to_string(),
+        y_label: "value per agent (20 runs of 100 steps, γ = 0.95)".to_string(),
+        lines,
+        reference: Some(line("yielding_rule", "best yielding rule (coordinated)")),
+        legend_room: 0.6,
+    })
 }
 
 fn name(l: LearnerArg) -> &'static str {
@@ -348,9 +387,12 @@ fn run(mut args: Args) -> Result<(), cli::Failure> {
         "runs": runs,
     }))
     .map_err(|e| cli::Failure::internal(format!("cannot serialise the results: {e}")))?;
+    let svg = chart(&summaries)
+        .map_err(|e| cli::Failure::internal(format!("cannot draw the figure: {e}")))?;
     let mut set = cli::ResultSet::new(&out_dir, "continuous");
     set.add("continuous.csv", csv.as_bytes())?;
     set.add("continuous.json", json.as_bytes())?;
+    set.add("continuous.svg", svg.as_bytes())?;
     set.commit()?;
     out.flush();
     Ok(())
