@@ -28,10 +28,8 @@
 //! manifest, as one set; the JSON records the configuration. Errors print one `error: …` line and
 //! exit 2.
 
-#[path = "shared/cli.rs"]
-mod cli;
 #[path = "shared/figure.rs"]
-// Only the chart writer (`plot_chart`) of the figures' module.
+// The chart writer (`plot_chart`) and the command-line helpers of the figures' module.
 #[allow(dead_code)]
 mod figure;
 
@@ -51,6 +49,7 @@ use coordinated_rl::learn::policy_gradient::PolicyGradientConfig;
 use coordinated_rl::learn::qlearning::QLearningConfig;
 use coordinated_rl::mdp::{Policy, Simulator, UniformRandomPolicy};
 use coordinated_rl::qfunction::{GreedyPolicy, LinearQFunction};
+use figure::cli;
 use serde::Serialize;
 
 /// The learners.
