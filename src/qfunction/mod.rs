@@ -672,14 +672,29 @@ impl LinearQFunction {
                     n.iter_mut().zip(stored).for_each(|(n, v)| *n += v);
                 }
             }
-            StepKind::Custom => {
-                let b = &self.basis.blocks()[k];
-                let BlockKind::Custom { f, .. } = b.kind() else {
-                    return;
-                };
+            StepKind::Custom | StepKind::Real => self.add_closure_block(k, x, table, norms, bufs),
+        }
+    }
+
+    /// [`add_block`](Self::add_block) for the blocks evaluated through closures (custom and
+    /// real), kept out of line so that the tabulated blocks' loop stays small.
+    #[inline(never)]
+    fn add_closure_block(
+        &self,
+        k: usize,
+        x: Obs<'_>,
+        table: &mut [f64],
+        norms: Option<&mut [f64]>,
+        bufs: &mut Bufs<'_>,
+    ) {
+        let st = &self.program.steps[k];
+        let ae = st.action_entries;
+        let b = &self.basis.blocks()[k];
+        match b.kind() {
+            BlockKind::Custom { f, .. } => {
                 let w = &self.weights[st.weights..st.weights + st.k];
                 let sb = &mut bufs.state[..b.state_scope().len()];
-                b.gather_state(state, sb);
+                b.gather_state(x.d, sb);
                 let out = &mut bufs.feat[..st.k];
                 let mut norms = norms;
                 b.for_each_action(bufs.action, |a, av| {
@@ -691,8 +706,7 @@ impl LinearQFunction {
                 });
             }
             // g(x) once, then one dot product of length m per joint action.
-            StepKind::Real => {
-                let b = &self.basis.blocks()[k];
+            BlockKind::Real { .. } => {
                 let g = real_values(b, x.r, bufs.real, bufs.feat);
                 let m = st.k;
                 let w = &self.weights[st.weights..st.weights + m * ae];
@@ -704,6 +718,7 @@ impl LinearQFunction {
                     n.iter_mut().for_each(|n| *n += g2);
                 }
             }
+            _ => {}
         }
     }
 
