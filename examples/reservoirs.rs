@@ -22,13 +22,14 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use clap::{Parser, ValueEnum};
+use coordinated_rl::Learner;
 use coordinated_rl::elimination::PlanOptions;
 use coordinated_rl::env::zoo::{Reservoirs, ReservoirsParams, TiledReservoirs};
 use coordinated_rl::eval::{EvalConfig, derive_seed, evaluate_with_seed, stream_rng};
-use coordinated_rl::learn::independent::independent_q_learning;
-use coordinated_rl::learn::lspi::{LspiConfig, lspi_collected};
-use coordinated_rl::learn::policy_gradient::{PolicyGradientConfig, policy_gradient};
-use coordinated_rl::learn::qlearning::{QLearningConfig, coordinated_q_learning};
+use coordinated_rl::learn::fit::{Independent, SampledLspi};
+use coordinated_rl::learn::lspi::LspiConfig;
+use coordinated_rl::learn::policy_gradient::PolicyGradientConfig;
+use coordinated_rl::learn::qlearning::QLearningConfig;
 use coordinated_rl::mdp::{Policy, UniformRandomPolicy};
 use coordinated_rl::qfunction::{GreedyPolicy, LinearQFunction};
 use serde::Serialize;
@@ -134,38 +135,21 @@ fn run(mut args: Args) -> Result<(), cli::Failure> {
                 })?;
                 let mut rng = stream_rng(seed, 1 + k as u64);
                 let t = Instant::now();
+                // One call shape for every learner (`Learner::fit`); LSPI on the spec's
+                // 40·n random episodes of 15 steps.
+                let rng = &mut rng;
                 match l {
                     LearnerArg::Qlearning => {
-                        coordinated_q_learning(
-                            &env,
-                            &mut q,
-                            &QLearningConfig::default(),
-                            &mut rng,
-                        )?;
+                        QLearningConfig::default().fit(&env, &mut q, rng).map(drop)
                     }
                     LearnerArg::Independent => {
-                        independent_q_learning(
-                            &env,
-                            &mut q,
-                            &QLearningConfig::default(),
-                            &mut rng,
-                        )?;
+                        Independent::default().fit(&env, &mut q, rng).map(drop)
                     }
-                    LearnerArg::Pg => {
-                        policy_gradient(&env, &mut q, &PolicyGradientConfig::default(), &mut rng)?;
-                    }
-                    LearnerArg::Lspi => {
-                        lspi_collected(
-                            &env,
-                            &random,
-                            40 * n,
-                            15,
-                            &mut q,
-                            &LspiConfig::default(),
-                            &mut rng,
-                        )?;
-                    }
-                }
+                    LearnerArg::Pg => PolicyGradientConfig::default()
+                        .fit(&env, &mut q, rng)
+                        .map(drop),
+                    LearnerArg::Lspi => SampledLspi::default().fit(&env, &mut q, rng).map(drop),
+                }?;
                 let secs = t.elapsed().as_secs_f64();
                 let v = value(&env, &GreedyPolicy::new(&q), seed)?;
                 learners.push((l, v, (v - v_random) / (best_rule - v_random), secs));
