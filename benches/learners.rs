@@ -51,10 +51,7 @@ fn lspi_benches(c: &mut Criterion) {
     group.sample_size(10);
     let (_, q, data) = setup(Topology::Star { n: 15 });
     assert_eq!(data.len(), 9000);
-    let one = LspiConfig {
-        max_iterations: 1,
-        ..Default::default()
-    };
+    let one = LspiConfig::default().with_max_iterations(1);
     group.bench_function("star/15", |b| {
         b.iter(|| {
             let mut q = q.clone();
@@ -82,10 +79,7 @@ fn lspi_benches(c: &mut Criterion) {
         &PlanOptions::default(),
     )
     .unwrap();
-    let config = LspiConfig {
-        solver: LspiSolver::Krylov,
-        ..LspiConfig::default()
-    };
+    let config = LspiConfig::default().with_solver(LspiSolver::Krylov);
     let mut corpus = LspiCorpus::collect(
         &sys,
         &UniformRandomPolicy::new(vec![2; n]).unwrap(),
@@ -109,16 +103,14 @@ fn online_benches(c: &mut Criterion) {
     let mut group = c.benchmark_group("qlearning");
     for n in [100, 500] {
         let (sys, q) = setup_q(Topology::Ring { n });
-        let cfg = QLearningConfig {
-            episodes_per_agent: 1,
-            episode_length: 10,
-            exploration: Exploration {
+        let cfg = QLearningConfig::default()
+            .with_episodes_per_agent(1)
+            .with_episode_length(10)
+            .with_exploration(Exploration {
                 start: 0.1,
                 end: 0.1,
                 decay_fraction: 0.5,
-            },
-            ..Default::default()
-        };
+            });
         group.throughput(Throughput::Elements((n * 10) as u64));
         let mut rng = stream_rng(2, 0);
         // The copy of the untrained Q-function is made outside the timed routine.
@@ -131,10 +123,7 @@ fn online_benches(c: &mut Criterion) {
         });
         // The paper's team TD error (`QCredit::Team`, the default before local credit): the
         // cost of the local errors' per-block values is the difference.
-        let team = QLearningConfig {
-            credit: QCredit::Team,
-            ..cfg.clone()
-        };
+        let team = cfg.clone().with_credit(QCredit::Team);
         group.bench_function(format!("ring/{n}/team"), |b| {
             b.iter_batched_ref(
                 || q.clone(),
@@ -162,12 +151,10 @@ fn online_benches(c: &mut Criterion) {
     group.sample_size(10);
     for n in [100, 500] {
         let (sys, q) = setup_q(Topology::Ring { n });
-        let cfg = PolicyGradientConfig {
-            iterations: 1,
-            episodes_per_iteration: 2,
-            episode_length: 10,
-            ..Default::default()
-        };
+        let cfg = PolicyGradientConfig::default()
+            .with_iterations(1)
+            .with_episodes_per_iteration(2)
+            .with_episode_length(10);
         group.throughput(Throughput::Elements(20));
         let mut rng = stream_rng(3, 0);
         group.bench_function(format!("ring/{n}"), |b| {

@@ -346,12 +346,10 @@ fn run(args: &Args) -> Result<(), Box<dyn std::error::Error>> {
     // and 7 of the figure's seed layout (slots 0..=5 are its methods): the local rule "reboot
     // when faulty or dead", and the same rule extended to "or when a parent is", which needs
     // the parents' statuses and reboots a machine together with its faulty parent.
-    let eval = EvalConfig {
-        discount: Some(SysAdminParams::default().discount),
-        runs: args.figure.runs,
-        horizon: args.figure.horizon,
-        ..Default::default()
-    };
+    let eval = EvalConfig::default()
+        .with_discount(SysAdminParams::default().discount)
+        .with_runs(args.figure.runs)
+        .with_horizon(args.figure.horizon);
     let references: Vec<Vec<Vec<f64>>> = pool.install(|| {
         systems
             .par_iter()
@@ -426,10 +424,7 @@ fn run(args: &Args) -> Result<(), Box<dyn std::error::Error>> {
         topologies,
         base_params: SysAdminParams::default(),
         lspi: figure::lspi_config(&args.figure),
-        distributed: DistributedConfig {
-            discount: Some(SysAdminParams::default().discount),
-            ..DistributedConfig::default()
-        },
+        distributed: DistributedConfig::default().with_discount(SysAdminParams::default().discount),
         lp: LpConfig::default(),
         points,
         wall_seconds: start.elapsed().as_secs_f64(),

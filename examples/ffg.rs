@@ -165,56 +165,44 @@ type Res<T> = Result<T, coordinated_rl::Error>;
 
 /// The evaluation protocol of the flags (under the run's memory cap).
 fn eval_config(args: &Args) -> EvalConfig {
-    EvalConfig {
-        discount: Some(FireFightingParams::default().discount),
-        runs: args.figure.runs,
-        horizon: args.figure.horizon,
-        memory_cap: args.figure.memory_cap,
-    }
+    EvalConfig::default()
+        .with_discount(FireFightingParams::default().discount)
+        .with_runs(args.figure.runs)
+        .with_horizon(args.figure.horizon)
+        .with_memory_cap(args.figure.memory_cap)
 }
 
 /// The learners' settings: the library's defaults under the run's memory cap.
 fn pg_config(args: &Args) -> PolicyGradientConfig {
-    PolicyGradientConfig {
-        discount: Some(FireFightingParams::default().discount),
-        memory_cap: args.figure.memory_cap,
-        ..PolicyGradientConfig::default()
-    }
+    PolicyGradientConfig::default()
+        .with_discount(FireFightingParams::default().discount)
+        .with_memory_cap(args.figure.memory_cap)
 }
 
 /// See [`pg_config`].
 fn ql_config(args: &Args) -> QLearningConfig {
-    QLearningConfig {
-        discount: Some(FireFightingParams::default().discount),
-        memory_cap: args.figure.memory_cap,
-        ..QLearningConfig::default()
-    }
+    QLearningConfig::default()
+        .with_discount(FireFightingParams::default().discount)
+        .with_memory_cap(args.figure.memory_cap)
 }
 
 /// See [`pg_config`].
 fn distributed_config(args: &Args) -> DistributedConfig {
-    DistributedConfig {
-        discount: Some(FireFightingParams::default().discount),
-        memory_cap: args.figure.memory_cap,
-        ..DistributedConfig::default()
-    }
+    DistributedConfig::default()
+        .with_discount(FireFightingParams::default().discount)
+        .with_memory_cap(args.figure.memory_cap)
 }
 
 /// See [`pg_config`].
 fn lspi_config(args: &Args) -> LspiConfig {
-    LspiConfig {
-        discount: Some(FireFightingParams::default().discount),
-        memory_cap: args.figure.memory_cap,
-        ..LspiConfig::default()
-    }
+    LspiConfig::default()
+        .with_discount(FireFightingParams::default().discount)
+        .with_memory_cap(args.figure.memory_cap)
 }
 
 /// See [`pg_config`].
 fn lp_config(args: &Args) -> LpConfig {
-    LpConfig {
-        memory_cap: args.figure.memory_cap,
-        ..LpConfig::default()
-    }
+    LpConfig::default().with_memory_cap(args.figure.memory_cap)
 }
 
 /// The seed of (size, set, method, purpose): every stochastic step has its own stream.

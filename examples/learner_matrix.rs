@@ -3,7 +3,7 @@
 //! was tuned.
 //!
 //! ```text
-//! cargo run --release --example learner_matrix                     # everything (about 23 min on 2 cores)
+//! cargo run --release --example learner_matrix                     # everything (about 14 min on 2 cores)
 //! cargo run --release --example learner_matrix -- --out docs       # regenerate docs/learner_matrix.*
 //! cargo run --release --example learner_matrix -- --models supply-chain,pumps --sizes 3,5 --seeds 3
 //! ```
@@ -399,11 +399,9 @@ fn main() -> ExitCode {
 
 /// The evaluation protocol, with the model's discount.
 fn eval_config(cap: MemoryCap, discount: f64) -> EvalConfig {
-    EvalConfig {
-        memory_cap: cap,
-        discount: Some(discount),
-        ..EvalConfig::default()
-    }
+    EvalConfig::default()
+        .with_memory_cap(cap)
+        .with_discount(discount)
 }
 
 const HORIZON: usize = 100;
@@ -532,10 +530,7 @@ fn run(mut args: Args) -> Result<(), cli::Failure> {
         distributed: DistributedConfig::default(),
         lp: LpConfig::default(),
         // Each cell evaluates with its model's own discount (`eval_config`).
-        eval: EvalConfig {
-            memory_cap: cap,
-            ..EvalConfig::default()
-        },
+        eval: EvalConfig::default().with_memory_cap(cap),
         references,
         entries,
         wall_seconds,
@@ -563,13 +558,7 @@ fn build_cell(
 ) -> Result<Cell, coordinated_rl::Error> {
     let (mdp, hand) = model.build(size)?;
     let exact = if mdp.num_agents() <= exact_max {
-        match ExactSolver::new(
-            &mdp,
-            ExactConfig {
-                memory_cap: cap,
-                ..ExactConfig::default()
-            },
-        ) {
+        match ExactSolver::new(&mdp, ExactConfig::default().with_memory_cap(cap)) {
             Ok(solver) => {
                 let policy = solver.solve()?.policy;
                 Some((solver, policy))
@@ -584,10 +573,7 @@ fn build_cell(
     let lp = want_lp.then(|| {
         let solve = || -> Result<LinearQFunction, coordinated_rl::Error> {
             let basis = local_state_basis(&mdp, BasisKind::Single)?;
-            let config = LpConfig {
-                memory_cap: cap,
-                ..LpConfig::default()
-            };
+            let config = LpConfig::default().with_memory_cap(cap);
             let sol = FactoredLp::new(&mdp, &basis, &config)?.solve()?;
             lp_q_function(&mdp, &basis, &sol.weights, &PlanOptions::default())
         };
@@ -640,11 +626,9 @@ fn lspi_q(
         cap,
         &mut stream_rng(run_seed(master, cell, seed, 63, 0), 0),
     )?;
-    let config = LspiConfig {
-        discount: Some(mdp.discount()),
-        memory_cap: cap,
-        ..LspiConfig::default()
-    };
+    let config = LspiConfig::default()
+        .with_discount(mdp.discount())
+        .with_memory_cap(cap);
     lspi(&mut q, &data, &config)?;
     Ok(q)
 }
@@ -672,11 +656,9 @@ fn train(ctx: &Ctx<'_>, learner: LearnerArg) -> Result<(Outcome, f64), coordinat
         }
         LearnerArg::Qlearning => {
             let mut q = fresh_q(mdp, BasisKind::Pair, IndicatorCoding::OneHot)?;
-            let config = QLearningConfig {
-                discount: Some(gamma),
-                memory_cap: cap,
-                ..QLearningConfig::default()
-            };
+            let config = QLearningConfig::default()
+                .with_discount(gamma)
+                .with_memory_cap(cap);
             coordinated_q_learning(mdp, &mut q, &config, &mut rng(0))?;
             Box::new(GreedyPolicy::new(q))
         }
@@ -688,11 +670,9 @@ fn train(ctx: &Ctx<'_>, learner: LearnerArg) -> Result<(Outcome, f64), coordinat
                 extra = secs;
                 q
             };
-            let config = PolicyGradientConfig {
-                discount: Some(gamma),
-                memory_cap: cap,
-                ..PolicyGradientConfig::default()
-            };
+            let config = PolicyGradientConfig::default()
+                .with_discount(gamma)
+                .with_memory_cap(cap);
             policy_gradient(mdp, &mut q, &config, &mut rng(0))?;
             Box::new(GreedyPolicy::new(q))
         }
@@ -708,11 +688,9 @@ fn train(ctx: &Ctx<'_>, learner: LearnerArg) -> Result<(Outcome, f64), coordinat
                 DistributedScheme::ValueFunction
             };
             let view = FactoredLocalView::new(mdp)?;
-            let config = DistributedConfig {
-                discount: Some(gamma),
-                memory_cap: cap,
-                ..DistributedConfig::default()
-            };
+            let config = DistributedConfig::default()
+                .with_discount(gamma)
+                .with_memory_cap(cap);
             Box::new(train_distributed(mdp, &view, scheme, &config, &mut rng(0))?.policy)
         }
         LearnerArg::Random => {

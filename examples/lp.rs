@@ -120,22 +120,19 @@ fn run(args: Args) -> Result<(), cli::Failure> {
         BasisArg::Pair => SysAdminBasis::Pair,
     };
     let basis = sysadmin_state_basis(&sys, &mdp, kind)?;
-    let config = LpConfig {
-        relevance: match args.relevance {
+    let config = LpConfig::default()
+        .with_relevance(match args.relevance {
             RelevanceArg::Uniform => StateRelevance::Uniform,
             RelevanceArg::Initial => StateRelevance::InitialState,
-        },
-        heuristic: args.order,
-        memory_cap: args.memory_cap,
-        ..LpConfig::default()
-    };
+        })
+        .with_heuristic(args.order)
+        .with_memory_cap(args.memory_cap);
     // The evaluation's flags are checked before the LP is built and solved.
-    let eval = EvalConfig {
-        runs: args.runs,
-        horizon: args.steps,
-        discount: Some(mdp.discount()),
-        memory_cap: args.memory_cap,
-    };
+    let eval = EvalConfig::default()
+        .with_runs(args.runs)
+        .with_horizon(args.steps)
+        .with_discount(mdp.discount())
+        .with_memory_cap(args.memory_cap);
     eval.validate()?;
     let n = sys.num_machines();
     args.memory_cap.check(&eval.memory_estimate(

@@ -104,23 +104,23 @@ fn row(args: &Args, n: usize, cap: MemoryCap) -> Result<serde_json::Value, coord
         &PlanOptions::default(),
     )?;
     let k = q.num_features();
-    let config = LspiConfig {
-        discount: Some(SysAdminParams::default().discount),
-        solver: match args.solver {
+    let config = LspiConfig::default()
+        .with_discount(SysAdminParams::default().discount)
+        .with_solver(match args.solver {
             SolverArg::Auto => LspiSolver::Auto,
             SolverArg::Dense => LspiSolver::Dense,
             SolverArg::Krylov => LspiSolver::Krylov,
-        },
-        memory_cap: cap,
-        ..LspiConfig::default()
-    };
-    let config = LspiConfig {
-        discount: Some(SysAdminParams::default().discount),
-        krylov_restart: args.krylov_restart.unwrap_or(config.krylov_restart),
-        krylov_tolerance: args.krylov_tolerance.unwrap_or(config.krylov_tolerance),
-        krylov_forcing: args.krylov_forcing.unwrap_or(config.krylov_forcing),
-        ..config
-    };
+        })
+        .with_memory_cap(cap);
+    let (restart, tolerance, forcing) = (
+        args.krylov_restart.unwrap_or(config.krylov_restart),
+        args.krylov_tolerance.unwrap_or(config.krylov_tolerance),
+        args.krylov_forcing.unwrap_or(config.krylov_forcing),
+    );
+    let config = config
+        .with_krylov_restart(restart)
+        .with_krylov_tolerance(tolerance)
+        .with_krylov_forcing(forcing);
     // The library's choice (its `Auto` rule for `--solver auto`), asked rather than copied:
     // the collection and LSPI are timed apart here, so `lspi_collected` is not used.
     let krylov = config.method_for(
@@ -177,10 +177,7 @@ fn row(args: &Args, n: usize, cap: MemoryCap) -> Result<serde_json::Value, coord
         "config": config,
     });
     if args.evaluate {
-        let eval = EvalConfig {
-            discount: Some(SysAdminParams::default().discount),
-            ..EvalConfig::default()
-        };
+        let eval = EvalConfig::default().with_discount(SysAdminParams::default().discount);
         let eval_seed = derive_seed(args.seed, 1);
         let t = Instant::now();
         let v = evaluate_with_seed(&env, &GreedyPolicy::new(&q), &eval, eval_seed)?.mean;

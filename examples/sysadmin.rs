@@ -187,11 +187,9 @@ fn learn_once(
     cap: MemoryCap,
     lp_q: Option<&LinearQFunction>,
 ) -> Result<f64, coordinated_rl::Error> {
-    let eval = EvalConfig {
-        discount: Some(SysAdminParams::default().discount),
-        memory_cap: cap,
-        ..EvalConfig::default()
-    };
+    let eval = EvalConfig::default()
+        .with_discount(SysAdminParams::default().discount)
+        .with_memory_cap(cap);
     let eval_seed = derive_seed(seed, 2 * set + 1);
     let train_rng = || stream_rng(derive_seed(seed, 2 * set), 0);
     let fresh_q = || -> Result<LinearQFunction, coordinated_rl::Error> {
@@ -203,11 +201,9 @@ fn learn_once(
     };
     let lspi_q = || -> Result<LinearQFunction, coordinated_rl::Error> {
         let mut q = fresh_q()?;
-        let config = LspiConfig {
-            discount: Some(SysAdminParams::default().discount),
-            memory_cap: cap,
-            ..LspiConfig::default()
-        };
+        let config = LspiConfig::default()
+            .with_discount(SysAdminParams::default().discount)
+            .with_memory_cap(cap);
         // The spec's protocol; where LSPI goes matrix-free the library streams the samples
         // into its compact corpus (a corpus of state vectors would need n² memory).
         let n = env.num_machines();
@@ -227,22 +223,18 @@ fn learn_once(
         LearnerArg::Lspi => lspi_q()?,
         LearnerArg::Qlearning => {
             let mut q = fresh_q()?;
-            let config = QLearningConfig {
-                discount: Some(SysAdminParams::default().discount),
-                memory_cap: cap,
-                ..QLearningConfig::default()
-            };
+            let config = QLearningConfig::default()
+                .with_discount(SysAdminParams::default().discount)
+                .with_memory_cap(cap);
             coordinated_q_learning(env, &mut q, &config, &mut train_rng())?;
             q
         }
         LearnerArg::PolicyGradient => {
             let mut q = lspi_q()?;
             let mut rng = stream_rng(derive_seed(seed, 2 * set), 1);
-            let config = PolicyGradientConfig {
-                discount: Some(SysAdminParams::default().discount),
-                memory_cap: cap,
-                ..PolicyGradientConfig::default()
-            };
+            let config = PolicyGradientConfig::default()
+                .with_discount(SysAdminParams::default().discount)
+                .with_memory_cap(cap);
             policy_gradient(env, &mut q, &config, &mut rng)?;
             q
         }
@@ -256,11 +248,9 @@ fn learn_once(
                 env,
                 env,
                 scheme,
-                &DistributedConfig {
-                    discount: Some(SysAdminParams::default().discount),
-                    memory_cap: cap,
-                    ..DistributedConfig::default()
-                },
+                &DistributedConfig::default()
+                    .with_discount(SysAdminParams::default().discount)
+                    .with_memory_cap(cap),
                 &mut train_rng(),
             )?;
             return Ok(evaluate_with_seed(env, &report.policy, &eval, eval_seed)?.mean);
@@ -306,10 +296,7 @@ fn run_learner(env: &SysAdmin, args: &Args, learner_name: &str) -> Result<(), cl
     let lp_q = if args.learner == LearnerArg::Lp {
         let mdp = env.to_factored_mdp()?;
         let sb = sysadmin_state_basis(env, &mdp, basis)?;
-        let config = LpConfig {
-            memory_cap: args.memory_cap,
-            ..LpConfig::default()
-        };
+        let config = LpConfig::default().with_memory_cap(args.memory_cap);
         let sol = FactoredLp::new(&mdp, &sb, &config)?.solve()?;
         Some(lp_q_function(
             &mdp,
@@ -428,15 +415,10 @@ fn run(args: Args) -> Result<(), cli::Failure> {
     }
     let threads = cli::thread_count(args.threads, args.memory_cap)?;
     let pool = cli::thread_pool(threads)?;
-    let eval = EvalConfig {
-        discount: Some(SysAdminParams::default().discount),
-        memory_cap: args.memory_cap,
-        ..EvalConfig::default()
-    };
-    let exact_config = ExactConfig {
-        memory_cap: args.memory_cap,
-        ..ExactConfig::default()
-    };
+    let eval = EvalConfig::default()
+        .with_discount(SysAdminParams::default().discount)
+        .with_memory_cap(args.memory_cap);
+    let exact_config = ExactConfig::default().with_memory_cap(args.memory_cap);
     let (states, joint_actions) = flat_space(n);
     let fits = states.saturating_mul(joint_actions) <= u128::from(exact_config.max_entries);
     let (pi, policy_name) = match args.policy {

@@ -43,6 +43,7 @@ pub use crate::rng::{derive_seed, stream_rng};
 /// [`MemoryCap::DEFAULT`] (4 GiB).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
+#[non_exhaustive]
 pub struct EvalConfig {
     /// Number of independent runs R (20).
     pub runs: usize,
@@ -56,6 +57,14 @@ pub struct EvalConfig {
     /// values and each worker thread's state, action and reward buffers.
     pub memory_cap: MemoryCap,
 }
+
+crate::builder::builder_steps!(EvalConfig {
+    with_runs => runs: usize,
+    with_horizon => horizon: usize,
+    with_memory_cap => memory_cap: MemoryCap,
+} optional {
+    with_discount => discount: f64,
+});
 
 impl Default for EvalConfig {
     fn default() -> Self {

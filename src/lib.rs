@@ -84,6 +84,7 @@
 #![warn(clippy::incompatible_msrv)]
 
 pub mod basis;
+mod builder;
 pub mod elimination;
 pub mod env;
 pub mod error;

@@ -93,25 +93,27 @@ pub(crate) fn avx512f() -> bool {
 /// `$wide` with the target feature. One definition for every wide kernel of the engine.
 ///
 /// `avx2_method!(fn name / name_avx2 => name_any(&self, a: A, b: B) -> R);` (the return type
-/// is optional; attributes such as doc comments go before `fn`).
+/// is optional; attributes such as doc comments go before `fn`; one const generic parameter
+/// may follow `name_any`: `name_any<const L: usize>(&self, …)`).
 macro_rules! avx2_method {
-    ($(#[$attr:meta])* $vis:vis fn $name:ident / $wide:ident => $any:ident(&self $(, $a:ident: $t:ty)* $(,)?) $(-> $r:ty)?) => {
+    ($(#[$attr:meta])* $vis:vis fn $name:ident / $wide:ident => $any:ident
+     $(<const $g:ident: $gt:ty>)? (&self $(, $a:ident: $t:ty)* $(,)?) $(-> $r:ty)?) => {
         $(#[$attr])*
         #[allow(clippy::too_many_arguments)]
-        $vis fn $name(&self $(, $a: $t)*) $(-> $r)? {
+        $vis fn $name $(<const $g: $gt>)? (&self $(, $a: $t)*) $(-> $r)? {
             #[cfg(target_arch = "x86_64")]
             if $crate::simd::avx2() {
                 // SAFETY: `avx2()` is true only where the CPU supports AVX2.
-                return unsafe { self.$wide($($a),*) };
+                return unsafe { self.$wide $(::<$g>)? ($($a),*) };
             }
-            self.$any($($a),*)
+            self.$any $(::<$g>)? ($($a),*)
         }
 
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = "avx2")]
         #[allow(clippy::too_many_arguments)]
-        fn $wide(&self $(, $a: $t)*) $(-> $r)? {
-            self.$any($($a),*)
+        fn $wide $(<const $g: $gt>)? (&self $(, $a: $t)*) $(-> $r)? {
+            self.$any $(::<$g>)? ($($a),*)
         }
     };
 }

@@ -49,10 +49,7 @@ fn references(env: &SysAdmin, eval: &EvalConfig) -> Reference {
 
 #[test]
 fn dr_and_dvf_improve_clearly_over_random() {
-    let eval = EvalConfig {
-        runs: 2000,
-        ..EvalConfig::default()
-    };
+    let eval = EvalConfig::default().with_runs(2000);
     for topology in [Topology::Star { n: 3 }, Topology::Ring { n: 3 }] {
         let env = SysAdmin::new(topology.clone(), SysAdminParams::default()).unwrap();
         let r = references(&env, &eval);
@@ -103,10 +100,7 @@ fn dr_and_dvf_improve_clearly_over_random() {
 #[test]
 fn training_is_reproducible() {
     let env = SysAdmin::new(Topology::Ring { n: 4 }, SysAdminParams::default()).unwrap();
-    let cfg = DistributedConfig {
-        episodes_per_agent: 5,
-        ..DistributedConfig::default()
-    };
+    let cfg = DistributedConfig::default().with_episodes_per_agent(5);
     for scheme in [DistributedScheme::Reward, DistributedScheme::ValueFunction] {
         let a = train_distributed(&env, &env, scheme, &cfg, &mut stream_rng(3, 1)).unwrap();
         let b = train_distributed(&env, &env, scheme, &cfg, &mut stream_rng(3, 1)).unwrap();
@@ -155,10 +149,7 @@ fn invalid_configs_are_rejected() {
     let mut cfg = DistributedConfig::default();
     cfg.learning_rate.initial = 0.0;
     assert!(cfg.validate().is_err());
-    let cfg = DistributedConfig {
-        episodes_per_agent: usize::MAX,
-        ..DistributedConfig::default()
-    };
+    let cfg = DistributedConfig::default().with_episodes_per_agent(usize::MAX);
     assert!(matches!(
         train_distributed(
             &env,
@@ -177,11 +168,9 @@ fn one_dvf_update_by_hand() {
     // local state 3·0 + 2 = 2, pays 1, and moves to (·, Idle). With zero tables, every
     // target is the agent's own reward (DVF) and the first step size is 1.
     let env = SysAdmin::new(Topology::Star { n: 3 }, SysAdminParams::default()).unwrap();
-    let config = DistributedConfig {
-        episodes_per_agent: 1,
-        episode_length: 1,
-        ..DistributedConfig::default()
-    };
+    let config = DistributedConfig::default()
+        .with_episodes_per_agent(1)
+        .with_episode_length(1);
     let mut rng = <rand::rngs::Xoshiro256PlusPlus as rand::SeedableRng>::seed_from_u64(0);
     // One agent-episode each: 3 episodes of 1 step, always from the initial state.
     let rep = train_distributed(

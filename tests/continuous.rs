@@ -75,21 +75,16 @@ fn learners_on_a_user_state_type_match_the_vector_states_bit_for_bit() {
         )
         .unwrap()
     };
-    let ql = QLearningConfig {
-        episodes_per_agent: 20,
-        ..QLearningConfig::default()
-    };
+    let ql = QLearningConfig::default().with_episodes_per_agent(20);
     let (mut a, mut b) = (fresh(), fresh());
     coordinated_q_learning(&sys, &mut a, &ql, &mut stream_rng(1, 0)).unwrap();
     coordinated_q_learning(&wrapped, &mut b, &ql, &mut stream_rng(1, 0)).unwrap();
     assert_eq!(a.weights(), b.weights());
     assert!(a.weights().iter().any(|&w| w != 0.0));
-    let pg = PolicyGradientConfig {
-        iterations: 3,
-        episodes_per_iteration: 4,
-        episode_length: 20,
-        ..PolicyGradientConfig::default()
-    };
+    let pg = PolicyGradientConfig::default()
+        .with_iterations(3)
+        .with_episodes_per_iteration(4)
+        .with_episode_length(20);
     let (mut a, mut b) = (fresh(), fresh());
     policy_gradient(&sys, &mut a, &pg, &mut stream_rng(2, 0)).unwrap();
     policy_gradient(&wrapped, &mut b, &pg, &mut stream_rng(2, 0)).unwrap();
@@ -100,10 +95,7 @@ fn learners_on_a_user_state_type_match_the_vector_states_bit_for_bit() {
         (LspiSolver::Dense, LspiMethod::Dense),
         (LspiSolver::Krylov, LspiMethod::Krylov),
     ] {
-        let cfg = LspiConfig {
-            solver,
-            ..LspiConfig::default()
-        };
+        let cfg = LspiConfig::default().with_solver(solver);
         let (mut a, mut b) = (fresh(), fresh());
         let ra = lspi_collected(&sys, &random, 40, 15, &mut a, &cfg, &mut stream_rng(3, 0));
         let rb = lspi_collected(

@@ -54,10 +54,7 @@ fn model_based_and_batch_learners_reach_near_optimal_values() {
         for set in 0..3 {
             let corpus = collect_protocol_samples(&mdp, &mut stream_rng(7, set)).unwrap();
             q.set_weights(&vec![0.0; q.num_features()]).unwrap();
-            let cfg = LspiConfig {
-                discount: Some(GAMMA),
-                ..LspiConfig::default()
-            };
+            let cfg = LspiConfig::default().with_discount(GAMMA);
             lspi(&mut q, &corpus, &cfg).unwrap();
             let v = r.value(&GreedyPolicy::new(&q));
             closed.push(r.share(v));
@@ -93,25 +90,18 @@ fn the_krylov_solver_matches_the_dense_one() {
     )
     .unwrap();
     let corpus = collect_protocol_samples(&mdp, &mut stream_rng(11, 0)).unwrap();
-    let base = LspiConfig {
-        discount: Some(GAMMA),
-        ..LspiConfig::default()
-    };
+    let base = LspiConfig::default().with_discount(GAMMA);
     let run = |cfg: &LspiConfig| {
         let mut q = q0.clone();
         let rep = lspi(&mut q, &corpus, cfg).unwrap();
         (q, rep)
     };
-    let (qd, rd) = run(&LspiConfig {
-        solver: LspiSolver::Dense,
-        ..base.clone()
-    });
-    let (qk, rk) = run(&LspiConfig {
-        solver: LspiSolver::Krylov,
-        krylov_tolerance: 1e-10,
-        krylov_forcing: 0.0,
-        ..base.clone()
-    });
+    let (qd, rd) = run(&base.clone().with_solver(LspiSolver::Dense));
+    let (qk, rk) = run(&base
+        .clone()
+        .with_solver(LspiSolver::Krylov)
+        .with_krylov_tolerance(1e-10)
+        .with_krylov_forcing(0.0));
     assert_eq!(
         (rd.solver, rk.solver),
         (LspiMethod::Dense, LspiMethod::Krylov)
@@ -146,10 +136,7 @@ fn the_krylov_solver_matches_the_dense_one() {
     };
     assert_eq!(greedy(&qd), greedy(&qk));
     // Default: inexact early solves.
-    let (qf, rf) = run(&LspiConfig {
-        solver: LspiSolver::Krylov,
-        ..base.clone()
-    });
+    let (qf, rf) = run(&base.clone().with_solver(LspiSolver::Krylov));
     let last = rf.iterations.last().unwrap();
     assert!(last.solve_tolerance == base.krylov_tolerance && last.residual <= last.solve_tolerance);
     assert_eq!(greedy(&qd), greedy(&qf));
@@ -176,10 +163,7 @@ fn online_learners_improve_on_random() {
 
     let basis = local_basis(&mdp, BasisKind::Single).unwrap();
     let mut q = LinearQFunction::new(basis, &PlanOptions::default()).unwrap();
-    let cfg = PolicyGradientConfig {
-        discount: Some(GAMMA),
-        ..PolicyGradientConfig::default()
-    };
+    let cfg = PolicyGradientConfig::default().with_discount(GAMMA);
     policy_gradient(&mdp, &mut q, &cfg, &mut stream_rng(3, 1)).unwrap();
     let vp = r.value(&GreedyPolicy::new(&q));
     println!(
@@ -190,10 +174,7 @@ fn online_learners_improve_on_random() {
 
     let view = FactoredLocalView::new(&mdp).unwrap();
     for scheme in [DistributedScheme::Reward, DistributedScheme::ValueFunction] {
-        let cfg = DistributedConfig {
-            discount: Some(GAMMA),
-            ..DistributedConfig::default()
-        };
+        let cfg = DistributedConfig::default().with_discount(GAMMA);
         let rep = train_distributed(&mdp, &view, scheme, &cfg, &mut stream_rng(3, 2)).unwrap();
         let v = r.value(&rep.policy);
         println!("{}: {v:.4} (gap closed {:.3})", scheme.name(), r.share(v));
@@ -220,10 +201,7 @@ fn coordinated_q_learning_improves_on_random() {
     let r = reference(&mdp);
     let basis = local_basis_coded(&mdp, BasisKind::Single, IndicatorCoding::OneHot).unwrap();
     let mut q = LinearQFunction::new(basis, &PlanOptions::default()).unwrap();
-    let cfg = QLearningConfig {
-        discount: Some(GAMMA),
-        ..QLearningConfig::default()
-    };
+    let cfg = QLearningConfig::default().with_discount(GAMMA);
     coordinated_q_learning(&mdp, &mut q, &cfg, &mut stream_rng(3, 0)).unwrap();
     let vq = r.value(&GreedyPolicy::new(&q));
     println!(
@@ -244,32 +222,21 @@ fn the_discount_is_checked_against_the_model() {
         .unwrap()
     };
     // A set discount other than the model's (0.9) is refused, by every learner.
-    let wrong = QLearningConfig {
-        discount: Some(0.95),
-        episodes_per_agent: 2,
-        ..QLearningConfig::default()
-    };
+    let wrong = QLearningConfig::default()
+        .with_discount(0.95)
+        .with_episodes_per_agent(2);
     assert!(matches!(
         coordinated_q_learning(&mdp, &mut fresh(), &wrong, &mut stream_rng(0, 0)),
         Err(coordinated_rl::Error::DiscountMismatch { .. })
     ));
-    let wrong_pg = PolicyGradientConfig {
-        discount: Some(0.95),
-        ..PolicyGradientConfig::default()
-    };
+    let wrong_pg = PolicyGradientConfig::default().with_discount(0.95);
     assert!(matches!(
         policy_gradient(&mdp, &mut fresh(), &wrong_pg, &mut stream_rng(0, 0)),
         Err(coordinated_rl::Error::DiscountMismatch { .. })
     ));
     // The defaults take the model's discount: the same run as with it set, bit for bit.
-    let short = QLearningConfig {
-        episodes_per_agent: 2,
-        ..QLearningConfig::default()
-    };
-    let set = QLearningConfig {
-        discount: Some(GAMMA),
-        ..short.clone()
-    };
+    let short = QLearningConfig::default().with_episodes_per_agent(2);
+    let set = short.clone().with_discount(GAMMA);
     let (mut a, mut b) = (fresh(), fresh());
     coordinated_q_learning(&mdp, &mut a, &short, &mut stream_rng(4, 0)).unwrap();
     coordinated_q_learning(&mdp, &mut b, &set, &mut stream_rng(4, 0)).unwrap();
@@ -279,10 +246,7 @@ fn the_discount_is_checked_against_the_model() {
     assert_eq!(corpus.discount(), Some(GAMMA));
     let (mut a, mut b) = (fresh(), fresh());
     lspi(&mut a, &corpus, &LspiConfig::default()).unwrap();
-    let set = LspiConfig {
-        discount: Some(GAMMA),
-        ..LspiConfig::default()
-    };
+    let set = LspiConfig::default().with_discount(GAMMA);
     lspi(&mut b, &corpus, &set).unwrap();
     assert_eq!(a.weights(), b.weights());
     let mut bare = corpus.clone();

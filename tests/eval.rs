@@ -28,10 +28,7 @@ fn in_pool<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> T {
 fn bit_identical_whatever_the_thread_count() {
     let env = SysAdmin::new(Topology::Ring { n: 5 }, SysAdminParams::default()).unwrap();
     let pi = UniformRandomPolicy::new(env.action_counts().to_vec()).unwrap();
-    let cfg = EvalConfig {
-        runs: 64,
-        ..EvalConfig::default()
-    };
+    let cfg = EvalConfig::default().with_runs(64);
     let one = in_pool(1, || evaluate_with_seed(&env, &pi, &cfg, 42).unwrap());
     let two = in_pool(2, || evaluate_with_seed(&env, &pi, &cfg, 42).unwrap());
     let four = in_pool(4, || evaluate_with_seed(&env, &pi, &cfg, 42).unwrap());
@@ -99,10 +96,7 @@ fn agrees_with_exact_finite_horizon_values() {
         .space()
         .state_index(mdp.initial_state().unwrap())
         .unwrap();
-    let cfg = EvalConfig {
-        runs: 4000,
-        ..EvalConfig::default()
-    };
+    let cfg = EvalConfig::default().with_runs(4000);
     for policy in [
         SysAdminPolicy::NeverReboot,
         SysAdminPolicy::RebootWhenDead,
@@ -153,19 +147,13 @@ impl Policy<Vec<usize>> for BadPolicy {
 #[test]
 fn errors_are_typed() {
     let env = star3();
-    let bad = EvalConfig {
-        runs: 0,
-        ..EvalConfig::default()
-    };
+    let bad = EvalConfig::default().with_runs(0);
     assert!(matches!(
         evaluate_with_seed(&env, &SysAdminPolicy::RebootWhenDead, &bad, 0),
         Err(Error::InvalidConfig { .. })
     ));
     // A discount other than the environment's is refused, not silently used.
-    let other = EvalConfig {
-        discount: Some(0.9),
-        ..EvalConfig::default()
-    };
+    let other = EvalConfig::default().with_discount(0.9);
     assert!(matches!(
         evaluate_with_seed(&env, &SysAdminPolicy::RebootWhenDead, &other, 0),
         Err(Error::DiscountMismatch { .. })

@@ -178,18 +178,12 @@ fn caps_and_bad_inputs_are_refused() {
         })
     ));
     let (_, mdp) = sysadmin(Topology::Ring { n: 2 });
-    let small = ExactConfig {
-        max_entries: 100,
-        ..ExactConfig::default()
-    };
+    let small = ExactConfig::default().with_max_entries(100);
     assert!(matches!(
         ExactSolver::new(&mdp, small),
         Err(Error::FlatSpaceTooLarge { .. })
     ));
-    let bad = ExactConfig {
-        tolerance: 0.0,
-        ..ExactConfig::default()
-    };
+    let bad = ExactConfig::default().with_tolerance(0.0);
     assert!(matches!(
         ExactSolver::new(&mdp, bad),
         Err(Error::InvalidConfig { .. })
@@ -240,10 +234,7 @@ fn caps_and_bad_inputs_are_refused() {
             .is_err()
     );
     assert!(solver.q_values(&[0.0; 3]).is_err());
-    let few = ExactConfig {
-        max_iterations: 3,
-        ..ExactConfig::default()
-    };
+    let few = ExactConfig::default().with_max_iterations(3);
     let solver = ExactSolver::new(&mdp, few).unwrap();
     assert!(matches!(
         solver.solve(),
@@ -256,9 +247,18 @@ fn caps_and_bad_inputs_are_refused() {
 /// policies than lanes, and a bad table, are handled.
 #[test]
 fn batched_horizon_evaluation_equals_single_evaluations() {
-    use coordinated_rl::mdp::POLICY_LANES;
+    // SysAdmin and random models (other shapes of the last contraction, which the batched
+    // evaluation gathers at each policy's actions only).
     let (_, mdp) = sysadmin(Topology::Ring { n: 3 });
-    let solver = ExactSolver::new(&mdp, ExactConfig::default()).unwrap();
+    check_batched_horizon(&mdp);
+    for seed in [1, 2, 5, 8] {
+        check_batched_horizon(&random_mdp(seed));
+    }
+}
+
+fn check_batched_horizon(mdp: &FactoredMdp) {
+    use coordinated_rl::mdp::POLICY_LANES;
+    let solver = ExactSolver::new(mdp, ExactConfig::default()).unwrap();
     let ns = solver.space().num_states();
     let na = solver.space().num_joint_actions();
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(3);
@@ -289,7 +289,7 @@ fn batched_horizon_evaluation_equals_single_evaluations() {
             assert_eq!(&got[1..=count], &batched[..count]);
         }
     }
-    let dense = Dense::new(&mdp);
+    let dense = Dense::new(mdp);
     for (t, b) in tables.iter().zip(&batched) {
         let single = solver.evaluate_table_policy_horizon(t, 25).unwrap();
         assert_eq!(&single, b);

@@ -262,10 +262,7 @@ fn refusals_are_typed() {
     }
     // The team error.
     let mut q = LinearQFunction::new(single, &PlanOptions::default()).unwrap();
-    let team = QLearningConfig {
-        credit: QCredit::Team,
-        ..QLearningConfig::default()
-    };
+    let team = QLearningConfig::default().with_credit(QCredit::Team);
     match independent_q_learning(&mdp, &mut q, &team, &mut stream_rng(0, 0)) {
         Err(Error::InvalidConfig { field, .. }) => assert_eq!(field, "QLearningConfig.credit"),
         other => panic!("{other:?}"),

@@ -20,6 +20,7 @@ use std::path::{Path, PathBuf};
 const RANKS: &[(&str, u32)] = &[
     ("error", 0),
     ("simd", 0),
+    ("builder", 0),
     ("rng", 1),
     ("memory", 1),
     ("linalg", 1),

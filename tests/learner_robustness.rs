@@ -30,10 +30,7 @@ fn lspi_share(mdp: &FactoredMdp, r: &ModelReference, kind: BasisKind, config: &L
         let mut q =
             LinearQFunction::new(local_basis(mdp, kind).unwrap(), &PlanOptions::default()).unwrap();
         let corpus = collect_protocol_samples(mdp, &mut stream_rng(17, set)).unwrap();
-        let cfg = LspiConfig {
-            discount: Some(mdp.discount()),
-            ..config.clone()
-        };
+        let cfg = config.clone().with_discount(mdp.discount());
         lspi(&mut q, &corpus, &cfg).unwrap();
         total += r.share(r.value(&GreedyPolicy::new(&q)));
     }
@@ -66,10 +63,7 @@ fn lspi_evaluates_the_uniform_policy_first() {
     )
     .unwrap();
     let corpus = collect_protocol_samples(&mdp, &mut stream_rng(1, 0)).unwrap();
-    let cfg = LspiConfig {
-        discount: Some(mdp.discount()),
-        ..LspiConfig::default()
-    };
+    let cfg = LspiConfig::default().with_discount(mdp.discount());
     let rep = lspi(&mut q, &corpus, &cfg).unwrap();
     assert_eq!(rep.safeguards[0], LspiSafeguard::UniformInitialPolicy);
     // Warm-started from these weights, the first policy is their greedy one.
@@ -93,10 +87,7 @@ fn lspi_ridge_is_centred_at_the_mean_value() {
             &mdp,
             &r,
             kind,
-            &LspiConfig {
-                ridge_centre: RidgeCentre::Zero,
-                ..LspiConfig::default()
-            },
+            &LspiConfig::default().with_ridge_centre(RidgeCentre::Zero),
         );
         println!("pumps 5 {kind:?}: q(LSPI) {new:.3} (centred at zero {old:.3})");
         assert!(new >= 0.95, "{kind:?}: {new}");
@@ -123,10 +114,7 @@ fn lspi_reports_every_safeguard_and_keeps_accepted_weights() {
     .unwrap();
     let corpus = collect_protocol_samples(&mdp, &mut stream_rng(5, 0)).unwrap();
     let mut q = q0.clone();
-    let cfg = LspiConfig {
-        discount: Some(mdp.discount()),
-        ..LspiConfig::default()
-    };
+    let cfg = LspiConfig::default().with_discount(mdp.discount());
     let rep = lspi(&mut q, &corpus, &cfg).unwrap();
     let share = r.share(r.value(&GreedyPolicy::new(&q)));
     println!(
@@ -189,10 +177,7 @@ fn q_learning_defaults_do_not_diverge_on_sysadmin() {
         let share = r.share(r.value(&GreedyPolicy::new(&q)));
         println!("{topology:?}: q(Q-learning) {share:.3}");
         assert!(share >= 0.95, "{topology:?}: {share}");
-        let team = QLearningConfig {
-            credit: QCredit::Team,
-            ..QLearningConfig::default()
-        };
+        let team = QLearningConfig::default().with_credit(QCredit::Team);
         // The setup: `sysadmin --learner qlearning --basis single --seed 1`, i.e. the
         // SysAdmin single basis, one-hot, the example's training stream of seed 1, set 0
         // (with the pair basis at n = 5 the team error diverges only on some seeds).
@@ -236,11 +221,9 @@ fn q_learning_shares_blocks_by_scope() {
     )
     .unwrap();
     let share = |credit: LocalCredit| {
-        let config = QLearningConfig {
-            discount: Some(mdp.discount()),
-            credit: QCredit::Local(credit),
-            ..QLearningConfig::default()
-        };
+        let config = QLearningConfig::default()
+            .with_discount(mdp.discount())
+            .with_credit(QCredit::Local(credit));
         let mut q = q0.clone();
         coordinated_q_learning(&mdp, &mut q, &config, &mut stream_rng(2, 0)).unwrap();
         r.share(r.value(&GreedyPolicy::new(&q)))
@@ -268,19 +251,14 @@ fn policy_gradient_from_scratch() {
         .unwrap();
         let run = |config: PolicyGradientConfig| {
             let mut q = q0.clone();
-            let cfg = PolicyGradientConfig {
-                discount: Some(mdp.discount()),
-                ..config
-            };
+            let cfg = config.with_discount(mdp.discount());
             policy_gradient(&mdp, &mut q, &cfg, &mut stream_rng(4, 0)).unwrap();
             r.share(r.value(&GreedyPolicy::new(&q)))
         };
         let new = run(PolicyGradientConfig::default());
-        let old = run(PolicyGradientConfig {
-            step: PgStep::Vanilla,
-            episodes_per_iteration: 10,
-            ..PolicyGradientConfig::default()
-        });
+        let old = run(PolicyGradientConfig::default()
+            .with_step(PgStep::Vanilla)
+            .with_episodes_per_iteration(10));
         println!("{name}: q(policy gradient) {new:.3} (fixed step {old:.3})");
         assert!(new >= 0.8, "{name}: {new}");
     }
@@ -298,22 +276,17 @@ fn mismatched_q_and_simulator_are_typed_errors() {
     )
     .unwrap();
     for start in [1.0, 0.0] {
-        let config = QLearningConfig {
-            discount: Some(big.discount()),
-            exploration: coordinated_rl::learn::baselines::Exploration {
+        let config = QLearningConfig::default()
+            .with_discount(big.discount())
+            .with_exploration(coordinated_rl::learn::baselines::Exploration {
                 start,
                 end: 0.0,
                 decay_fraction: 0.5,
-            },
-            ..QLearningConfig::default()
-        };
+            });
         let r = coordinated_q_learning(&big, &mut q0.clone(), &config, &mut stream_rng(0, 0));
         assert!(r.is_err(), "start {start}");
     }
-    let config = PolicyGradientConfig {
-        discount: Some(big.discount()),
-        ..PolicyGradientConfig::default()
-    };
+    let config = PolicyGradientConfig::default().with_discount(big.discount());
     assert!(policy_gradient(&big, &mut q0.clone(), &config, &mut stream_rng(0, 0)).is_err());
 }
 
@@ -327,11 +300,9 @@ fn policy_gradient_from_zero_keeps_trained_weights() {
         &PlanOptions::default(),
     )
     .unwrap();
-    let config = PolicyGradientConfig {
-        discount: Some(mdp.discount()),
-        iterations: 3,
-        ..PolicyGradientConfig::default()
-    };
+    let config = PolicyGradientConfig::default()
+        .with_discount(mdp.discount())
+        .with_iterations(3);
     let rep = policy_gradient(&mdp, &mut q, &config, &mut stream_rng(3, 0)).unwrap();
     assert_eq!(rep.iteration_returns.len(), 4);
     assert_eq!(rep.gradient_norms.len(), 3);

@@ -126,10 +126,9 @@ fn reference_q_learning(
     max_steps: u64,
 ) -> (LinearQFunction, u64) {
     // The learner's discount: the config's, else the simulator's.
-    let config = &QLearningConfig {
-        discount: Some(config.discount.unwrap_or(sys.discount())),
-        ..config.clone()
-    };
+    let config = &config
+        .clone()
+        .with_discount(config.discount.unwrap_or(sys.discount()));
     let mut q = q0.clone();
     let mut ws = q.workspace();
     let mut rng = stream_rng(seed, 0);
@@ -244,12 +243,10 @@ fn q_learning_matches_a_plain_reference_loop() {
         let mdp = sys.to_factored_mdp().unwrap();
         let basis = sysadmin_basis(&sys, &mdp, SysAdminBasis::Pair).unwrap();
         let q0 = LinearQFunction::new(basis, &PlanOptions::default()).unwrap();
-        let config = QLearningConfig {
-            credit: QCredit::Team,
-            episodes_per_agent: 3,
-            episode_length: 40,
-            ..QLearningConfig::default()
-        };
+        let config = QLearningConfig::default()
+            .with_credit(QCredit::Team)
+            .with_episodes_per_agent(3)
+            .with_episode_length(40);
         let mut learned = q0.clone();
         let report =
             coordinated_q_learning(&sys, &mut learned, &config, &mut stream_rng(9, 0)).unwrap();
@@ -271,10 +268,9 @@ fn session_q_learning(
     finish: bool,
 ) -> (LinearQFunction, u64) {
     // The learner's discount: the config's, else the simulator's.
-    let config = &QLearningConfig {
-        discount: Some(config.discount.unwrap_or(sys.discount())),
-        ..config.clone()
-    };
+    let config = &config
+        .clone()
+        .with_discount(config.discount.unwrap_or(sys.discount()));
     let mut q = q0.clone();
     let mut rng = stream_rng(seed, 0);
     let n = sys.num_agents();
@@ -352,12 +348,10 @@ fn td_session_loop_matches_the_learner_and_the_reference_loop() {
         &PlanOptions::default(),
     )
     .unwrap();
-    let config = QLearningConfig {
-        credit: QCredit::Team,
-        episodes_per_agent: 3,
-        episode_length: 30,
-        ..QLearningConfig::default()
-    };
+    let config = QLearningConfig::default()
+        .with_credit(QCredit::Team)
+        .with_episodes_per_agent(3)
+        .with_episode_length(30);
     for (q0, swept) in [(pair, true), (with_custom_block(&sys), false)] {
         assert_eq!(TdSession::new(&mut q0.clone()).swept(), swept);
         let (by_hand, steps) = session_q_learning(&sys, &q0, &config, 11, u64::MAX, true);
@@ -376,12 +370,10 @@ fn td_session_loop_matches_the_learner_and_the_reference_loop() {
 #[test]
 fn dropping_a_td_session_mid_episode_flushes() {
     let s = setup(SysAdminBasis::Pair);
-    let config = QLearningConfig {
-        credit: QCredit::Team,
-        episodes_per_agent: 2,
-        episode_length: 20,
-        ..QLearningConfig::default()
-    };
+    let config = QLearningConfig::default()
+        .with_credit(QCredit::Team)
+        .with_episodes_per_agent(2)
+        .with_episode_length(20);
     // 47 steps: the seventh step of the third episode is the last.
     let (dropped, steps) = session_q_learning(&s.sys, &s.q, &config, 6, 47, false);
     assert_eq!(steps, 47);
@@ -403,10 +395,7 @@ fn diverging_q_learning_is_an_error() {
     ] {
         let mut q = s.q.clone();
         q.weights_mut().fill(1e308);
-        let config = QLearningConfig {
-            credit,
-            ..QLearningConfig::default()
-        };
+        let config = QLearningConfig::default().with_credit(credit);
         let err = coordinated_q_learning(&s.sys, &mut q, &config, &mut stream_rng(1, 0));
         match err {
             Err(Error::Diverged { learner, at, .. }) => {
@@ -425,39 +414,31 @@ fn diverging_q_learning_is_an_error() {
 fn q_learning_config_errors_name_the_field() {
     let bad = [
         (
-            QLearningConfig {
-                episode_length: 0,
-                ..QLearningConfig::default()
-            },
+            QLearningConfig::default().with_episode_length(0),
             "QLearningConfig.episode_length",
         ),
         (
-            QLearningConfig {
-                discount: Some(1.0),
-                ..QLearningConfig::default()
-            },
+            QLearningConfig::default().with_discount(1.0),
             "QLearningConfig.discount",
         ),
         (
-            QLearningConfig {
-                learning_rate: coordinated_rl::learn::baselines::LearningRate {
+            QLearningConfig::default().with_learning_rate(
+                coordinated_rl::learn::baselines::LearningRate {
                     initial: 2.0,
                     exponent: 0.5,
                     min: 0.01,
                 },
-                ..QLearningConfig::default()
-            },
+            ),
             "QLearningConfig.learning_rate",
         ),
         (
-            QLearningConfig {
-                exploration: coordinated_rl::learn::baselines::Exploration {
+            QLearningConfig::default().with_exploration(
+                coordinated_rl::learn::baselines::Exploration {
                     start: 1.5,
                     end: 0.1,
                     decay_fraction: 0.5,
                 },
-                ..QLearningConfig::default()
-            },
+            ),
             "QLearningConfig.exploration",
         ),
     ];
@@ -515,12 +496,10 @@ impl Simulator for FailingAt {
 #[test]
 fn q_learning_keeps_completed_updates_on_error() {
     let s = setup(SysAdminBasis::Pair);
-    let config = QLearningConfig {
-        credit: QCredit::Team,
-        episodes_per_agent: 2,
-        episode_length: 20,
-        ..QLearningConfig::default()
-    };
+    let config = QLearningConfig::default()
+        .with_credit(QCredit::Team)
+        .with_episodes_per_agent(2)
+        .with_episode_length(20);
     // The fifth step of the third episode fails: 44 steps completed.
     let failing = FailingAt {
         sys: s.sys.clone(),
@@ -555,10 +534,7 @@ fn policy_gradient_improves_and_keeps_its_seed() {
     lspi(&mut seed, &data, &LspiConfig::default()).unwrap();
     let v_seed = greedy_value(&s, &seed);
     let mut tuned = seed.clone();
-    let short = PolicyGradientConfig {
-        iterations: 10,
-        ..cfg
-    };
+    let short = cfg.with_iterations(10);
     policy_gradient(&s.sys, &mut tuned, &short, &mut stream_rng(4, 0)).unwrap();
     let v_tuned = greedy_value(&s, &tuned);
     eprintln!("LSPI seed {v_seed:.4} -> policy gradient {v_tuned:.4}");

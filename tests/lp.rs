@@ -38,10 +38,7 @@ fn factored_lp_optimum_equals_the_flat_lp_optimum() {
         for kind in [SysAdminBasis::Single, SysAdminBasis::Pair] {
             let basis = sysadmin_state_basis(&sys, &mdp, kind).unwrap();
             for relevance in [StateRelevance::Uniform, StateRelevance::InitialState] {
-                let config = LpConfig {
-                    relevance,
-                    ..LpConfig::default()
-                };
+                let config = LpConfig::default().with_relevance(relevance);
                 let factored = FactoredLp::new(&mdp, &basis, &config).unwrap();
                 let f = factored.solve().unwrap();
                 let flat = solve_flat_lp(&mdp, &basis, &config).unwrap();
@@ -158,10 +155,7 @@ fn lp_q_function_is_reward_plus_discounted_backprojection() {
 fn size_cap_and_solver_failures_are_typed_errors() {
     let (sys, mdp) = sysadmin(Topology::Star { n: 4 });
     let basis = sysadmin_state_basis(&sys, &mdp, SysAdminBasis::Single).unwrap();
-    let tiny = LpConfig {
-        max_constraints: 50,
-        ..LpConfig::default()
-    };
+    let tiny = LpConfig::default().with_max_constraints(50);
     assert!(matches!(
         FactoredLp::new(&mdp, &basis, &tiny),
         Err(Error::LpTooLarge { cap: 50, .. } | Error::TableTooLarge { cap: 50, .. })
@@ -188,10 +182,7 @@ fn size_cap_and_solver_failures_are_typed_errors() {
             ..
         })
     ));
-    let few = LpConfig {
-        max_iterations: 1,
-        ..LpConfig::default()
-    };
+    let few = LpConfig::default().with_max_iterations(1);
     assert!(matches!(
         FactoredLp::new(&mdp, &basis, &few).unwrap().solve(),
         Err(Error::LpFailed {

@@ -63,10 +63,7 @@ fn lstdq_is_additive_over_corpora() {
     let (sys, mut q) = setup(Topology::Ring { n: 4 }, SysAdminBasis::Pair);
     // A non-trivial policy: the weights after one LSPI iteration.
     let c1 = corpus(&sys, 1);
-    let cfg = LspiConfig {
-        max_iterations: 1,
-        ..Default::default()
-    };
+    let cfg = LspiConfig::default().with_max_iterations(1);
     lspi(&mut q, &c1, &cfg).unwrap();
     let c2 = corpus(&sys, 2);
     let mut merged = c1.clone();
@@ -124,10 +121,7 @@ fn stop_rules_on_the_figure_setting() {
             let mut q_default = q0.clone();
             let default = lspi(&mut q_default, &data, &LspiConfig::default()).unwrap();
             let mut q_classic = q0.clone();
-            let classic_cfg = LspiConfig {
-                stop_rule: LspiStopRule::Classic,
-                ..Default::default()
-            };
+            let classic_cfg = LspiConfig::default().with_stop_rule(LspiStopRule::Classic);
             let classic = lspi(&mut q_classic, &data, &classic_cfg).unwrap();
             eprintln!(
                 "{topology:?} {kind:?} set {set}: default {} iterations ({:?}), classic {} ({:?})",

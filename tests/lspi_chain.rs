@@ -131,15 +131,13 @@ fn corpus(c: &Chain, seed: u64) -> SampleCorpus<Vec<usize>> {
 }
 
 fn config(rule: LspiStopRule) -> LspiConfig {
-    LspiConfig {
-        discount: Some(GAMMA),
-        max_iterations: 50,
+    LspiConfig::without_safeguards()
+        .with_discount(GAMMA)
+        .with_max_iterations(50)
         // The paper solves without a ridge; every (state, action) is visited.
-        ridge: 0.0,
-        stop_rule: rule,
-        // The plain algorithm, which the hand-written loops below reproduce.
-        ..LspiConfig::without_safeguards()
-    }
+        .with_ridge(0.0)
+        .with_stop_rule(rule)
+    // The plain algorithm, which the hand-written loops below reproduce.
 }
 
 fn greedy_policy(q: &LinearQFunction) -> Vec<usize> {
@@ -241,10 +239,7 @@ fn lspi_from_public_pieces_matches_lspi() {
     let c = chain();
     for kind in [Kind::Tabular, Kind::Rbf] {
         let data = corpus(&c, 11);
-        let cfg = LspiConfig {
-            ridge: 1e-3,
-            ..config(LspiStopRule::Classic)
-        };
+        let cfg = config(LspiStopRule::Classic).with_ridge(1e-3);
         let mut q_lspi = q_function(&c, kind);
         let report = lspi(&mut q_lspi, &data, &cfg).unwrap();
 
@@ -307,11 +302,9 @@ fn one_lspi_iteration_is_one_explicit_solve() {
         assert!((lhs - system.vector()[i]).abs() < 1e-8 * (1.0 + system.vector()[i].abs()));
     }
     let mut q = q0.clone();
-    let cfg = LspiConfig {
-        max_iterations: 1,
-        ridge: 0.05,
-        ..config(LspiStopRule::Classic)
-    };
+    let cfg = config(LspiStopRule::Classic)
+        .with_max_iterations(1)
+        .with_ridge(0.05);
     let report = lspi(&mut q, &data, &cfg).unwrap();
     assert_eq!(report.stop, LspiStop::MaxIterations);
     for (a, b) in q.weights().iter().zip(&rel.weights) {
@@ -356,9 +349,6 @@ fn bad_data_gets_typed_errors() {
         lspi(&mut q, &kept, &config(LspiStopRule::Classic)),
         Err(Error::Singular { .. })
     ));
-    let with_ridge = LspiConfig {
-        ridge: 1e-2,
-        ..config(LspiStopRule::Classic)
-    };
+    let with_ridge = config(LspiStopRule::Classic).with_ridge(1e-2);
     assert!(lspi(&mut q, &kept, &with_ridge).is_ok());
 }

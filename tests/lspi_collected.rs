@@ -42,11 +42,9 @@ fn reference(
 fn collected_lspi_equals_the_two_step_calls_for_each_solver() {
     let mdp = chorded_ring(5);
     for solver in [LspiSolver::Auto, LspiSolver::Dense, LspiSolver::Krylov] {
-        let config = LspiConfig {
-            discount: Some(mdp.discount()),
-            solver,
-            ..LspiConfig::default()
-        };
+        let config = LspiConfig::default()
+            .with_discount(mdp.discount())
+            .with_solver(solver);
         let (want, method) = reference(&mdp, BasisKind::Pair, 100, &config, 3);
         let mut q = fresh(&mdp, BasisKind::Pair);
         let policy = UniformRandomPolicy::new(mdp.action_counts().to_vec()).unwrap();
@@ -81,11 +79,9 @@ fn auto_streams_above_the_threshold_and_under_a_tight_cap() {
     let mdp = sys.to_factored_mdp().unwrap();
     let q0 = fresh(&mdp, BasisKind::Pair);
     assert!(q0.num_features() >= KRYLOV_MIN_FEATURES);
-    let config = LspiConfig {
-        discount: Some(mdp.discount()),
-        max_iterations: 2,
-        ..LspiConfig::default()
-    };
+    let config = LspiConfig::default()
+        .with_discount(mdp.discount())
+        .with_max_iterations(2);
     assert_eq!(config.method_for(&q0, 3_000), LspiMethod::Krylov);
     let (want, method) = reference(&mdp, BasisKind::Pair, 200, &config, 5);
     assert_eq!(method, LspiMethod::Krylov);
@@ -108,18 +104,11 @@ fn auto_streams_above_the_threshold_and_under_a_tight_cap() {
     let single = fresh(&mdp, BasisKind::Single);
     assert!(single.num_features() < KRYLOV_MIN_FEATURES);
     assert_eq!(config.method_for(&single, 3_000), LspiMethod::Dense);
-    let tight = LspiConfig {
-        memory_cap: MemoryCap::from_bytes(
-            (8 * single.num_features() * single.num_features()) as u64,
-        )
-        .unwrap(),
-        ..config.clone()
-    };
+    let tight = config.clone().with_memory_cap(
+        MemoryCap::from_bytes((8 * single.num_features() * single.num_features()) as u64).unwrap(),
+    );
     assert_eq!(tight.method_for(&single, 3_000), LspiMethod::Krylov);
-    let none = LspiConfig {
-        memory_cap: MemoryCap::from_bytes(1_000).unwrap(),
-        ..config
-    };
+    let none = config.with_memory_cap(MemoryCap::from_bytes(1_000).unwrap());
     let mut q = single.clone();
     assert!(matches!(
         lspi_collected(&mdp, &policy, 200, 15, &mut q, &none, &mut stream_rng(5, 0)),
@@ -131,10 +120,7 @@ fn auto_streams_above_the_threshold_and_under_a_tight_cap() {
         "a refused run leaves the weights"
     );
     // A discount other than the model's is refused (before collecting).
-    let other = LspiConfig {
-        discount: Some(0.5),
-        ..LspiConfig::default()
-    };
+    let other = LspiConfig::default().with_discount(0.5);
     assert!(matches!(
         lspi_collected(
             &mdp,

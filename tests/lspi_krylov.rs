@@ -31,10 +31,7 @@ fn setup(topology: Topology) -> (SysAdmin, LinearQFunction, SampleCorpus<Vec<usi
 }
 
 fn with(solver: LspiSolver) -> LspiConfig {
-    LspiConfig {
-        solver,
-        ..LspiConfig::default()
-    }
+    LspiConfig::default().with_solver(solver)
 }
 
 fn rel_diff(a: &[f64], b: &[f64]) -> f64 {
@@ -80,11 +77,9 @@ fn krylov_matches_dense_on_small_rings_and_stars() {
             (1e-10, 1e-6),
         ] {
             let mut qk = q0.clone();
-            let config = LspiConfig {
-                krylov_tolerance: tol,
-                krylov_forcing: 0.0,
-                ..with(LspiSolver::Krylov)
-            };
+            let config = with(LspiSolver::Krylov)
+                .with_krylov_tolerance(tol)
+                .with_krylov_forcing(0.0);
             let rk = lspi(&mut qk, &data, &config).unwrap();
             assert_eq!(rk.solver, LspiMethod::Krylov);
             assert_eq!(rk.unconverged_solves, 0, "{topology:?}");
@@ -206,11 +201,9 @@ fn krylov_is_deterministic_whatever_the_thread_count() {
 #[test]
 fn an_unconverged_solve_is_reported() {
     let (_, q0, data) = setup(Topology::Ring { n: 6 });
-    let config = LspiConfig {
-        krylov_max_iterations: 3,
-        max_iterations: 2,
-        ..with(LspiSolver::Krylov)
-    };
+    let config = with(LspiSolver::Krylov)
+        .with_krylov_max_iterations(3)
+        .with_max_iterations(2);
     let r = lspi(&mut q0.clone(), &data, &config).unwrap();
     assert!(r.unconverged_solves > 0);
     let it = &r.iterations[0];
@@ -234,20 +227,14 @@ fn auto_picks_by_size_and_memory_and_caps_hold() {
     let r = lspi(
         &mut q0.clone(),
         &data,
-        &LspiConfig {
-            memory_cap: cap,
-            ..LspiConfig::default()
-        },
+        &LspiConfig::default().with_memory_cap(cap),
     )
     .unwrap();
     assert_eq!(r.solver, LspiMethod::Krylov);
     // Below both: refused before allocating, for either solver.
     let tiny = MemoryCap::from_bytes(1000).unwrap();
     for solver in [LspiSolver::Auto, LspiSolver::Dense, LspiSolver::Krylov] {
-        let c = LspiConfig {
-            memory_cap: tiny,
-            ..with(solver)
-        };
+        let c = with(solver).with_memory_cap(tiny);
         assert!(
             matches!(
                 lspi(&mut q0.clone(), &data, &c),
@@ -287,12 +274,9 @@ fn typed_errors_of_the_krylov_path() {
     let q = LinearQFunction::new(basis, &PlanOptions::default()).unwrap();
     let pi = UniformRandomPolicy::new(vec![2]).unwrap();
     let data = collect_samples(&mdp, &pi, 20, 10, &mut stream_rng(1, 0)).unwrap();
-    let cfg = LspiConfig {
-        discount: Some(0.9),
-        ..LspiConfig::default()
-    };
+    let cfg = LspiConfig::default().with_discount(0.9);
     assert!(matches!(
-        lspi(&mut q.clone(), &data, &LspiConfig { solver: LspiSolver::Krylov, ..cfg.clone() }),
+        lspi(&mut q.clone(), &data, &cfg.clone().with_solver(LspiSolver::Krylov)),
         Err(Error::InvalidConfig { ref field, .. }) if field == "LspiConfig.solver"
     ));
     assert_eq!(
@@ -346,32 +330,18 @@ fn typed_errors_of_the_krylov_path() {
         ));
     }
     // The last allowed iteration solves exactly, whatever the forcing.
-    let cfg = LspiConfig {
-        max_iterations: 2,
-        krylov_forcing: 0.5,
-        ..with(LspiSolver::Krylov)
-    };
+    let cfg = with(LspiSolver::Krylov)
+        .with_max_iterations(2)
+        .with_krylov_forcing(0.5);
     let r = lspi_corpus(&mut q0.clone(), &mut stored, &cfg).unwrap();
     let last = r.iterations.last().unwrap();
     assert_eq!(last.solve_tolerance, cfg.krylov_tolerance);
     assert!(r.iterations[0].solve_tolerance > cfg.krylov_tolerance);
     for bad in [
-        LspiConfig {
-            krylov_tolerance: 0.0,
-            ..LspiConfig::default()
-        },
-        LspiConfig {
-            krylov_tolerance: f64::NAN,
-            ..LspiConfig::default()
-        },
-        LspiConfig {
-            krylov_restart: 0,
-            ..LspiConfig::default()
-        },
-        LspiConfig {
-            krylov_max_iterations: 0,
-            ..LspiConfig::default()
-        },
+        LspiConfig::default().with_krylov_tolerance(0.0),
+        LspiConfig::default().with_krylov_tolerance(f64::NAN),
+        LspiConfig::default().with_krylov_restart(0),
+        LspiConfig::default().with_krylov_max_iterations(0),
     ] {
         assert!(matches!(bad.validate(), Err(Error::InvalidConfig { .. })));
     }

@@ -176,15 +176,11 @@ fn averaging_and_centering_switch_off() {
     let mdp = sys.to_factored_mdp().unwrap();
     let basis = local_basis_coded(&mdp, BasisKind::Single, IndicatorCoding::OneHot).unwrap();
     let q0 = LinearQFunction::new(basis, &PlanOptions::default()).unwrap();
-    let short = QLearningConfig {
-        episodes_per_agent: 4,
-        ..QLearningConfig::default()
-    };
-    let plain = QLearningConfig {
-        reward_centering: 0.0,
-        average_weights: false,
-        ..short.clone()
-    };
+    let short = QLearningConfig::default().with_episodes_per_agent(4);
+    let plain = short
+        .clone()
+        .with_reward_centering(0.0)
+        .with_average_weights(false);
     let (mut a, mut b) = (q0.clone(), q0.clone());
     let ra = coordinated_q_learning(&sys, &mut a, &short, &mut stream_rng(2, 0)).unwrap();
     let rb = coordinated_q_learning(&sys, &mut b, &plain, &mut stream_rng(2, 0)).unwrap();
@@ -212,10 +208,7 @@ fn exploding_values_are_divergence() {
         QCredit::Local(LocalCredit::Owner),
         QCredit::Local(LocalCredit::Scope),
     ] {
-        let config = QLearningConfig {
-            credit,
-            ..QLearningConfig::default()
-        };
+        let config = QLearningConfig::default().with_credit(credit);
         match coordinated_q_learning(&sys, &mut q.clone(), &config, &mut stream_rng(3, 0)) {
             Err(Error::Diverged {
                 learner, quantity, ..
@@ -226,11 +219,9 @@ fn exploding_values_are_divergence() {
             other => panic!("credit {credit:?}: {other:?}"),
         }
     }
-    let off = QLearningConfig {
-        episodes_per_agent: 1,
-        divergence_factor: f64::INFINITY,
-        ..QLearningConfig::default()
-    };
+    let off = QLearningConfig::default()
+        .with_episodes_per_agent(1)
+        .with_divergence_factor(f64::INFINITY);
     assert!(coordinated_q_learning(&sys, &mut q, &off, &mut stream_rng(3, 0)).is_ok());
 }
 
@@ -238,31 +229,19 @@ fn exploding_values_are_divergence() {
 fn new_config_fields_are_validated() {
     for (config, field) in [
         (
-            QLearningConfig {
-                reward_centering: 1.5,
-                ..QLearningConfig::default()
-            },
+            QLearningConfig::default().with_reward_centering(1.5),
             "QLearningConfig.reward_centering",
         ),
         (
-            QLearningConfig {
-                reward_centering: f64::NAN,
-                ..QLearningConfig::default()
-            },
+            QLearningConfig::default().with_reward_centering(f64::NAN),
             "QLearningConfig.reward_centering",
         ),
         (
-            QLearningConfig {
-                divergence_factor: 1.0,
-                ..QLearningConfig::default()
-            },
+            QLearningConfig::default().with_divergence_factor(1.0),
             "QLearningConfig.divergence_factor",
         ),
         (
-            QLearningConfig {
-                divergence_factor: f64::NAN,
-                ..QLearningConfig::default()
-            },
+            QLearningConfig::default().with_divergence_factor(f64::NAN),
             "QLearningConfig.divergence_factor",
         ),
     ] {
@@ -283,13 +262,11 @@ fn max_episodes_caps_the_budget() {
     let q0 = LinearQFunction::new(basis, &PlanOptions::default()).unwrap();
     for (max_episodes, expected) in [(usize::MAX, 12), (12, 12), (7, 7), (1, 1)] {
         for credit in [QCredit::Team, QCredit::default()] {
-            let config = QLearningConfig {
-                episodes_per_agent: 3,
-                max_episodes,
-                episode_length: 5,
-                credit,
-                ..QLearningConfig::default()
-            };
+            let config = QLearningConfig::default()
+                .with_episodes_per_agent(3)
+                .with_max_episodes(max_episodes)
+                .with_episode_length(5)
+                .with_credit(credit);
             assert_eq!(config.episodes(4), expected);
             let rep = coordinated_q_learning(&sys, &mut q0.clone(), &config, &mut stream_rng(4, 0))
                 .unwrap();
@@ -301,10 +278,7 @@ fn max_episodes_caps_the_budget() {
             assert_eq!(rep.steps, expected as u64 * 5);
         }
     }
-    let zero = QLearningConfig {
-        max_episodes: 0,
-        ..QLearningConfig::default()
-    };
+    let zero = QLearningConfig::default().with_max_episodes(0);
     match coordinated_q_learning(&sys, &mut q0.clone(), &zero, &mut stream_rng(4, 0)) {
         Err(Error::InvalidConfig { field, .. }) => {
             assert_eq!(field, "QLearningConfig.max_episodes")

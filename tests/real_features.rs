@@ -490,10 +490,7 @@ fn lspi_storages_on_real_features() {
     let env = Reservoirs::new(n, ReservoirsParams::default()).unwrap();
     let random = UniformRandomPolicy::new(vec![2; n]).unwrap();
     let mut q = LinearQFunction::new(rbf_basis(n), &PlanOptions::default()).unwrap();
-    let krylov = LspiConfig {
-        solver: LspiSolver::Krylov,
-        ..LspiConfig::default()
-    };
+    let krylov = LspiConfig::default().with_solver(LspiSolver::Krylov);
     assert!(matches!(
         lspi_collected(
             &env,

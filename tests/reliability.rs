@@ -92,19 +92,14 @@ fn absurd_topology_sizes_are_refused_not_panics() {
 #[test]
 fn evaluation_refuses_absurd_run_counts() {
     let env = star(3);
-    let cfg = EvalConfig {
-        runs: usize::MAX,
-        ..EvalConfig::default()
-    };
+    let cfg = EvalConfig::default().with_runs(usize::MAX);
     assert_refused(
         evaluate_with_seed(&env, &SysAdminPolicy::RebootWhenDead, &cfg, 0),
         u128::from(MemoryCap::DEFAULT.bytes()),
     );
-    let cfg = EvalConfig {
-        runs: 100,
-        memory_cap: tiny_cap(),
-        ..EvalConfig::default()
-    };
+    let cfg = EvalConfig::default()
+        .with_runs(100)
+        .with_memory_cap(tiny_cap());
     assert_refused(
         evaluate_with_seed(&env, &SysAdminPolicy::RebootWhenDead, &cfg, 0),
         1000,
@@ -113,12 +108,7 @@ fn evaluation_refuses_absurd_run_counts() {
     let e = EvalConfig::default();
     assert_eq!(
         e.memory_estimate(3, 48, 2).bytes() + std::mem::size_of::<Result<f64>>() as u128,
-        EvalConfig {
-            runs: 21,
-            ..e.clone()
-        }
-        .memory_estimate(3, 48, 2)
-        .bytes()
+        e.clone().with_runs(21).memory_estimate(3, 48, 2).bytes()
     );
 }
 
@@ -164,10 +154,7 @@ fn learners_refuse_above_their_memory_cap() {
 
     let mut q = fresh();
     let before = q.weights().to_vec();
-    let pg = PolicyGradientConfig {
-        memory_cap: tiny_cap(),
-        ..PolicyGradientConfig::default()
-    };
+    let pg = PolicyGradientConfig::default().with_memory_cap(tiny_cap());
     assert_refused(policy_gradient(&env, &mut q, &pg, &mut rng), 1000);
     assert_eq!(q.weights(), &before[..], "nothing was trained");
     // The prediction covers at least the score buffer: episodes x length x features f64.
@@ -176,34 +163,25 @@ fn learners_refuse_above_their_memory_cap() {
     assert!(d.memory_estimate(k).bytes() >= (10 * 100 * k * 8) as u128);
     // The run checks its own (sparse) estimate, below the bound for k features: a cap of
     // exactly that estimate lets a short run through, one byte less refuses it.
-    let short = PolicyGradientConfig {
-        iterations: 1,
-        episodes_per_iteration: 2,
-        episode_length: 5,
-        ..PolicyGradientConfig::default()
-    };
+    let short = PolicyGradientConfig::default()
+        .with_iterations(1)
+        .with_episodes_per_iteration(2)
+        .with_episode_length(5);
     let own = short.memory_estimate_of(&q).bytes();
     assert!(own < short.memory_estimate(k).bytes(), "{own}");
     for (bytes, ok) in [(own, true), (own - 1, false)] {
-        let config = PolicyGradientConfig {
-            memory_cap: MemoryCap::from_bytes(bytes as u64).unwrap(),
-            ..short.clone()
-        };
+        let config = short
+            .clone()
+            .with_memory_cap(MemoryCap::from_bytes(bytes as u64).unwrap());
         let run = policy_gradient(&env, &mut q.clone(), &config, &mut rng);
         assert_eq!(run.is_ok(), ok, "cap {bytes}: {run:?}");
     }
 
-    let ql = QLearningConfig {
-        memory_cap: tiny_cap(),
-        ..QLearningConfig::default()
-    };
+    let ql = QLearningConfig::default().with_memory_cap(tiny_cap());
     assert_refused(coordinated_q_learning(&env, &mut q, &ql, &mut rng), 1000);
 
     for scheme in [DistributedScheme::Reward, DistributedScheme::ValueFunction] {
-        let dc = DistributedConfig {
-            memory_cap: tiny_cap(),
-            ..DistributedConfig::default()
-        };
+        let dc = DistributedConfig::default().with_memory_cap(tiny_cap());
         assert_refused(
             train_distributed(&env, &env, scheme, &dc, &mut rng).map(|r| r.episode_returns),
             1000,
@@ -215,19 +193,13 @@ fn learners_refuse_above_their_memory_cap() {
 fn exact_solver_and_lp_refuse_above_their_memory_cap() {
     let env = star(3);
     let mdp = env.to_factored_mdp().unwrap();
-    let exact = ExactConfig {
-        memory_cap: tiny_cap(),
-        ..ExactConfig::default()
-    };
+    let exact = ExactConfig::default().with_memory_cap(tiny_cap());
     assert_refused(ExactSolver::new(&mdp, exact).map(|_| ()), 1000);
     // |S|·|A| = 729 · 8: R, Q and the stochastic weights alone are 3 · 5832 f64.
     assert!(ExactSolver::memory_estimate(729, 8, 1).bytes() >= 3 * 5832 * 8);
 
     let basis = sysadmin_state_basis(&env, &mdp, SysAdminBasis::Single).unwrap();
-    let lp = LpConfig {
-        memory_cap: tiny_cap(),
-        ..LpConfig::default()
-    };
+    let lp = LpConfig::default().with_memory_cap(tiny_cap());
     assert_refused(FactoredLp::new(&mdp, &basis, &lp).map(|_| ()), 1000);
     assert!(FactoredLp::new(&mdp, &basis, &LpConfig::default()).is_ok());
 }

@@ -251,39 +251,31 @@ pub fn task(
 
 /// The evaluation protocol of the figure's flags.
 fn eval_config(args: &FigureArgs) -> EvalConfig {
-    EvalConfig {
-        discount: Some(SysAdminParams::default().discount),
-        runs: args.runs,
-        horizon: args.horizon,
-        memory_cap: args.memory_cap,
-    }
+    EvalConfig::default()
+        .with_discount(SysAdminParams::default().discount)
+        .with_runs(args.runs)
+        .with_horizon(args.horizon)
+        .with_memory_cap(args.memory_cap)
 }
 
 /// The DR/DVF settings (the defaults, under the run's memory cap).
 fn distributed_config(args: &FigureArgs) -> DistributedConfig {
-    DistributedConfig {
-        discount: Some(SysAdminParams::default().discount),
-        memory_cap: args.memory_cap,
-        ..Default::default()
-    }
+    DistributedConfig::default()
+        .with_discount(SysAdminParams::default().discount)
+        .with_memory_cap(args.memory_cap)
 }
 
 /// The LP settings (the defaults, under the run's memory cap).
 /// The LSPI config of a figure run (the defaults under its memory cap).
 pub fn lspi_config(args: &FigureArgs) -> LspiConfig {
-    LspiConfig {
-        discount: Some(SysAdminParams::default().discount),
-        memory_cap: args.memory_cap,
-        ..Default::default()
-    }
+    LspiConfig::default()
+        .with_discount(SysAdminParams::default().discount)
+        .with_memory_cap(args.memory_cap)
 }
 
 /// The LP config of a figure run (its memory cap).
 pub fn lp_config(args: &FigureArgs) -> LpConfig {
-    LpConfig {
-        memory_cap: args.memory_cap,
-        ..Default::default()
-    }
+    LpConfig::default().with_memory_cap(args.memory_cap)
 }
 
 /// A one-line progress report on stderr (`name [mm:ss] done/total tasks`), drawn only when

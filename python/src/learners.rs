@@ -313,11 +313,9 @@ pub fn train(
                 config_with_discount(config_json, "PolicyGradientConfig", Some(env.discount()))?;
             py.detach(|| -> PyResult<_> {
                 let mut q = fresh_q(&env, kind, false).py()?;
-                let lspi_config = LspiConfig {
-                    discount: Some(env.discount()),
-                    memory_cap: config.memory_cap,
-                    ..LspiConfig::default()
-                };
+                let lspi_config = LspiConfig::default()
+                    .with_discount(env.discount())
+                    .with_memory_cap(config.memory_cap);
                 let mut rng = stream_rng(seed, 1);
                 let report = with_env!(&env, e => {
                     lspi_on(e, &mut q, &lspi_config, seed).py()?;

@@ -213,6 +213,7 @@ impl Exploration {
 /// and the DVF values stay bounded.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
+#[non_exhaustive]
 pub struct DistributedConfig {
     /// Training episodes per agent (total episodes = this · n; 50).
     pub episodes_per_agent: usize,
@@ -229,6 +230,16 @@ pub struct DistributedConfig {
     /// before the tables are allocated ([`MemoryCap::DEFAULT`], 4 GiB).
     pub memory_cap: MemoryCap,
 }
+
+crate::builder::builder_steps!(DistributedConfig {
+    with_episodes_per_agent => episodes_per_agent: usize,
+    with_episode_length => episode_length: usize,
+    with_learning_rate => learning_rate: LearningRate,
+    with_exploration => exploration: Exploration,
+    with_memory_cap => memory_cap: MemoryCap,
+} optional {
+    with_discount => discount: f64,
+});
 
 impl Default for DistributedConfig {
     fn default() -> Self {
@@ -494,7 +505,7 @@ pub struct DistributedReport<V> {
 /// let config = DistributedConfig::default();
 /// let report = train_distributed(&env, &env, DistributedScheme::ValueFunction, &config, &mut rng)?;
 /// assert_eq!(report.episode_returns.len(), 50 * 3);
-/// let eval = EvalConfig { runs: 200, ..EvalConfig::default() };
+/// let eval = EvalConfig::default().with_runs(200);
 /// let learned = evaluate_with_seed(&env, &report.policy, &eval, 1)?;
 /// let random = UniformRandomPolicy::new(env.action_counts().to_vec())?;
 /// assert!(learned.mean > evaluate_with_seed(&env, &random, &eval, 1)?.mean);

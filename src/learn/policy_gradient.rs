@@ -45,7 +45,7 @@ pub enum PgStep {
 /// Policy-gradient settings.
 ///
 /// Defaults: 30 iterations of 20 episodes of 100 steps, γ the simulator's, β = 5, the natural-gradient
-/// step ([`PgStep::Natural`]) with a KL of 0.01 per agent and iteration, at most 20 conjugate
+/// step ([`PgStep::Natural`]) with a KL of 0.01 per agent and iteration, at most 10 conjugate
 /// gradient steps, Fisher damping 1 (relative to the mean diagonal: the direction is
 /// (F + tr(F)/k · I)⁻¹ g), per-time baseline on, `memory_cap =` [`MemoryCap::DEFAULT`]
 /// (4 GiB). `step_size` (0.02) applies to [`PgStep::Vanilla`] only.
@@ -58,6 +58,7 @@ pub enum PgStep {
 /// step 0.02 on 10 episodes) stayed at q = 0.45–0.49 on SysAdmin.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
+#[non_exhaustive]
 pub struct PolicyGradientConfig {
     /// Gradient steps.
     pub iterations: usize,
@@ -79,7 +80,10 @@ pub struct PolicyGradientConfig {
     /// H(π)/H(uniform) of the current policy (mean over the iteration's states): full steps
     /// from zero weights, small ones from a sharp seed such as LSPI's weights.
     pub kl_per_agent: f64,
-    /// Most conjugate-gradient steps of the natural direction, at least 1.
+    /// Most conjugate-gradient steps of the natural direction, at least 1. The default 10
+    /// (as in TRPO, Schulman et al. 2015) leaves a relative residual of about 0.05–0.1 on
+    /// FireFightingGraph n = 50 under the default damping (0.01 after 20 steps, which cost
+    /// twice the Fisher products for the same q in the learner matrix).
     pub cg_iterations: usize,
     /// Damping of the Fisher matrix, relative to its mean diagonal (F + d · tr(F)/k · I), ≥ 0.
     pub fisher_damping: f64,
@@ -89,6 +93,22 @@ pub struct PolicyGradientConfig {
     /// checked before anything is allocated.
     pub memory_cap: MemoryCap,
 }
+
+crate::builder::builder_steps!(PolicyGradientConfig {
+    with_iterations => iterations: usize,
+    with_episodes_per_iteration => episodes_per_iteration: usize,
+    with_episode_length => episode_length: usize,
+    with_beta => beta: f64,
+    with_step_size => step_size: f64,
+    with_step => step: PgStep,
+    with_kl_per_agent => kl_per_agent: f64,
+    with_cg_iterations => cg_iterations: usize,
+    with_fisher_damping => fisher_damping: f64,
+    with_baseline => baseline: bool,
+    with_memory_cap => memory_cap: MemoryCap,
+} optional {
+    with_discount => discount: f64,
+});
 
 impl Default for PolicyGradientConfig {
     fn default() -> Self {
@@ -101,7 +121,7 @@ impl Default for PolicyGradientConfig {
             step_size: 0.02,
             step: PgStep::default(),
             kl_per_agent: 0.01,
-            cg_iterations: 20,
+            cg_iterations: 10,
             fisher_damping: 1.0,
             baseline: true,
             memory_cap: MemoryCap::DEFAULT,
@@ -640,9 +660,10 @@ fn natural_step(
             *p = r + beta * *p;
         }
     }
-    let mut fv = vec![0.0; k];
-    psi.fisher_times(&v, &mut fv);
-    let vfv: f64 = v.iter().zip(&fv).map(|(a, b)| a * b).sum();
+    // vᵀ F v without another product: CG keeps r = g − (F + d·I) v, so
+    // vᵀ F v = vᵀ g − vᵀ r − d · vᵀ v.
+    let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+    let vfv = dot(&v, grad) - dot(&v, &r) - damping * dot(&v, &v);
     if !(vfv > 0.0 && vfv.is_finite()) {
         return None;
     }

@@ -89,6 +89,7 @@ pub const DEFAULT_MAX_EPISODES: usize = 1000;
 /// pair basis: see the module docs and the README).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
+#[non_exhaustive]
 pub struct QLearningConfig {
     /// Training episodes per agent: episodes = min(this × number of agents,
     /// [`max_episodes`](Self::max_episodes)).
@@ -124,6 +125,21 @@ pub struct QLearningConfig {
     /// |Q(x, a)| above this multiple of max |r − r̄| / (1 − γ) is divergence (> 1).
     pub divergence_factor: f64,
 }
+
+crate::builder::builder_steps!(QLearningConfig {
+    with_episodes_per_agent => episodes_per_agent: usize,
+    with_max_episodes => max_episodes: usize,
+    with_episode_length => episode_length: usize,
+    with_learning_rate => learning_rate: LearningRate,
+    with_exploration => exploration: Exploration,
+    with_credit => credit: QCredit,
+    with_memory_cap => memory_cap: crate::memory::MemoryCap,
+    with_reward_centering => reward_centering: f64,
+    with_average_weights => average_weights: bool,
+    with_divergence_factor => divergence_factor: f64,
+} optional {
+    with_discount => discount: f64,
+});
 
 impl Default for QLearningConfig {
     fn default() -> Self {

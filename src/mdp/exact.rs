@@ -29,6 +29,7 @@ pub const POLICY_LANES: usize = 8;
 /// machines 34 million), `memory_cap =` [`MemoryCap::DEFAULT`] (4 GiB).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
+#[non_exhaustive]
 pub struct ExactConfig {
     /// Iterations stop once the guaranteed sup-norm error of the value function is at most this.
     pub tolerance: f64,
@@ -40,6 +41,13 @@ pub struct ExactConfig {
     /// [`ExactSolver::new`] before the flat tables are allocated.
     pub memory_cap: MemoryCap,
 }
+
+crate::builder::builder_steps!(ExactConfig {
+    with_tolerance => tolerance: f64,
+    with_max_iterations => max_iterations: usize,
+    with_max_entries => max_entries: u64,
+    with_memory_cap => memory_cap: MemoryCap,
+});
 
 impl Default for ExactConfig {
     fn default() -> Self {
@@ -286,6 +294,26 @@ struct Contraction {
 }
 
 impl Contraction {
+    /// For the output entry at row-major offset `off`: where its terms start in the source
+    /// table (before the summed variable's stride and the lanes) and its CPT row in the probs.
+    fn gather_offsets(&self, off: usize) -> (usize, usize) {
+        let (mut rest, mut source, mut row) = (off, 0, 0);
+        for ax in (0..self.out_cards.len()).rev() {
+            let i = rest % self.out_cards[ax];
+            rest /= self.out_cards[ax];
+            source += i * self.t_strides[ax];
+            row += i * self.p_strides[ax];
+        }
+        (source, row)
+    }
+
+    /// Whether [`contract`] takes its contiguous path (one CPT row along the innermost output
+    /// axis, which starts each sum from its first product rather than from 0).
+    fn contiguous_inner(&self) -> bool {
+        let r = self.out_cards.len();
+        r > 0 && self.p_strides[r - 1] == 0 && self.t_strides[r - 1] == 1
+    }
+
     /// The same contraction over fewer, longer axes: adjacent output axes that step through
     /// both the table and the CPT as one axis would (stride of the outer = stride of the inner
     /// × its cardinality, in both) are merged, and axes of one value dropped. The output's
@@ -606,8 +634,35 @@ impl ExactSolver {
         v: &'b [f64],
         bufs: &'b mut [Vec<f64>; 2],
     ) -> &'b [f64] {
+        self.expectation_prefix::<L>(v, bufs, 0)
+    }
+
+    /// Whether the batched horizon evaluation gathers the last two contractions (rather than
+    /// the last one): when the second-to-last table has more entries than the |S| · d (d the
+    /// last summed variable's values) of it that the policies read.
+    fn gathers_two(&self, ns: usize) -> bool {
+        match self.plan.len() {
+            n if n >= 2 => {
+                let (last, prev) = (&self.plan[n - 1], &self.plan[n - 2]);
+                ns.saturating_mul(last.card) < prev.out_size
+            }
+            _ => false,
+        }
+    }
+
+    /// The source table of the last `skip` contractions of
+    /// [`expectation`](Self::expectation): every contraction before them run on `L`
+    /// interleaved value functions (`v` itself when there is none).
+    #[inline(always)]
+    fn expectation_prefix<'b, const L: usize>(
+        &self,
+        v: &'b [f64],
+        bufs: &'b mut [Vec<f64>; 2],
+        skip: usize,
+    ) -> &'b [f64] {
         let [a, b] = bufs;
-        for (j, c) in self.plan.iter().enumerate() {
+        let steps = self.plan.len().saturating_sub(skip);
+        for (j, c) in self.plan[..steps].iter().enumerate() {
             let (src, dst): (&[f64], &mut [f64]) = if j == 0 {
                 (v, &mut a[..])
             } else if j % 2 == 1 {
@@ -617,9 +672,9 @@ impl ExactSolver {
             };
             contract::<L>(c, src, &self.cpt_probs[c.cpt], &mut dst[..c.out_size * L]);
         }
-        match self.plan.len() {
+        match steps {
             0 => v,
-            l if l % 2 == 1 => a,
+            j if j % 2 == 1 => a,
             _ => b,
         }
     }
@@ -687,8 +742,14 @@ impl ExactSolver {
         let mut need = MemoryEstimate::new("exact evaluation of several policies");
         need.add_u128::<f64>((self.buffer_len as u128).saturating_mul(2 * L as u128 * concurrent))
             .add_u128::<f64>(ns.saturating_mul(2 * L as u128 * concurrent))
-            .add_u128::<usize>(ns.saturating_mul(2 * L as u128 * concurrent))
+            .add_u128::<usize>(ns.saturating_mul(3 * L as u128 * concurrent))
             .add_u128::<f64>(ns.saturating_mul(policies.len() as u128));
+        if self.gathers_two(ns as usize) {
+            // The second-to-last contraction's gather offsets: two per entry and value of the
+            // last summed variable.
+            let d = self.plan.last().map_or(0, |c| c.card) as u128;
+            need.add_u128::<usize>(ns.saturating_mul(2 * L as u128 * d * concurrent));
+        }
         self.config.memory_cap.check(&need)?;
         let values: Vec<Vec<Vec<f64>>> = distinct
             .par_chunks(L)
@@ -718,9 +779,19 @@ impl ExactSolver {
             .collect())
     }
 
-    /// The horizon values of up to `LANES` policies (checked tables), interleaved in one
-    /// pass; lanes past the last policy repeat it and are dropped.
-    fn horizon_lanes<const LANES: usize>(
+    crate::simd::avx2_method!(
+        /// The horizon values of up to `LANES` policies (checked tables), interleaved in one
+        /// pass; lanes past the last policy repeat it and are dropped. Compiled for AVX2 where
+        /// the CPU has it (the same operations in the same order: the same bits).
+        fn horizon_lanes / horizon_lanes_avx2 => horizon_lanes_any<const LANES: usize>(
+            &self,
+            group: &[&[usize]],
+            horizon: usize,
+        ) -> Result<Vec<Vec<f64>>>
+    );
+
+    #[inline(always)]
+    fn horizon_lanes_any<const LANES: usize>(
         &self,
         group: &[&[usize]],
         horizon: usize,
@@ -735,9 +806,21 @@ impl ExactSolver {
             vec![0; self.space.state_cards.len()],
             vec![0; self.space.action_counts.len()],
         );
-        // Per lane and state: where R(x, π(x)) and E[v(x') | x, π(x)] are.
+        // The last contraction is gathered: each lane needs E[v(x') | x, π(x)] at its own
+        // (x, π(x)) only, |S| entries instead of the |S|·|A| of the whole last table (the
+        // largest). Per lane and state: where R(x, π(x)) is, and where the last contraction
+        // reads its source and its CPT row for the entry (x, π(x)).
+        let last = self.plan.last();
+        // With the second-to-last contraction gathered too (`two`): for each entry (x, π(x))
+        // and each value t of the last summed variable, where the second-to-last one's terms
+        // start and its CPT row. Chosen where those |S|·d entries are fewer than its table.
+        let two = self.gathers_two(ns);
+        let d_last = last.map_or(0, |c| c.card);
         let mut reward_at = vec![0usize; ns * LANES];
-        let mut expect_at = vec![0usize; ns * LANES];
+        let mut source_at = vec![0usize; ns * LANES];
+        let mut row_at = vec![0usize; ns * LANES];
+        let inner_len = if two { ns * LANES * d_last } else { 0 };
+        let (mut inner_source, mut inner_row) = (vec![0usize; inner_len], vec![0usize; inner_len]);
         for l in 0..LANES {
             let pol = group[l.min(group.len() - 1)];
             for (i, &a) in pol.iter().enumerate() {
@@ -754,17 +837,82 @@ impl ExactSolver {
                             .map(|(j, &v)| v * self.final_strides[m + j]),
                     )
                     .sum();
-                reward_at[i * LANES + l] = i * na + a;
-                expect_at[i * LANES + l] = off * LANES + l;
+                let e = i * LANES + l;
+                reward_at[e] = i * na + a;
+                (source_at[e], row_at[e]) = match last {
+                    Some(c) => c.gather_offsets(off),
+                    // No state variable: the "expectation" is v itself, one entry.
+                    None => (off, 0),
+                };
+                if let (true, Some(c)) = (two, last) {
+                    let prev = &self.plan[self.plan.len() - 2];
+                    for t in 0..d_last {
+                        let u = source_at[e] + t * c.t_stride_v;
+                        (inner_source[e * d_last + t], inner_row[e * d_last + t]) =
+                            prev.gather_offsets(u);
+                    }
+                }
             }
         }
         let mut v = vec![0.0; ns * LANES];
         let mut next = vec![0.0; ns * LANES];
         let g = self.discount;
         for _ in 0..horizon {
-            let src = self.expectation::<LANES>(&v, &mut bufs);
-            for ((o, &ra), &ea) in next.iter_mut().zip(&reward_at).zip(&expect_at) {
-                *o = self.rewards[ra] + g * src[ea];
+            let src = self.expectation_prefix::<LANES>(&v, &mut bufs, if two { 2 } else { 1 });
+            match last {
+                Some(c) => {
+                    let probs = &self.cpt_probs[c.cpt];
+                    let (d, sv) = (c.card, c.t_stride_v);
+                    // The sums of `contract` for these entries, in its order: t = 0, 1, …,
+                    // from its first product (the contiguous path) or from 0.
+                    let from_first = c.contiguous_inner();
+                    let start = |p0: f64, x: f64, first: bool| {
+                        if first { p0 * x } else { 0.0 + p0 * x }
+                    };
+                    if two {
+                        let prev = &self.plan[self.plan.len() - 2];
+                        let pprobs = &self.cpt_probs[prev.cpt];
+                        let (pd, psv, pfirst) =
+                            (prev.card, prev.t_stride_v, prev.contiguous_inner());
+                        for (e, o) in next.iter_mut().enumerate() {
+                            let l = e % LANES;
+                            let p = &probs[row_at[e]..row_at[e] + d];
+                            let mut acc = 0.0;
+                            for (t, &pv) in p.iter().enumerate() {
+                                // Entry u = source + t · sv of the second-to-last table.
+                                let (base, row) = (inner_source[e * d + t], inner_row[e * d + t]);
+                                let q = &pprobs[row..row + pd];
+                                let mut inner = start(q[0], src[base * LANES + l], pfirst);
+                                for (w, &qw) in q.iter().enumerate().skip(1) {
+                                    inner += qw * src[(base + w * psv) * LANES + l];
+                                }
+                                acc = if t == 0 {
+                                    start(pv, inner, from_first)
+                                } else {
+                                    acc + pv * inner
+                                };
+                            }
+                            *o = self.rewards[reward_at[e]] + g * acc;
+                        }
+                    } else {
+                        for (e, o) in next.iter_mut().enumerate() {
+                            let l = e % LANES;
+                            let (base, row) = (source_at[e], row_at[e]);
+                            let p = &probs[row..row + d];
+                            let mut acc = start(p[0], src[base * LANES + l], from_first);
+                            for (t, &pv) in p.iter().enumerate().skip(1) {
+                                acc += pv * src[(base + t * sv) * LANES + l];
+                            }
+                            *o = self.rewards[reward_at[e]] + g * acc;
+                        }
+                    }
+                }
+                None => {
+                    for (e, o) in next.iter_mut().enumerate() {
+                        let l = e % LANES;
+                        *o = self.rewards[reward_at[e]] + g * src[source_at[e] * LANES + l];
+                    }
+                }
             }
             std::mem::swap(&mut v, &mut next);
         }
@@ -1159,6 +1307,7 @@ impl PolicyOutcome for Result<()> {
 /// hold `L` interleaved lanes per entry (entry e, lane l at `e · L + l`), and every lane is
 /// summed in the same order as a single one (`L = 1` is the single pass), so a lane's values
 /// are bit-identical to a single pass of its value function.
+#[inline(always)]
 fn contract<const L: usize>(c: &Contraction, t: &[f64], probs: &[f64], out: &mut [f64]) {
     let r = c.out_cards.len();
     let d = c.card;

@@ -198,6 +198,7 @@ pub enum StateRelevance {
 /// (4,194,304), `max_iterations = 200`, `tolerance = 1e-8`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
+#[non_exhaustive]
 pub struct LpConfig {
     /// The state-relevance weights of the objective.
     pub relevance: StateRelevance,
@@ -214,6 +215,15 @@ pub struct LpConfig {
     /// [`FactoredLp::new`] once the LP's size is known and before its rows are allocated.
     pub memory_cap: MemoryCap,
 }
+
+crate::builder::builder_steps!(LpConfig {
+    with_relevance => relevance: StateRelevance,
+    with_heuristic => heuristic: OrderHeuristic,
+    with_max_constraints => max_constraints: u64,
+    with_max_iterations => max_iterations: u32,
+    with_tolerance => tolerance: f64,
+    with_memory_cap => memory_cap: MemoryCap,
+});
 
 impl Default for LpConfig {
     fn default() -> Self {

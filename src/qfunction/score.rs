@@ -25,6 +25,9 @@ pub(crate) struct ScoreLayout {
     blocks: Vec<(usize, usize)>,
     /// Start of each scored block's segment in a step's values, and the total at the end.
     offsets: Vec<usize>,
+    /// Maximal runs of consecutive segments of one length: (first segment, segments, length).
+    /// The products loop over a run with its length known (see [`SparseScore::dot`]).
+    runs: Vec<(usize, usize, usize)>,
 }
 
 impl ScoreLayout {
@@ -41,9 +44,77 @@ impl ScoreLayout {
     /// One segment of `k` values (dense scores; for tests).
     #[cfg(test)]
     pub(crate) fn dense(k: usize) -> Self {
+        Self::new(vec![(0, 0)], vec![0, k])
+    }
+
+    /// The layout of these blocks' segments (`offsets`: each start, then the total), its runs
+    /// of equal lengths found.
+    fn new(blocks: Vec<(usize, usize)>, offsets: Vec<usize>) -> Self {
+        let mut runs: Vec<(usize, usize, usize)> = Vec::new();
+        for (i, w) in offsets.windows(2).enumerate() {
+            let len = w[1] - w[0];
+            match runs.last_mut() {
+                Some((_, count, l)) if *l == len => *count += 1,
+                _ => runs.push((i, 1, len)),
+            }
+        }
         ScoreLayout {
-            blocks: vec![(0, 0)],
-            offsets: vec![0, k],
+            blocks,
+            offsets,
+            runs,
+        }
+    }
+}
+
+/// Σ over a run's segments (`values`: `starts.len()` segments of `L` values) of each
+/// segment's ψ · v, the segment of index `first + j` added into `acc[(first + j) mod 4]`; each
+/// segment sums its terms in order, from 0.
+#[inline(always)]
+fn run_dot<const L: usize>(
+    values: &[f64],
+    starts: &[usize],
+    v: &[f64],
+    first: usize,
+    acc: &mut [f64; 4],
+) {
+    let seg_dot = |j: usize| {
+        let (seg, x) = (&values[j * L..j * L + L], &v[starts[j]..starts[j] + L]);
+        let mut s = 0.0;
+        for t in 0..L {
+            s += seg[t] * x[t];
+        }
+        s
+    };
+    let n = starts.len();
+    let mut j = 0;
+    while j < n && (first + j) & 3 != 0 {
+        acc[(first + j) & 3] += seg_dot(j);
+        j += 1;
+    }
+    // Four segments at a time into four named sums (an indexed sum kept `acc` in memory:
+    // each segment then waited on the previous one's store).
+    let [mut a0, mut a1, mut a2, mut a3] = *acc;
+    while j + 4 <= n {
+        a0 += seg_dot(j);
+        a1 += seg_dot(j + 1);
+        a2 += seg_dot(j + 2);
+        a3 += seg_dot(j + 3);
+        j += 4;
+    }
+    *acc = [a0, a1, a2, a3];
+    while j < n {
+        acc[(first + j) & 3] += seg_dot(j);
+        j += 1;
+    }
+}
+
+/// y += c ψ over a run's segments (as [`run_dot`]).
+#[inline(always)]
+fn run_add<const L: usize>(values: &[f64], starts: &[usize], c: f64, y: &mut [f64]) {
+    for (seg, &start) in values.chunks_exact(L).zip(starts) {
+        let y = &mut y[start..start + L];
+        for t in 0..L {
+            y[t] += c * seg[t];
         }
     }
 }
@@ -62,30 +133,57 @@ impl SparseScore<'_> {
     /// ψ · v.
     pub(crate) fn dot(&self, layout: &ScoreLayout, v: &[f64]) -> f64 {
         // Four partial sums, segment i into sum i mod 4: independent addition chains (one
-        // chain's latency bounded the loop), in a fixed order.
+        // chain's latency bounded the loop), in a fixed order. Each run of equal-length
+        // segments loops with its length known at compile time where it is a common one
+        // (the same sums in the same order as the general loop).
         let mut acc = [0.0; 4];
-        for (i, (&start, w)) in self
-            .starts
-            .iter()
-            .zip(layout.offsets.windows(2))
-            .enumerate()
-        {
-            let seg = &self.values[w[0]..w[1]];
-            let mut s = 0.0;
-            for (p, x) in seg.iter().zip(&v[start..start + seg.len()]) {
-                s += p * x;
+        for &(first, count, len) in &layout.runs {
+            let at = layout.offsets[first];
+            let values = &self.values[at..at + count * len];
+            let starts = &self.starts[first..first + count];
+            match len {
+                1 => run_dot::<1>(values, starts, v, first, &mut acc),
+                2 => run_dot::<2>(values, starts, v, first, &mut acc),
+                3 => run_dot::<3>(values, starts, v, first, &mut acc),
+                4 => run_dot::<4>(values, starts, v, first, &mut acc),
+                6 => run_dot::<6>(values, starts, v, first, &mut acc),
+                8 => run_dot::<8>(values, starts, v, first, &mut acc),
+                9 => run_dot::<9>(values, starts, v, first, &mut acc),
+                _ => {
+                    for (j, (seg, &start)) in values.chunks_exact(len).zip(starts).enumerate() {
+                        let mut s = 0.0;
+                        for (p, x) in seg.iter().zip(&v[start..start + len]) {
+                            s += p * x;
+                        }
+                        acc[(first + j) & 3] += s;
+                    }
+                }
             }
-            acc[i & 3] += s;
         }
         (acc[0] + acc[1]) + (acc[2] + acc[3])
     }
 
     /// y += c ψ.
     pub(crate) fn add_to(&self, layout: &ScoreLayout, c: f64, y: &mut [f64]) {
-        for (&start, w) in self.starts.iter().zip(layout.offsets.windows(2)) {
-            let seg = &self.values[w[0]..w[1]];
-            for (y, p) in y[start..start + seg.len()].iter_mut().zip(seg) {
-                *y += c * p;
+        for &(first, count, len) in &layout.runs {
+            let at = layout.offsets[first];
+            let values = &self.values[at..at + count * len];
+            let starts = &self.starts[first..first + count];
+            match len {
+                1 => run_add::<1>(values, starts, c, y),
+                2 => run_add::<2>(values, starts, c, y),
+                3 => run_add::<3>(values, starts, c, y),
+                4 => run_add::<4>(values, starts, c, y),
+                6 => run_add::<6>(values, starts, c, y),
+                8 => run_add::<8>(values, starts, c, y),
+                9 => run_add::<9>(values, starts, c, y),
+                _ => {
+                    for (seg, &start) in values.chunks_exact(len).zip(starts) {
+                        for (y, p) in y[start..start + len].iter_mut().zip(seg) {
+                            *y += c * p;
+                        }
+                    }
+                }
             }
         }
     }
@@ -117,7 +215,7 @@ impl LinearQFunction {
                 }
             }
         }
-        ScoreLayout { blocks, offsets }
+        ScoreLayout::new(blocks, offsets)
     }
 
     /// Draws a ~ π(·|x) ∝ exp(β Q(x, a)) (left in [`QWorkspace::action`]), writes its score

@@ -131,23 +131,57 @@ impl SweptBlock<'_> {
             nn += *s * *s;
         }
         let rows = &self.values[self.r..self.r + (k + 1) * ae];
-        for a in 0..ae {
-            let (mut t, mut p) = (0.0, 0.0);
-            for (f, wf) in self.w.iter().enumerate() {
-                t += wf * rows[f * ae + a];
-                p += saved[f] * rows[f * ae + a];
-            }
-            table[a] += t;
-            phi[a] += p;
-            norms[a] += rows[k * ae + a];
-            if !local.is_empty() {
-                local[a] = t;
-            }
+        // Tiles of 8, 4, 2 and 1 action entries, feature by feature: each row is read in
+        // order and a tile's sums stay in registers (an entry-outer loop strode through the
+        // rows by `ae`: 59% of a Q-learning run on three-action models). Every entry still
+        // sums f = 0, 1, … from 0.
+        let mut lo = 0;
+        while lo < ae {
+            let (w, sv) = (&self.w[..k], &saved[..k]);
+            let out = (&mut table[..], &mut phi[..], &mut norms[..], &mut local[..]);
+            lo += match ae - lo {
+                8.. => tile::<8>(w, sv, rows, k, ae, lo, out),
+                4.. => tile::<4>(w, sv, rows, k, ae, lo, out),
+                2.. => tile::<2>(w, sv, rows, k, ae, lo, out),
+                _ => tile::<1>(w, sv, rows, k, ae, lo, out),
+            };
         }
         if !local.is_empty() {
             *cur = [v, nn];
         }
     }
+}
+
+/// One tile of [`SweptBlock::any`]: action entries `lo .. lo + W` of a block with `k`
+/// features over `ae` entries (`rows` feature-major, then the entries' ‖φ‖²); returns `W`.
+#[inline(always)]
+fn tile<const W: usize>(
+    w: &[f64],
+    saved: &[f64],
+    rows: &[f64],
+    k: usize,
+    ae: usize,
+    lo: usize,
+    (table, phi, norms, local): (&mut [f64], &mut [f64], &mut [f64], &mut [f64]),
+) -> usize {
+    let (mut t, mut p) = ([0.0; W], [0.0; W]);
+    for (f, (&wf, &sf)) in w.iter().zip(saved).enumerate() {
+        let row = &rows[f * ae + lo..f * ae + lo + W];
+        for j in 0..W {
+            t[j] += wf * row[j];
+            p[j] += sf * row[j];
+        }
+    }
+    let nrow = &rows[k * ae + lo..k * ae + lo + W];
+    for j in 0..W {
+        table[lo + j] += t[j];
+        phi[lo + j] += p[j];
+        norms[lo + j] += nrow[j];
+    }
+    if !local.is_empty() {
+        local[lo..lo + W].copy_from_slice(&t);
+    }
+    W
 }
 
 /// The code [`SweptBlock::run`] dispatches on: 3·(k − 1) + log₂|A| for k ∈ 1..=16 features

@@ -72,6 +72,7 @@ impl LspiStopRule {
 /// before a field existed loads with that field's default.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
+#[non_exhaustive]
 pub struct LspiConfig {
     /// Discount γ in [0, 1); `None` (the default) takes the discount the corpus records (the
     /// simulator's, for [`lspi_collected`](super::lspi_collected)). A set value must equal a
@@ -148,6 +149,31 @@ pub struct LspiConfig {
     /// differ from f = 0. Ignored by the dense solver.
     pub krylov_forcing: f64,
 }
+
+crate::builder::builder_steps!(LspiConfig {
+    with_max_iterations => max_iterations: usize,
+    with_weight_tolerance => weight_tolerance: f64,
+    with_ridge => ridge: f64,
+    with_ridge_selection => ridge_selection: RidgeSelection,
+    with_ridge_centre => ridge_centre: RidgeCentre,
+    with_ridge_grid => ridge_grid: Vec<f64>,
+    with_ridge_folds => ridge_folds: usize,
+    with_initial_policy => initial_policy: LspiInitialPolicy,
+    with_seed => seed: u64,
+    with_range_check => range_check: bool,
+    with_keep_best => keep_best: bool,
+    with_patience => patience: usize,
+    with_shards => shards: usize,
+    with_stop_rule => stop_rule: LspiStopRule,
+    with_solver => solver: LspiSolver,
+    with_krylov_tolerance => krylov_tolerance: f64,
+    with_krylov_restart => krylov_restart: usize,
+    with_krylov_max_iterations => krylov_max_iterations: usize,
+    with_memory_cap => memory_cap: MemoryCap,
+    with_krylov_forcing => krylov_forcing: f64,
+} optional {
+    with_discount => discount: f64,
+});
 
 /// How [`lspi`] solves each LSTDQ system.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -347,7 +373,7 @@ impl LspiConfig {
     /// let mdp = SysAdmin::new(Topology::Ring { n: 4 }, SysAdminParams::default())?.to_factored_mdp()?;
     /// let q = LinearQFunction::new(local_basis(&mdp, BasisKind::Pair)?, &PlanOptions::default())?;
     /// assert_eq!(LspiConfig::default().method_for(&q, 2_400), LspiMethod::Dense);
-    /// let krylov = LspiConfig { solver: LspiSolver::Krylov, ..LspiConfig::default() };
+    /// let krylov = LspiConfig::default().with_solver(LspiSolver::Krylov);
     /// assert_eq!(krylov.method_for(&q, 2_400), LspiMethod::Krylov);
     /// # Ok::<(), coordinated_rl::Error>(())
     /// ```

@@ -233,7 +233,7 @@ impl LstdqSystem {
     /// }
     ///
     /// let mut q_lspi = q0.clone();
-    /// let config = LspiConfig { discount: Some(gamma), stop_rule: LspiStopRule::Classic, ..Default::default() };
+    /// let config = LspiConfig::default().with_discount(gamma).with_stop_rule(LspiStopRule::Classic);
     /// lspi(&mut q_lspi, &corpus, &config)?;
     /// let (mut ws, mut ws_lspi) = (q.workspace(), q_lspi.workspace());
     /// for s in 0..n {
