@@ -131,13 +131,13 @@ fn corpus(c: &Chain, seed: u64) -> SampleCorpus<Vec<usize>> {
 }
 
 fn config(rule: LspiStopRule) -> LspiConfig {
+    // The plain algorithm, which the hand-written loops below reproduce.
     LspiConfig::without_safeguards()
         .with_discount(GAMMA)
         .with_max_iterations(50)
         // The paper solves without a ridge; every (state, action) is visited.
         .with_ridge(0.0)
         .with_stop_rule(rule)
-    // The plain algorithm, which the hand-written loops below reproduce.
 }
 
 fn greedy_policy(q: &LinearQFunction) -> Vec<usize> {

@@ -196,7 +196,7 @@ impl PolicyGradientConfig {
     /// Q-function's workspace: the score buffer (episodes × length × features `f64` and as
     /// many segment starts), per-step rewards and returns-to-go (2 × episodes × length
     /// `f64`), the feature-sized vectors (the gradient, the initial and the best weights, the
-    /// natural step's five conjugate-gradient vectors and the step: 9 × features `f64`) and
+    /// natural step's conjugate-gradient vectors and the step: at most 9 × features `f64`) and
     /// the learning curve (2 × iterations `f64`).
     ///
     /// An upper bound for any Q-function of `features` features: the scores are stored
@@ -663,7 +663,14 @@ fn natural_step(
     // vᵀ F v without another product: CG keeps r = g − (F + d·I) v, so
     // vᵀ F v = vᵀ g − vᵀ r − d · vᵀ v.
     let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
-    let vfv = dot(&v, grad) - dot(&v, &r) - damping * dot(&v, &v);
+    let mut vfv = dot(&v, grad) - dot(&v, &r) - damping * dot(&v, &v);
+    if vfv.is_nan() || vfv <= 1e-6 * dot(&v, grad).abs() {
+        // A difference this small may be cancellation (damping far above F along v): one
+        // Fisher product instead.
+        let mut fv = vec![0.0; k];
+        psi.fisher_times(&v, &mut fv);
+        vfv = dot(&v, &fv);
+    }
     if !(vfv > 0.0 && vfv.is_finite()) {
         return None;
     }

@@ -650,6 +650,18 @@ impl ExactSolver {
         }
     }
 
+    /// The largest table of the contractions before the last `skip` (the buffers
+    /// [`expectation_prefix`](Self::expectation_prefix) needs; at least 1).
+    fn prefix_buffer_len(&self, skip: usize) -> usize {
+        let steps = self.plan.len().saturating_sub(skip);
+        self.plan[..steps]
+            .iter()
+            .map(|c| c.out_size)
+            .max()
+            .unwrap_or(1)
+            .max(1)
+    }
+
     /// The source table of the last `skip` contractions of
     /// [`expectation`](Self::expectation): every contraction before them run on `L`
     /// interleaved value functions (`v` itself when there is none).
@@ -711,8 +723,9 @@ impl ExactSolver {
     ///
     /// # Complexity
     /// Per [`POLICY_LANES`] distinct policies and step: one pass of the expectation's
-    /// contractions over `POLICY_LANES` lanes, and O(|S|·`POLICY_LANES`) for the policies'
-    /// entries.
+    /// contractions but the last one or two over `POLICY_LANES` lanes, and for each policy and
+    /// state the terms of those last contractions at the policy's own action only (d or d·d′
+    /// products, d and d′ the values of the variables they sum).
     pub fn evaluate_table_policies_horizon(
         &self,
         policies: &[&[usize]],
@@ -740,7 +753,9 @@ impl ExactSolver {
         let groups = distinct.len().div_ceil(L);
         let concurrent = groups.min(rayon::current_num_threads()).max(1) as u128;
         let mut need = MemoryEstimate::new("exact evaluation of several policies");
-        need.add_u128::<f64>((self.buffer_len as u128).saturating_mul(2 * L as u128 * concurrent))
+        let gathered = if self.gathers_two(ns as usize) { 2 } else { 1 };
+        let buffer = self.prefix_buffer_len(gathered) as u128;
+        need.add_u128::<f64>(buffer.saturating_mul(2 * L as u128 * concurrent))
             .add_u128::<f64>(ns.saturating_mul(2 * L as u128 * concurrent))
             .add_u128::<usize>(ns.saturating_mul(3 * L as u128 * concurrent))
             .add_u128::<f64>(ns.saturating_mul(policies.len() as u128));
@@ -798,10 +813,12 @@ impl ExactSolver {
     ) -> Result<Vec<Vec<f64>>> {
         let ns = self.space.num_states();
         let na = self.space.num_joint_actions();
-        let mut bufs = [
-            vec![0.0; self.buffer_len * LANES],
-            vec![0.0; self.buffer_len * LANES],
-        ];
+        // With the second-to-last contraction gathered too (`two`): for each entry (x, π(x))
+        // and each value t of the last summed variable, where the second-to-last one's terms
+        // start and its CPT row. Chosen where those |S|·d entries are fewer than its table.
+        let two = self.gathers_two(ns);
+        let buffer = self.prefix_buffer_len(if two { 2 } else { 1 });
+        let mut bufs = [vec![0.0; buffer * LANES], vec![0.0; buffer * LANES]];
         let (mut x, mut act) = (
             vec![0; self.space.state_cards.len()],
             vec![0; self.space.action_counts.len()],
@@ -811,10 +828,6 @@ impl ExactSolver {
         // largest). Per lane and state: where R(x, π(x)) is, and where the last contraction
         // reads its source and its CPT row for the entry (x, π(x)).
         let last = self.plan.last();
-        // With the second-to-last contraction gathered too (`two`): for each entry (x, π(x))
-        // and each value t of the last summed variable, where the second-to-last one's terms
-        // start and its CPT row. Chosen where those |S|·d entries are fewer than its table.
-        let two = self.gathers_two(ns);
         let d_last = last.map_or(0, |c| c.card);
         let mut reward_at = vec![0usize; ns * LANES];
         let mut source_at = vec![0usize; ns * LANES];
