@@ -26,6 +26,15 @@
 //! 1,103 variables and 2,605 constraints (width 4), 0.04 s. The pair basis on ring-of-rings with
 //! 6 rings reaches width 10 (73,036 variables, 208,659 constraints), which the interior-point
 //! solver does not finish in minutes.
+//!
+//! With the pair basis the time is the interior-point steps' KKT factorisations (93% of it in
+//! clarabel's QDLDL on ring n = 9, by perf): ring n = 9 (8,374 variables, 22,845 constraints,
+//! width 8) 17.5 s, ring n = 15 (18,274 / 50,385, width 8) 25.8 s, star-and-ring n = 9
+//! (43,350 / 119,905, width 10) not done in 800 s. The `lp-faer` feature factors them with faer's
+//! supernodal LDLᵀ ([`KKT_SOLVER`](super::KKT_SOLVER)): 4.3 s, 6.6 s and 75 s, the same
+//! iterations and objectives (whole processes, alternating pairs, median of 3; one pair for
+//! star-and-ring). Its dense fronts (the width-10 tables) then take two thirds of the time in
+//! GEMM.
 
 use std::time::Instant;
 

@@ -9,7 +9,9 @@
 //!   [`LinearQFunction`](crate::qfunction::LinearQFunction), the type the learners produce.
 //!
 //! Files: `state_basis` (the basis), `lp` (construction), `solver` (the one file that talks to
-//! the LP solver, Clarabel).
+//! the LP solver, Clarabel). [`KKT_SOLVER`] names the factorisation its interior-point steps
+//! use: clarabel's QDLDL, or faer's supernodal LDLᵀ under the `lp-faer` feature (4–5× faster
+//! on LPs of induced width 8 and more; see the `planning::lp` docs).
 
 mod lp;
 mod solver;
@@ -19,4 +21,5 @@ pub use lp::{
     FactoredLp, LinearProgram, LpConfig, LpSolution, LpStatus, StateRelevance, flat_lp,
     lp_q_function, solve_flat_lp,
 };
+pub use solver::KKT_SOLVER;
 pub use state_basis::{StateBasis, StateBlock, local_state_basis};

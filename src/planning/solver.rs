@@ -2,7 +2,8 @@
 //!
 //! Clarabel is an interior-point solver for conic programs; an LP min c·x s.t. A x ≤ b is the
 //! conic program A x + s = b, s ≥ 0 with a zero quadratic term. It is pure Rust (sparse LDLᵀ by
-//! its own QDLDL port with AMD ordering), single-threaded and deterministic.
+//! its own QDLDL port with AMD ordering, or faer's supernodal LDLᵀ under the `lp-faer`
+//! feature, run sequentially), single-threaded and deterministic.
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
@@ -19,6 +20,15 @@ pub(crate) struct RawSolution {
     pub status: LpStatus,
     pub iterations: u32,
 }
+
+/// The sparse LDLᵀ factorisation the interior-point steps use (recorded by the examples that
+/// write LP results).
+#[cfg(feature = "lp-faer")]
+pub const KKT_SOLVER: &str = "faer";
+/// The sparse LDLᵀ factorisation the interior-point steps use (recorded by the examples that
+/// write LP results).
+#[cfg(not(feature = "lp-faer"))]
+pub const KKT_SOLVER: &str = "qdldl";
 
 /// Solves min c·x s.t. A x ≤ b (x free).
 pub(crate) fn solve(lp: &LinearProgram, config: &LpConfig) -> Result<RawSolution> {
@@ -39,6 +49,10 @@ pub(crate) fn solve(lp: &LinearProgram, config: &LpConfig) -> Result<RawSolution
     };
     let settings = DefaultSettingsBuilder::<f64>::default()
         .verbose(false)
+        .direct_solve_method(KKT_SOLVER.to_owned())
+        // faer's factorisation in parallel was 1.9x slower than sequential on ring n = 9 (pair
+        // basis) on 2 cores, and sequential is deterministic whatever the thread count.
+        .max_threads(1)
         .max_iter(config.max_iterations)
         .tol_gap_abs(config.tolerance)
         .tol_gap_rel(config.tolerance)
