@@ -188,6 +188,31 @@ where
     Ok(total / n as f64)
 }
 
+/// The checks of an evaluation before it runs: the config, the discount, the policy's action
+/// counts, at least one agent, and the memory of `threads` runs at once.
+fn check_evaluation<E, P>(env: &E, policy: &P, config: &EvalConfig, threads: usize) -> Result<()>
+where
+    E: Simulator,
+    P: Policy<E::State>,
+{
+    config.validate()?;
+    resolve_discount("EvalConfig.discount", config.discount, env.discount())?;
+    policy.check_action_counts(env.action_counts())?;
+    if env.num_agents() == 0 {
+        return Err(Error::InvalidConfig {
+            field: "env".into(),
+            value: "0 agents".into(),
+            reason: "the value per agent needs at least one agent".into(),
+        });
+    }
+    config.memory_cap.check(&config.memory_estimate(
+        env.num_agents(),
+        env.state_heap_bytes(),
+        threads,
+    ))?;
+    Ok(())
+}
+
 /// The estimated value per agent of `policy`, run k seeded with [`stream_rng`]`(seed, k)`.
 ///
 /// The runs are evaluated in parallel on rayon's current thread pool; the result is
@@ -225,26 +250,36 @@ where
     E: Simulator + Sync,
     P: Policy<E::State> + Sync,
 {
-    config.validate()?;
-    resolve_discount("EvalConfig.discount", config.discount, env.discount())?;
-    policy.check_action_counts(env.action_counts())?;
-    if env.num_agents() == 0 {
-        return Err(Error::InvalidConfig {
-            field: "env".into(),
-            value: "0 agents".into(),
-            reason: "the value per agent needs at least one agent".into(),
-        });
-    }
-    config.memory_cap.check(&config.memory_estimate(
-        env.num_agents(),
-        env.state_heap_bytes(),
-        rayon::current_num_threads(),
-    ))?;
+    check_evaluation(env, policy, config, rayon::current_num_threads())?;
     let runs: Vec<Result<f64>> = (0..config.runs)
         .into_par_iter()
         .map(|k| run_return(env, policy, config, &mut stream_rng(seed, k as u64)))
         .collect();
     let values = runs.into_iter().collect::<Result<Vec<f64>>>()?;
+    Ok(EvalResult::from_runs(values))
+}
+
+/// As [`evaluate_with_seed`], the runs one after another on the calling thread: for a
+/// simulator that cannot be shared between threads or steps only from its latest state (an
+/// external, stateful environment behind a [`Simulator`]). The same runs, seeds and sums in run
+/// order, so the result equals [`evaluate_with_seed`]'s bit for bit wherever both apply.
+///
+/// # Errors
+/// As [`evaluate_with_seed`] (the memory estimate counts one thread).
+pub fn evaluate_sequential<E, P>(
+    env: &E,
+    policy: &P,
+    config: &EvalConfig,
+    seed: u64,
+) -> Result<EvalResult>
+where
+    E: Simulator,
+    P: Policy<E::State>,
+{
+    check_evaluation(env, policy, config, 1)?;
+    let values = (0..config.runs)
+        .map(|k| run_return(env, policy, config, &mut stream_rng(seed, k as u64)))
+        .collect::<Result<Vec<f64>>>()?;
     Ok(EvalResult::from_runs(values))
 }
 

@@ -125,7 +125,7 @@ pub use basis::{
     Basis, BasisKind, IndicatorCoding, QState, RbfGrid, RealFeatures, local_basis,
     local_basis_coded,
 };
-pub use eval::{EvalConfig, EvalResult, evaluate, evaluate_with_seed};
+pub use eval::{EvalConfig, EvalResult, evaluate, evaluate_sequential, evaluate_with_seed};
 pub use learn::baselines::{DistributedConfig, DistributedScheme, train_distributed};
 pub use learn::fit::Learner;
 pub use learn::independent::independent_q_learning;

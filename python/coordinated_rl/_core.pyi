@@ -10,12 +10,15 @@ __all__ = [
     "_restore_plan",
     "_restore_simulator",
     "_restore_qfunction",
+    "Basis",
     "CoordinationGraph",
     "EliminationPlan",
     "Simulator",
     "QFunction",
     "evaluate",
+    "evaluate_foreign",
     "train",
+    "train_foreign",
     "__version__",
 ]
 
@@ -27,6 +30,9 @@ _Table = npt.ArrayLike
 _Tables = Union[Sequence[_Table], npt.ArrayLike]
 _IntArray = npt.NDArray[np.int64]
 _FloatArray = npt.NDArray[np.float64]
+# A state as a Q-function reads it: integer values (a basis without real inputs), the real
+# observation (real inputs only), or the pair (discrete, real).
+_State = Union[npt.ArrayLike, tuple[npt.ArrayLike, npt.ArrayLike]]
 
 @final
 class CoordinationGraph:
@@ -184,13 +190,17 @@ class QFunction:
     def weights(self) -> _FloatArray: ...
     def set_weights(self, weights: Sequence[float]) -> None: ...
     @property
+    def state_cards(self) -> list[int]: ...
+    @property
+    def real_inputs(self) -> int: ...
+    @property
     def induced_width(self) -> int: ...
-    def greedy(self, state: npt.ArrayLike) -> tuple[_IntArray, float]:
+    def greedy(self, state: _State) -> tuple[_IntArray, float]:
         """(argmax_a Q(state, a), its value)."""
-    def softmax_sample(self, state: npt.ArrayLike, beta: float, seed: int) -> _IntArray:
+    def softmax_sample(self, state: _State, beta: float, seed: int) -> _IntArray:
         """A joint action from π(a|x) ∝ exp(β Q(x, a)), reproducible from seed."""
-    def value(self, state: npt.ArrayLike, action: npt.ArrayLike) -> float: ...
-    def ln_partition(self, state: npt.ArrayLike, beta: float) -> float: ...
+    def value(self, state: _State, action: npt.ArrayLike) -> float: ...
+    def ln_partition(self, state: _State, beta: float) -> float: ...
     def to_json(self) -> str: ...
     @staticmethod
     def from_json(json: str) -> QFunction: ...
@@ -198,6 +208,58 @@ class QFunction:
         """Writes the JSON file atomically."""
     @staticmethod
     def load(path: str | PathLike[str]) -> QFunction: ...
+
+@final
+class Basis:
+    """Local features declared block by block over a flat state (discrete variables of
+    ``state_cards`` and a real observation of ``real_inputs`` entries), for ``action_counts``
+    agents; the basis of a Q-function on an environment that is not built in."""
+
+    def __new__(
+        cls, action_counts: Sequence[int], state_cards: Sequence[int] = ..., real_inputs: int = 0
+    ) -> Basis: ...
+    def add_constant(self, owner: int, name: str | None = None) -> None: ...
+    def add_indicator(
+        self, owner: int, state_vars: Sequence[int], agents: Sequence[int], name: str | None = None
+    ) -> None:
+        """Indicators of the joint values of ``state_vars`` and of ``agents``' actions."""
+    def add_rbf(
+        self,
+        owner: int,
+        inputs: Sequence[int],
+        agents: Sequence[int],
+        low: Sequence[float],
+        high: Sequence[float],
+        centres: int = 8,
+        width: float = 0.5,
+        normalized: bool = True,
+        name: str | None = None,
+    ) -> None:
+        """Gaussian radial basis functions on a grid over the real entries ``inputs``, one copy
+        per joint action of ``agents``."""
+    def add_polynomial(
+        self,
+        owner: int,
+        inputs: Sequence[int],
+        agents: Sequence[int],
+        degree: int,
+        low: Sequence[float],
+        high: Sequence[float],
+        name: str | None = None,
+    ) -> None:
+        """Monomials of total degree <= ``degree`` of the scaled real entries ``inputs``."""
+    @property
+    def num_features(self) -> int: ...
+    @property
+    def num_blocks(self) -> int: ...
+    @property
+    def action_counts(self) -> list[int]: ...
+    @property
+    def state_cards(self) -> list[int]: ...
+    @property
+    def real_inputs(self) -> int: ...
+    def q_function(self) -> QFunction:
+        """A Q-function over this basis, every weight 0."""
 
 def _restore_plan(
     cards: Sequence[int],
@@ -219,3 +281,16 @@ def train(
     sim: Simulator, learner: str, basis: str = "pair", seed: int = 0, config_json: str | None = None
 ) -> tuple[QFunction, str]: ...
 def evaluate(sim: Simulator, q: QFunction, seed: int = 0, config_json: str | None = None) -> str: ...
+def train_foreign(
+    adapter: object,
+    learner: str,
+    basis: Basis,
+    discount: float,
+    seed: int = 0,
+    config_json: str | None = None,
+) -> tuple[QFunction, str]:
+    """A learner on a Python environment (``coordinated_rl.learn.ParallelEnvAdapter``)."""
+def evaluate_foreign(
+    adapter: object, q: QFunction, discount: float, seed: int = 0, config_json: str | None = None
+) -> str:
+    """The evaluation protocol on a Python environment, runs one after another."""

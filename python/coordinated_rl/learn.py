@@ -1,8 +1,16 @@
-"""Learners on the built-in environments, returning a :class:`QFunction`.
+"""Learners returning a :class:`QFunction`, on the built-in environments and on any PettingZoo
+``ParallelEnv`` with discrete actions.
 
-Each takes a ``coordinated_rl.envs`` environment (or its ``Simulator``), a basis ("single" or
-"pair"), a seed (every draw derives from it) and keyword overrides of the Rust learner's config
+Each takes an environment, a basis, a seed (every draw derives from it, including the seeds
+given to a foreign environment's ``reset``) and keyword overrides of the Rust learner's config
 fields (``LspiConfig``, ``QLearningConfig``, ``PolicyGradientConfig``, ``LpConfig``).
+
+- On a ``coordinated_rl.envs`` environment (or its ``Simulator``) the basis is a name, "single"
+  or "pair": the model's local bases.
+- On any other ``ParallelEnv`` the basis is a :class:`Basis` over the environment's flattened
+  observation (see :class:`ParallelEnvAdapter` for the layout; :func:`local_basis` builds one
+  from a list of edges), and ``discount=`` is required (a PettingZoo environment declares none).
+  The training loops run in Rust and call back into Python only for ``reset`` and ``step``.
 """
 
 from __future__ import annotations
@@ -10,9 +18,13 @@ from __future__ import annotations
 import json
 from typing import Any, NamedTuple
 
-from coordinated_rl._core import QFunction, Simulator
+import numpy as np
+
+from coordinated_rl._core import Basis, QFunction, Simulator
 from coordinated_rl._core import evaluate as _evaluate
+from coordinated_rl._core import evaluate_foreign as _evaluate_foreign
 from coordinated_rl._core import train as _train
+from coordinated_rl._core import train_foreign as _train_foreign
 
 
 class TrainResult(NamedTuple):
@@ -38,22 +50,199 @@ def _sim(env: Any) -> Simulator:
     return sim
 
 
-def _train_with(learner: str, env: Any, basis: str, seed: int, config: dict[str, Any]) -> TrainResult:
+class ParallelEnvAdapter:
+    """A PettingZoo ``ParallelEnv`` as the learners see it: one flat state and one joint action.
+
+    Agents are taken in ``possible_agents`` order; agent i's action space must be ``Discrete``
+    (its action ``start + a`` for the learners' a in 0..n). The state concatenates the agents'
+    observations: ``Discrete``, ``MultiDiscrete`` and ``MultiBinary`` entries become discrete
+    state variables (values counted from the space's ``start``), ``Box`` entries (flattened)
+    the real observation. :meth:`observation_indices` says which are agent i's. An agent that
+    leaves the episode early keeps its last observation, takes no action and earns 0; the
+    episode ends when no agent is left (terminated when every last agent terminated, else
+    truncated)."""
+
+    def __init__(self, env: Any):
+        self.env = env
+        self.agents = list(env.possible_agents)
+        if not self.agents:
+            raise ValueError("the environment has no agents")
+        self.action_counts: list[int] = []
+        self._action_start: list[int] = []
+        for a in self.agents:
+            sp = env.action_space(a)
+            if not hasattr(sp, "n") or getattr(sp, "shape", ()) not in ((), None):
+                raise TypeError(f"agent {a!r}: the learners need a Discrete action space, got {sp!r}")
+            self.action_counts.append(int(sp.n))
+            self._action_start.append(int(getattr(sp, "start", 0)))
+        self.state_cards: list[int] = []
+        self.real_inputs = 0
+        self._disc: list[tuple[np.ndarray, np.ndarray]] = []  # per agent: state-var indices, starts
+        self._real: list[np.ndarray] = []  # per agent: real entry indices
+        self._box: list[tuple[np.ndarray, np.ndarray]] = []  # per agent: low, high (flattened)
+        for a in self.agents:
+            sp = env.observation_space(a)
+            name = type(sp).__name__
+            if name == "Discrete":
+                cards, starts = [int(sp.n)], [int(getattr(sp, "start", 0))]
+            elif name == "MultiDiscrete":
+                nvec = np.asarray(sp.nvec).ravel()
+                start = np.asarray(getattr(sp, "start", np.zeros_like(nvec))).ravel()
+                cards, starts = [int(c) for c in nvec], [int(s) for s in start]
+            elif name == "MultiBinary":
+                k = int(np.prod(sp.shape))
+                cards, starts = [2] * k, [0] * k
+            elif name == "Box":
+                k = int(np.prod(sp.shape))
+                self._real.append(np.arange(self.real_inputs, self.real_inputs + k))
+                self._box.append((np.asarray(sp.low, float).ravel(), np.asarray(sp.high, float).ravel()))
+                self._disc.append((np.zeros(0, np.int64), np.zeros(0, np.int64)))
+                self.real_inputs += k
+                continue
+            else:
+                raise TypeError(f"agent {a!r}: observation space {sp!r} is not Discrete, MultiDiscrete, MultiBinary or Box")
+            first = len(self.state_cards)
+            self.state_cards.extend(cards)
+            self._disc.append((np.arange(first, first + len(cards)), np.asarray(starts, np.int64)))
+            self._real.append(np.zeros(0, np.int64))
+            self._box.append((np.zeros(0), np.zeros(0)))
+        self._d = np.zeros(len(self.state_cards), np.int64)
+        self._r = np.zeros(self.real_inputs, np.float64)
+        self._live: list[str] = []
+
+    def observation_indices(self, agent: int) -> tuple[list[int], list[int]]:
+        """Agent ``agent``'s discrete state variables and real observation entries."""
+        return self._disc[agent][0].tolist(), self._real[agent].tolist()
+
+    def observation_bounds(self, agent: int) -> tuple[np.ndarray, np.ndarray]:
+        """The ``Box`` bounds of agent ``agent``'s real entries (flattened)."""
+        return self._box[agent]
+
+    def _write(self, obs: dict[str, Any]) -> None:
+        for i, a in enumerate(self.agents):
+            if a not in obs:
+                continue
+            o = obs[a]
+            idx, starts = self._disc[i]
+            if len(idx):
+                self._d[idx] = np.asarray(o, dtype=np.int64).ravel() - starts
+            if len(self._real[i]):
+                self._r[self._real[i]] = np.asarray(o, dtype=np.float64).ravel()
+
+    def _state(self) -> tuple[np.ndarray, np.ndarray]:
+        return self._d.copy(), self._r.copy()
+
+    def reset(self, seed: int) -> tuple[np.ndarray, np.ndarray]:
+        """Resets the environment with ``seed``; the state."""
+        obs, _ = self.env.reset(seed=int(seed))
+        self._live = list(self.env.agents)
+        self._write(obs)
+        return self._state()
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool, bool]:
+        """One joint step (one action per agent, in order): state, rewards, terminated, truncated."""
+        live = set(self._live)
+        act = {a: self._action_start[i] + int(actions[i]) for i, a in enumerate(self.agents) if a in live}
+        obs, rew, term, trunc, _ = self.env.step(act)
+        self._write(obs)
+        rewards = np.fromiter((float(rew.get(a, 0.0)) for a in self.agents), np.float64, len(self.agents))
+        ended = not self.env.agents
+        terminated = ended and all(bool(term.get(a, False)) for a in live)
+        truncated = ended and not terminated
+        self._live = list(self.env.agents)
+        d, r = self._state()
+        return d, r, rewards, terminated, truncated
+
+
+def local_basis(
+    env: Any,
+    edges: list[tuple[int, int]] = (),
+    centres: int = 5,
+    width: float = 0.5,
+) -> Basis:
+    """A local basis of a ``ParallelEnv`` (or its :class:`ParallelEnvAdapter`): a constant, per
+    agent i a block over its own observation and its own action, and per edge (i, j) a block
+    over both agents' observations and actions (the coordination graph's edges). Discrete
+    entries give indicators of their joint values; ``Box`` entries Gaussian radial basis
+    functions (``centres`` per entry on the space's bounds, which must be finite; normalised).
+    A block mixing both kinds gets one of each. Blocks too large to tabulate raise
+    ``ValueError`` naming them: declare such blocks yourself on a :class:`Basis`."""
+    ad = env if isinstance(env, ParallelEnvAdapter) else ParallelEnvAdapter(env)
+    basis = Basis(ad.action_counts, ad.state_cards, ad.real_inputs)
+    basis.add_constant(0)
+
+    def block(owner: int, members: list[int], kind: str) -> None:
+        d = [v for m in members for v in ad.observation_indices(m)[0]]
+        r = [v for m in members for v in ad.observation_indices(m)[1]]
+        if d or not r:
+            basis.add_indicator(owner, d, members, name=f"{kind}-indicator")
+        if r:
+            low = np.concatenate([ad.observation_bounds(m)[0] for m in members])
+            high = np.concatenate([ad.observation_bounds(m)[1] for m in members])
+            if not (np.isfinite(low).all() and np.isfinite(high).all()):
+                raise ValueError(
+                    f"{kind}: the Box observation of agents {members} has infinite bounds; declare its "
+                    "blocks on a Basis with explicit low/high"
+                )
+            basis.add_rbf(owner, r, members, low.tolist(), high.tolist(), centres=centres, width=width, name=f"{kind}-rbf")
+
+    for i in range(len(ad.agents)):
+        block(i, [i], f"agent {i}")
+    for i, j in edges:
+        if i == j or not (0 <= i < len(ad.agents) and 0 <= j < len(ad.agents)):
+            raise ValueError(f"edge ({i}, {j}): agents must be two different indices below {len(ad.agents)}")
+        block(i, sorted((i, j)), f"edge ({i}, {j})")
+    return basis
+
+
+def _is_foreign(env: Any, q: QFunction) -> bool:
+    """Whether ``q`` on ``env`` goes through the adapter: a foreign environment, an explicit
+    adapter, or one of ours whose simulator's state is not what ``q`` reads."""
+    if isinstance(env, ParallelEnvAdapter):
+        return True
+    sim = getattr(env, "sim", env)
+    if not isinstance(sim, Simulator):
+        return True
+    return q.real_inputs != 0 or list(q.state_cards) != list(sim.state_cards)
+
+
+def _adapter(env: Any) -> ParallelEnvAdapter:
+    return env if isinstance(env, ParallelEnvAdapter) else ParallelEnvAdapter(env)
+
+
+def _foreign_discount(config: dict[str, Any], env: Any) -> float:
+    """``discount=`` from the keywords; for one of ours (or its adapter) the simulator's."""
+    discount = config.pop("discount", None)
+    base = env.env if isinstance(env, ParallelEnvAdapter) else env
+    sim = getattr(base, "sim", None)
+    if discount is None and isinstance(sim, Simulator):
+        return float(sim.discount)
+    if discount is None:
+        raise ValueError("a PettingZoo environment declares no discount: pass discount=... (e.g. 0.99)")
+    return float(discount)
+
+
+def _train_with(learner: str, env: Any, basis: Any, seed: int, config: dict[str, Any]) -> TrainResult:
+    if isinstance(basis, Basis):
+        config = dict(config)
+        discount = _foreign_discount(config, env)
+        q, report = _train_foreign(_adapter(env), learner, basis, discount, seed, json.dumps(config) if config else None)
+        return TrainResult(q, json.loads(report))
     q, report = _train(_sim(env), learner, basis, seed, json.dumps(config) if config else None)
     return TrainResult(q, json.loads(report))
 
 
-def lspi(env: Any, basis: str = "pair", seed: int = 0, **config: Any) -> TrainResult:
+def lspi(env: Any, basis: str | Basis = "pair", seed: int = 0, **config: Any) -> TrainResult:
     """Multiagent LSPI on the spec's sample protocol (40·n random episodes of 15 steps)."""
     return _train_with("lspi", env, basis, seed, config)
 
 
-def q_learning(env: Any, basis: str = "single", seed: int = 0, **config: Any) -> TrainResult:
+def q_learning(env: Any, basis: str | Basis = "single", seed: int = 0, **config: Any) -> TrainResult:
     """Coordinated Q-learning, online (one-hot indicator basis)."""
     return _train_with("qlearning", env, basis, seed, config)
 
 
-def independent_q_learning(env: Any, basis: str = "single", seed: int = 0, **config: Any) -> TrainResult:
+def independent_q_learning(env: Any, basis: str | Basis = "single", seed: int = 0, **config: Any) -> TrainResult:
     """Independent Q-learning, the uncoordinated baseline: every agent its own linear Q over its
     own action, learned from its own reward (the one-hot basis with each block restricted to
     its owner's action; ``QLearningConfig`` fields as for :func:`q_learning`). A basis whose
@@ -62,7 +251,7 @@ def independent_q_learning(env: Any, basis: str = "single", seed: int = 0, **con
     return _train_with("independent", env, basis, seed, config)
 
 
-def policy_gradient(env: Any, basis: str = "pair", seed: int = 0, **config: Any) -> TrainResult:
+def policy_gradient(env: Any, basis: str | Basis = "pair", seed: int = 0, **config: Any) -> TrainResult:
     """Softmax policy gradient, started from LSPI's weights."""
     return _train_with("policy_gradient", env, basis, seed, config)
 
@@ -74,6 +263,15 @@ def lp(env: Any, basis: str = "pair", **config: Any) -> TrainResult:
 
 def evaluate(env: Any, q: QFunction, seed: int = 0, **config: Any) -> EvalResult:
     """The Monte-Carlo evaluation protocol of ``q``'s greedy policy (default: 20 runs of 100
-    steps; value per agent); keyword overrides of ``EvalConfig`` fields."""
-    r = json.loads(_evaluate(_sim(env), q, seed, json.dumps(config) if config else None))
+    steps; value per agent); keyword overrides of ``EvalConfig`` fields. On a foreign
+    ``ParallelEnv`` or a :class:`ParallelEnvAdapter` (``discount=`` required) the runs go one
+    after another through the adapter, as for a Q-function of ours whose basis reads the
+    adapter's state rather than the simulator's (one trained with a :class:`Basis`)."""
+    if _is_foreign(env, q):
+        config = dict(config)
+        discount = _foreign_discount(config, env)
+        out = _evaluate_foreign(_adapter(env), q, discount, seed, json.dumps(config) if config else None)
+    else:
+        out = _evaluate(_sim(env), q, seed, json.dumps(config) if config else None)
+    r = json.loads(out)
     return EvalResult(r["mean"], r["std"], r["std_error"], r["run_values"])

@@ -1,7 +1,7 @@
 //! Q-functions and the learners on the built-in environments.
 
 use coordinated_rl::Learner;
-use coordinated_rl::basis::{BasisKind, IndicatorCoding, local_basis_coded};
+use coordinated_rl::basis::{BasisKind, IndicatorCoding, StateParts, local_basis_coded};
 use coordinated_rl::elimination::PlanOptions;
 use coordinated_rl::env::firefighting::{firefighting_basis, firefighting_state_basis};
 use coordinated_rl::env::sysadmin::{sysadmin_basis_coded, sysadmin_state_basis};
@@ -16,7 +16,7 @@ use coordinated_rl::qfunction::{GreedyPolicy, LinearQFunction, QWorkspace};
 use numpy::{IntoPyArray, PyArray1};
 use pyo3::prelude::*;
 
-use crate::arrays::usize_vec;
+use crate::arrays::{f64_array, usize_vec};
 use crate::envs::{Env, Simulator, config_with_discount};
 use crate::errors::{IntoPyResult, exclusive, shared, value_error};
 
@@ -24,12 +24,45 @@ use crate::errors::{IntoPyResult, exclusive, shared, value_error};
 /// samples by variable elimination, JSON files in the Rust crate's format.
 #[pyclass(module = "coordinated_rl._core")]
 pub struct QFunction {
-    q: LinearQFunction,
+    pub(crate) q: LinearQFunction,
     ws: QWorkspace,
 }
 
+/// What `q` reads of a Python state: an integer sequence (the discrete values) for a basis
+/// without real inputs, a float sequence (the real observation) for one with real inputs and no
+/// discrete state variables, else a pair `(discrete, real)`.
+fn q_state(q: &LinearQFunction, ob: &Bound<'_, PyAny>) -> PyResult<StateParts> {
+    let b = q.basis();
+    if b.real_inputs() == 0 {
+        return Ok(StateParts {
+            discrete: usize_vec(ob, "state")?,
+            real: Vec::new(),
+        });
+    }
+    let real = |ob: &Bound<'_, PyAny>| -> PyResult<Vec<f64>> {
+        let a = f64_array(ob.py(), ob, "state (real observation)")?;
+        Ok(a.as_array().iter().copied().collect())
+    };
+    if b.state_cards().is_empty() {
+        return Ok(StateParts {
+            discrete: Vec::new(),
+            real: real(ob)?,
+        });
+    }
+    let (d, r): (Bound<'_, PyAny>, Bound<'_, PyAny>) = ob.extract().map_err(|_| {
+        pyo3::exceptions::PyTypeError::new_err(
+            "state: this Q-function reads discrete values and a real observation: pass a pair \
+             (discrete, real)",
+        )
+    })?;
+    Ok(StateParts {
+        discrete: usize_vec(&d, "state (discrete values)")?,
+        real: real(&r)?,
+    })
+}
+
 impl QFunction {
-    fn new(q: LinearQFunction) -> Self {
+    pub(crate) fn new(q: LinearQFunction) -> Self {
         let ws = q.workspace();
         QFunction { q, ws }
     }
@@ -63,6 +96,18 @@ impl QFunction {
         this.q.set_weights(&weights).py()
     }
 
+    /// The cardinalities of the discrete state variables its basis reads.
+    #[getter]
+    fn state_cards(slf: &Bound<'_, Self>) -> PyResult<Vec<usize>> {
+        Ok(shared(slf)?.q.basis().state_cards().to_vec())
+    }
+
+    /// The length of the real observation its basis reads (0: none).
+    #[getter]
+    fn real_inputs(slf: &Bound<'_, Self>) -> PyResult<usize> {
+        Ok(shared(slf)?.q.basis().real_inputs())
+    }
+
     /// Induced width of the coordination graph of the Q-function's action scopes.
     #[getter]
     fn induced_width(slf: &Bound<'_, Self>) -> PyResult<usize> {
@@ -79,7 +124,7 @@ impl QFunction {
     ) -> PyResult<(Bound<'py, PyArray1<i64>>, f64)> {
         let mut guard = exclusive(slf)?;
         let this = &mut *guard;
-        let x = usize_vec(state, "state")?;
+        let x = q_state(&this.q, state)?;
         let (q, ws) = (&this.q, &mut this.ws);
         let (a, v) = py.detach(|| -> PyResult<(Vec<i64>, f64)> {
             let v = q.greedy(ws, &x).py()?;
@@ -100,7 +145,7 @@ impl QFunction {
     ) -> PyResult<Bound<'py, PyArray1<i64>>> {
         let mut guard = exclusive(slf)?;
         let this = &mut *guard;
-        let x = usize_vec(state, "state")?;
+        let x = q_state(&this.q, state)?;
         let (q, ws) = (&this.q, &mut this.ws);
         let a = py.detach(|| -> PyResult<Vec<i64>> {
             let mut rng = stream_rng(seed, 0);
@@ -118,7 +163,7 @@ impl QFunction {
     ) -> PyResult<f64> {
         let guard = shared(slf)?;
         let this = &*guard;
-        let x = usize_vec(state, "state")?;
+        let x = q_state(&this.q, state)?;
         let a = usize_vec(action, "action")?;
         this.q.value(&x, &a).py()
     }
@@ -127,7 +172,7 @@ impl QFunction {
     fn ln_partition(slf: &Bound<'_, Self>, state: &Bound<'_, PyAny>, beta: f64) -> PyResult<f64> {
         let mut guard = exclusive(slf)?;
         let this = &mut *guard;
-        let x = usize_vec(state, "state")?;
+        let x = q_state(&this.q, state)?;
         this.q.ln_partition(&mut this.ws, &x, beta).py()
     }
 

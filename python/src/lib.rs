@@ -6,6 +6,7 @@ mod arrays;
 mod engine;
 mod envs;
 mod errors;
+mod foreign;
 mod learners;
 
 use pyo3::prelude::*;
@@ -18,6 +19,8 @@ mod _core {
     use super::engine::{_restore_plan, CoordinationGraph, EliminationPlan};
     #[pymodule_export]
     use super::envs::{_restore_simulator, Simulator};
+    #[pymodule_export]
+    use super::foreign::{PyBasis, evaluate_foreign, train_foreign};
     #[pymodule_export]
     use super::learners::{_restore_qfunction, QFunction, evaluate, train};
 
