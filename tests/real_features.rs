@@ -592,6 +592,64 @@ fn weight_files_name_the_real_features() {
     back.load_weights_json(&json).unwrap();
 }
 
+/// Real blocks of the crate's families (RBF grids, polynomials) are rebuilt from the
+/// parameters the file records: the same values and greedy actions, bit for bit; a file whose
+/// family disagrees with its recorded size is refused.
+#[test]
+fn weight_files_rebuild_rbf_and_polynomial_blocks() {
+    // The mixed basis without its custom block.
+    let (_, rbf, poly, _) = mixed();
+    let mut basis = Basis::with_real_inputs(vec![2, 3], 3, vec![2, 3, 2]).unwrap();
+    basis
+        .add_indicator("ind", a(0), vec![StateVar::new(0)], vec![a(0), a(1)])
+        .unwrap()
+        .add_real("rbf", a(1), vec![2, 0], vec![a(2), a(1)], rbf)
+        .unwrap()
+        .add_real("poly", a(2), vec![1], vec![a(2)], poly)
+        .unwrap()
+        .add_constant("c", a(0))
+        .unwrap();
+    let mut q = LinearQFunction::new(basis, &PlanOptions::default()).unwrap();
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(8);
+    let w: Vec<f64> = (0..q.num_features())
+        .map(|_| rng.random::<f64>() * 2.0 - 1.0)
+        .collect();
+    q.set_weights(&w).unwrap();
+    let json = q.to_json().unwrap();
+    let back = LinearQFunction::from_json(&json, &PlanOptions::default()).unwrap();
+    assert_eq!(back.weights(), q.weights());
+    assert_eq!(back.to_json().unwrap(), json);
+    let (mut ws, mut ws2) = (q.workspace(), back.workspace());
+    for _ in 0..20 {
+        let x = StateParts {
+            discrete: vec![rng.random_range(0..2), rng.random_range(0..3)],
+            real: (0..3).map(|_| rng.random::<f64>() * 3.0 - 1.5).collect(),
+        };
+        let a = vec![
+            rng.random_range(0..2),
+            rng.random_range(0..3),
+            rng.random_range(0..2),
+        ];
+        assert_eq!(
+            q.value(&x, &a).unwrap().to_bits(),
+            back.value(&x, &a).unwrap().to_bits()
+        );
+        let v = q.greedy(&mut ws, &x).unwrap();
+        assert_eq!(v.to_bits(), back.greedy(&mut ws2, &x).unwrap().to_bits());
+        assert_eq!(ws.action(), ws2.action());
+    }
+    // A recorded size that the family does not give.
+    let tampered = json.replacen("\"degree\":2", "\"degree\":3", 1);
+    assert_ne!(
+        tampered, json,
+        "the test's edit must hit the polynomial's degree"
+    );
+    assert!(matches!(
+        LinearQFunction::from_json(&tampered, &PlanOptions::default()),
+        Err(Error::Format { .. })
+    ));
+}
+
 /// `learner.fit` and the learner's own function from the same seed: the same weights.
 fn fit_matches<L, F>(learner: &L, basis: &Basis, direct: F)
 where

@@ -17,6 +17,7 @@ __all__ = [
     "QFunction",
     "evaluate",
     "evaluate_foreign",
+    "exact",
     "train",
     "train_foreign",
     "__version__",
@@ -61,6 +62,20 @@ class CoordinationGraph:
     def scopes(self) -> list[list[int]]: ...
     def eval(self, assignment: npt.ArrayLike) -> float:
         """Σ_k f_k(x) for a full assignment."""
+    def max_plus(
+        self,
+        max_iterations: int = 200,
+        damping: float = 0.5,
+        tolerance: float = 1e-9,
+        memory_cap_bytes: int | None = None,
+    ) -> tuple[float, _IntArray, int, bool]:
+        """Max-plus message passing: (exact value of the best assignment found, the assignment,
+        iterations, converged); a lower bound on the optimum, exact on converged trees."""
+    @staticmethod
+    def from_uai(text: str) -> CoordinationGraph:
+        """A model in the UAI format (MARKOV or BAYES) as the graph of its log-potentials."""
+    def to_uai(self) -> str:
+        """The graph as a UAI MARKOV file (potentials exp(f))."""
     def compile(
         self,
         heuristic: str = "min-fill",
@@ -190,6 +205,9 @@ class QFunction:
     def weights(self) -> _FloatArray: ...
     def set_weights(self, weights: Sequence[float]) -> None: ...
     @property
+    def layout(self) -> str | None:
+        """"simulator", "adapter" (a Basis over a ParallelEnvAdapter's state), or None."""
+    @property
     def state_cards(self) -> list[int]: ...
     @property
     def real_inputs(self) -> int: ...
@@ -281,6 +299,8 @@ def train(
     sim: Simulator, learner: str, basis: str = "pair", seed: int = 0, config_json: str | None = None
 ) -> tuple[QFunction, str]: ...
 def evaluate(sim: Simulator, q: QFunction, seed: int = 0, config_json: str | None = None) -> str: ...
+def exact(sim: Simulator, q: QFunction | None = None, config_json: str | None = None) -> str:
+    """The exact optimum, random and (with q) greedy values of the model, as JSON."""
 def train_foreign(
     adapter: object,
     learner: str,

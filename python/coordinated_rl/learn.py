@@ -15,7 +15,9 @@ fields (``LspiConfig``, ``QLearningConfig``, ``PolicyGradientConfig``, ``LpConfi
 
 from __future__ import annotations
 
+import contextlib
 import json
+import threading
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -23,6 +25,7 @@ import numpy as np
 from coordinated_rl._core import Basis, QFunction, Simulator
 from coordinated_rl._core import evaluate as _evaluate
 from coordinated_rl._core import evaluate_foreign as _evaluate_foreign
+from coordinated_rl._core import exact as _exact
 from coordinated_rl._core import train as _train
 from coordinated_rl._core import train_foreign as _train_foreign
 
@@ -32,6 +35,17 @@ class TrainResult(NamedTuple):
 
     q: QFunction
     report: dict[str, Any]
+
+
+class ExactResult(NamedTuple):
+    """Exact values under the initial-state distribution (totals over the agents): the optimum,
+    the uniform random policy, and, for a Q-function, its greedy policy and its score
+    (value − random) / (optimal − random); ``None`` without one."""
+
+    optimal: float
+    random: float
+    value: float | None
+    score: float | None
 
 
 class EvalResult(NamedTuple):
@@ -136,6 +150,9 @@ class ParallelEnvAdapter:
         """Resets the environment with ``seed``; the state."""
         obs, _ = self.env.reset(seed=int(seed))
         self._live = list(self.env.agents)
+        # An agent absent at the start reads zeros, not the last episode's observation.
+        self._d.fill(0)
+        self._r.fill(0.0)
         self._write(obs)
         return self._state()
 
@@ -188,34 +205,95 @@ def local_basis(
 
     for i in range(len(ad.agents)):
         block(i, [i], f"agent {i}")
+    seen: set[tuple[int, int]] = set()
     for i, j in edges:
         if i == j or not (0 <= i < len(ad.agents) and 0 <= j < len(ad.agents)):
             raise ValueError(f"edge ({i}, {j}): agents must be two different indices below {len(ad.agents)}")
-        block(i, sorted((i, j)), f"edge ({i}, {j})")
+        key = (min(i, j), max(i, j))
+        if key in seen:  # (i, j) and (j, i) are one edge: one block
+            continue
+        seen.add(key)
+        block(i, list(key), f"edge ({i}, {j})")
     return basis
 
 
+def _adapter_is_the_state(env: Any) -> bool:
+    """Whether one of our environments' adapter state is its simulator's state: every agent
+    observes its local variables and, taken in agent order, they are the state variables in
+    order (SysAdmin's local observations)."""
+    local = getattr(env, "_local", None)
+    index = getattr(env, "_obs_index", None)
+    if local is None or index is None or index[0] == "global":
+        return False
+    flat = np.concatenate(local) if len(local) else np.zeros(0, np.int64)
+    return np.array_equal(flat, np.arange(len(env.sim.state_cards)))
+
+
 def _is_foreign(env: Any, q: QFunction) -> bool:
-    """Whether ``q`` on ``env`` goes through the adapter: a foreign environment, an explicit
-    adapter, or one of ours whose simulator's state is not what ``q`` reads."""
+    """Whether ``q`` on ``env`` goes through the adapter: a foreign environment or an explicit
+    adapter always; one of ours when ``q`` reads the adapter's state (``q.layout == "adapter"``:
+    trained with a :class:`Basis`), or, for a Q-function of unknown layout (read from a file),
+    when it fits the adapter's state and not the simulator's."""
     if isinstance(env, ParallelEnvAdapter):
         return True
     sim = getattr(env, "sim", env)
     if not isinstance(sim, Simulator):
         return True
-    return q.real_inputs != 0 or list(q.state_cards) != list(sim.state_cards)
+    if env is sim:
+        return False
+    if q.layout is not None:
+        return q.layout == "adapter"
+    if q.real_inputs != 0:
+        return True
+    if _adapter_is_the_state(env) or list(q.state_cards) == list(sim.state_cards):
+        return False
+    return list(q.state_cards) == ParallelEnvAdapter(env).state_cards
 
 
 def _adapter(env: Any) -> ParallelEnvAdapter:
-    return env if isinstance(env, ParallelEnvAdapter) else ParallelEnvAdapter(env)
+    if isinstance(env, ParallelEnvAdapter):
+        return env
+    if isinstance(env, Simulator):
+        raise TypeError(
+            "a Basis is declared over a PettingZoo environment's observations: pass the environment "
+            "(or its ParallelEnvAdapter), not its Simulator, which takes a basis name"
+        )
+    return ParallelEnvAdapter(env)
+
+
+# Environments a foreign-environment call is stepping (by id): a stateful environment serves
+# one training or evaluation at a time.
+_IN_USE: set[int] = set()
+_IN_USE_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def _using(adapter: ParallelEnvAdapter):
+    key = id(adapter.env)
+    with _IN_USE_LOCK:
+        if key in _IN_USE:
+            raise RuntimeError(
+                "this environment is in use by another coordinated_rl.learn call (another thread, "
+                "or a callback of that call): a stateful environment serves one call at a time; "
+                "give each call its own environment"
+            )
+        _IN_USE.add(key)
+    try:
+        yield adapter
+    finally:
+        with _IN_USE_LOCK:
+            _IN_USE.discard(key)
 
 
 def _foreign_discount(config: dict[str, Any], env: Any) -> float:
-    """``discount=`` from the keywords; for one of ours (or its adapter) the simulator's."""
+    """``discount=`` from the keywords; for one of ours (or its adapter) the simulator's, which a
+    given discount must equal."""
     discount = config.pop("discount", None)
     base = env.env if isinstance(env, ParallelEnvAdapter) else env
     sim = getattr(base, "sim", None)
-    if discount is None and isinstance(sim, Simulator):
+    if isinstance(sim, Simulator):
+        if discount is not None and float(discount) != float(sim.discount):
+            raise ValueError(f"discount {discount} differs from the environment's {sim.discount}")
         return float(sim.discount)
     if discount is None:
         raise ValueError("a PettingZoo environment declares no discount: pass discount=... (e.g. 0.99)")
@@ -225,9 +303,13 @@ def _foreign_discount(config: dict[str, Any], env: Any) -> float:
 def _train_with(learner: str, env: Any, basis: Any, seed: int, config: dict[str, Any]) -> TrainResult:
     if isinstance(basis, Basis):
         config = dict(config)
+        adapter = _adapter(env)
         discount = _foreign_discount(config, env)
-        q, report = _train_foreign(_adapter(env), learner, basis, discount, seed, json.dumps(config) if config else None)
+        with _using(adapter):
+            q, report = _train_foreign(adapter, learner, basis, discount, seed, json.dumps(config) if config else None)
         return TrainResult(q, json.loads(report))
+    if isinstance(env, ParallelEnvAdapter):
+        raise TypeError("a ParallelEnvAdapter takes a Basis (basis=...), not a basis name")
     q, report = _train(_sim(env), learner, basis, seed, json.dumps(config) if config else None)
     return TrainResult(q, json.loads(report))
 
@@ -269,9 +351,20 @@ def evaluate(env: Any, q: QFunction, seed: int = 0, **config: Any) -> EvalResult
     adapter's state rather than the simulator's (one trained with a :class:`Basis`)."""
     if _is_foreign(env, q):
         config = dict(config)
+        adapter = _adapter(env)
         discount = _foreign_discount(config, env)
-        out = _evaluate_foreign(_adapter(env), q, discount, seed, json.dumps(config) if config else None)
+        with _using(adapter):
+            out = _evaluate_foreign(adapter, q, discount, seed, json.dumps(config) if config else None)
     else:
         out = _evaluate(_sim(env), q, seed, json.dumps(config) if config else None)
     r = json.loads(out)
     return EvalResult(r["mean"], r["std"], r["std_error"], r["run_values"])
+
+
+def exact(env: Any, q: QFunction | None = None, **config: Any) -> ExactResult:
+    """The exact solution of a built-in environment's model by value iteration over its flat
+    states (small models: ``ExactConfig``'s ``max_entries`` and ``memory_cap`` refuse the rest
+    before allocating), and with ``q`` the exact value of its greedy policy; keyword overrides
+    of ``ExactConfig`` fields."""
+    r = json.loads(_exact(_sim(env), q, json.dumps(config) if config else None))
+    return ExactResult(r["optimal"], r["random"], r.get("value"), r.get("score"))

@@ -9,10 +9,12 @@
 //! calls take the same with a leading batch axis.
 
 use coordinated_rl::elimination::{
-    BatchWorkspace, EliminationPlan as RsPlan, OrderHeuristic, PlanOptions, Workspace,
+    BatchWorkspace, EliminationPlan as RsPlan, MaxPlus, MaxPlusOptions, OrderHeuristic,
+    PlanOptions, Workspace,
 };
 use coordinated_rl::eval::stream_rng;
 use coordinated_rl::memory::MemoryEstimate;
+use coordinated_rl::uai::{UaiKind, UaiModel};
 use coordinated_rl::{CoordinationGraph as RsGraph, Factor, FactorId, MemoryCap, VarId};
 use numpy::ndarray::Array2;
 use numpy::{
@@ -422,6 +424,65 @@ impl CoordinationGraph {
             cap,
             max_entries: options.max_entries,
         })
+    }
+
+    /// Max-plus (max-product message passing on the factor graph): an approximate argmax with
+    /// its exact value Σ_k f_k(x), a lower bound on the optimum (exact on trees when the
+    /// messages converge). Returns `(value, assignment, iterations, converged)`; the factors
+    /// are updated in order, `damping` in [0, 1). The GIL is released while it runs.
+    #[pyo3(signature = (max_iterations=200, damping=0.5, tolerance=1e-9, memory_cap_bytes=None))]
+    fn max_plus<'py>(
+        &self,
+        py: Python<'py>,
+        max_iterations: usize,
+        damping: f64,
+        tolerance: f64,
+        memory_cap_bytes: Option<u64>,
+    ) -> PyResult<(f64, Bound<'py, PyArray1<i64>>, usize, bool)> {
+        let options = MaxPlusOptions {
+            max_iterations,
+            damping,
+            tolerance,
+            memory_cap: match memory_cap_bytes {
+                Some(b) => MemoryCap::from_bytes(b).py()?,
+                None => MemoryCap::DEFAULT,
+            },
+            ..MaxPlusOptions::default()
+        };
+        let graph = &self.graph;
+        let r = py
+            .detach(|| -> coordinated_rl::Result<_> { Ok(MaxPlus::new(graph, &options)?.solve()) })
+            .py()?;
+        let x: Vec<i64> = r.assignment.iter().map(|&v| v as i64).collect();
+        Ok((r.value, x.into_pyarray(py), r.iterations, r.converged))
+    }
+
+    /// Reads a model in the UAI inference-competition format (`MARKOV` or `BAYES`; the text of
+    /// the file): the graph of its log-potentials (a 0 entry is −∞), factors in file order, each
+    /// over its scope as written. Malformed files raise `ValueError` naming the line.
+    #[staticmethod]
+    fn from_uai(text: &str) -> PyResult<Self> {
+        let model = UaiModel::parse(text).py()?;
+        let scopes = (0..model.factors().len())
+            .map(|k| {
+                model
+                    .written_scope(k)
+                    .map(|s| s.iter().map(|v| v.index()).collect())
+                    .ok_or_else(|| value_error(format!("UAI model: function {k} has no scope")))
+            })
+            .collect::<PyResult<Vec<Vec<usize>>>>()?;
+        Ok(CoordinationGraph {
+            graph: model.to_graph(),
+            scopes,
+        })
+    }
+
+    /// The graph as a UAI `MARKOV` file (potentials exp(f), each factor over its declared
+    /// scope); `from_uai` reads it back.
+    fn to_uai(&self) -> PyResult<String> {
+        Ok(UaiModel::from_graph(UaiKind::Markov, &self.graph)
+            .py()?
+            .to_uai_string())
     }
 
     fn __repr__(&self) -> String {

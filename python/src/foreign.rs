@@ -190,9 +190,10 @@ impl PyBasis {
     /// A Q-function over this basis, every weight 0.
     fn q_function(slf: &Bound<'_, Self>) -> PyResult<QFunction> {
         let basis = shared(slf)?.basis.clone();
-        Ok(QFunction::new(
-            LinearQFunction::new(basis, &PlanOptions::default()).py()?,
-        ))
+        Ok(
+            QFunction::new(LinearQFunction::new(basis, &PlanOptions::default()).py()?)
+                .with_layout("adapter"),
+        )
     }
 
     fn __repr__(slf: &Bound<'_, Self>) -> PyResult<String> {
@@ -553,7 +554,7 @@ pub fn train_foreign(
         return Err(e);
     }
     let (q, report) = out?;
-    Ok((QFunction::new(q), report))
+    Ok((QFunction::new(q).with_layout("adapter"), report))
 }
 
 /// The evaluation protocol of `q`'s greedy policy on the Python environment `adapter` (as for

@@ -11,6 +11,7 @@ use coordinated_rl::learn::independent::independent_q_learning;
 use coordinated_rl::learn::lspi::LspiConfig;
 use coordinated_rl::learn::policy_gradient::{PolicyGradientConfig, policy_gradient};
 use coordinated_rl::learn::qlearning::{QLearningConfig, coordinated_q_learning};
+use coordinated_rl::mdp::{ExactConfig, ExactSolver};
 use coordinated_rl::planning::{FactoredLp, LpConfig, local_state_basis, lp_q_function};
 use coordinated_rl::qfunction::{GreedyPolicy, LinearQFunction, QWorkspace};
 use numpy::{IntoPyArray, PyArray1};
@@ -26,6 +27,9 @@ use crate::errors::{IntoPyResult, exclusive, shared, value_error};
 pub struct QFunction {
     pub(crate) q: LinearQFunction,
     ws: QWorkspace,
+    /// Which state its basis reads, when known: "simulator" (trained on a built-in
+    /// environment's model state) or "adapter" (a `Basis` over a `ParallelEnvAdapter`'s state).
+    layout: Option<&'static str>,
 }
 
 /// What `q` reads of a Python state: an integer sequence (the discrete values) for a basis
@@ -64,7 +68,17 @@ fn q_state(q: &LinearQFunction, ob: &Bound<'_, PyAny>) -> PyResult<StateParts> {
 impl QFunction {
     pub(crate) fn new(q: LinearQFunction) -> Self {
         let ws = q.workspace();
-        QFunction { q, ws }
+        QFunction {
+            q,
+            ws,
+            layout: None,
+        }
+    }
+
+    /// With the state layout its basis reads (see `layout`).
+    pub(crate) fn with_layout(mut self, layout: &'static str) -> Self {
+        self.layout = Some(layout);
+        self
     }
 }
 
@@ -94,6 +108,14 @@ impl QFunction {
         let mut guard = exclusive(slf)?;
         let this = &mut *guard;
         this.q.set_weights(&weights).py()
+    }
+
+    /// Which state its basis reads, when known: "simulator" (a learner on a built-in
+    /// environment with a basis name) or "adapter" (a `Basis` over a `ParallelEnvAdapter`'s
+    /// state); `None` for one read from a file or a pickle.
+    #[getter]
+    fn layout(slf: &Bound<'_, Self>) -> PyResult<Option<&'static str>> {
+        Ok(shared(slf)?.layout)
     }
 
     /// The cardinalities of the discrete state variables its basis reads.
@@ -323,7 +345,7 @@ pub fn train(
             py.detach(|| -> PyResult<_> {
                 let mut q = fresh_q(&env, kind, false).py()?;
                 let report = with_env!(&env, e => lspi_on(e, &mut q, &config, seed)).py()?;
-                Ok((QFunction::new(q), report))
+                Ok((QFunction::new(q).with_layout("simulator"), report))
             })
         }
         "qlearning" => {
@@ -335,7 +357,10 @@ pub fn train(
                 let report =
                     with_env!(&env, e => coordinated_q_learning(e, &mut q, &config, &mut rng))
                         .py()?;
-                Ok((QFunction::new(q), report_json(&report)?))
+                Ok((
+                    QFunction::new(q).with_layout("simulator"),
+                    report_json(&report)?,
+                ))
             })
         }
         "independent" => {
@@ -350,7 +375,10 @@ pub fn train(
                 let report =
                     with_env!(&env, e => independent_q_learning(e, &mut q, &config, &mut rng))
                         .py()?;
-                Ok((QFunction::new(q), report_json(&report)?))
+                Ok((
+                    QFunction::new(q).with_layout("simulator"),
+                    report_json(&report)?,
+                ))
             })
         }
         "policy_gradient" => {
@@ -367,7 +395,10 @@ pub fn train(
                     policy_gradient(e, &mut q, &config, &mut rng)
                 })
                 .py()?;
-                Ok((QFunction::new(q), report_json(&report)?))
+                Ok((
+                    QFunction::new(q).with_layout("simulator"),
+                    report_json(&report)?,
+                ))
             })
         }
         "lp" => {
@@ -397,7 +428,10 @@ pub fn train(
                     "num_variables": sol.num_variables,
                     "num_constraints": sol.num_constraints,
                 });
-                Ok((QFunction::new(q), report.to_string()))
+                Ok((
+                    QFunction::new(q).with_layout("simulator"),
+                    report.to_string(),
+                ))
             })
         }
         other => Err(value_error(format!(
@@ -426,6 +460,57 @@ pub fn evaluate(
         let r = with_env!(&env, e => evaluate_with_seed(e, &policy, &config, seed)).py()?;
         report_json(&r)
     })
+}
+
+/// The exact solution of a built-in environment's model (value iteration over the flat
+/// states; small models only: `ExactConfig.max_entries` and the memory cap refuse the rest):
+/// as JSON, `optimal` = E[V*(x₀)] and `random` = E[V^random(x₀)] (the uniform random policy)
+/// under the initial-state distribution, totals over the agents, and with `q` also `value` =
+/// E[V^π(x₀)] of its greedy policy and `score` = (value − random) / (optimal − random);
+/// `config_json` overrides `ExactConfig` fields.
+#[pyfunction]
+#[pyo3(signature = (sim, q=None, config_json=None))]
+pub fn exact(
+    py: Python<'_>,
+    sim: &Bound<'_, Simulator>,
+    q: Option<&Bound<'_, QFunction>>,
+    config_json: Option<&str>,
+) -> PyResult<String> {
+    let env = shared(sim)?.env.clone();
+    let config: ExactConfig = config_with_discount(config_json, "ExactConfig", None)?;
+    let q = match q {
+        Some(q) => Some(shared(q)?.q.clone()),
+        None => None,
+    };
+    let out = py.detach(|| -> coordinated_rl::Result<serde_json::Value> {
+        let mdp = match &env {
+            Env::SysAdmin(e) => e.to_factored_mdp()?,
+            Env::FireFighting(e) => e.to_factored_mdp()?,
+            Env::Factored(m) => m.clone(),
+        };
+        let solver = ExactSolver::new(&mdp, config)?;
+        let optimal = solver.initial_value(&solver.solve()?.values)?;
+        let joint = solver.space().num_joint_actions() as f64;
+        let random = solver.initial_value(
+            &solver
+                .evaluate_stochastic_policy(|_, p: &mut [f64]| p.fill(1.0 / joint))?
+                .values,
+        )?;
+        let mut out = serde_json::json!({ "optimal": optimal, "random": random });
+        if let Some(q) = q {
+            let mut ws = q.workspace();
+            let v = solver.evaluate_policy(|x, a: &mut [usize]| -> coordinated_rl::Result<()> {
+                q.greedy(&mut ws, x)?;
+                a.copy_from_slice(ws.action());
+                Ok(())
+            })?;
+            let value = solver.initial_value(&v.values)?;
+            out["value"] = serde_json::json!(value);
+            out["score"] = serde_json::json!((value - random) / (optimal - random));
+        }
+        Ok(out)
+    });
+    Ok(out.py()?.to_string())
 }
 
 /// Rebuilds a pickled [`QFunction`] (the inverse of its `__reduce__`).

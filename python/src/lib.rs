@@ -22,7 +22,7 @@ mod _core {
     #[pymodule_export]
     use super::foreign::{PyBasis, evaluate_foreign, train_foreign};
     #[pymodule_export]
-    use super::learners::{_restore_qfunction, QFunction, evaluate, train};
+    use super::learners::{_restore_qfunction, QFunction, evaluate, exact, train};
 
     use super::*;
 

@@ -79,3 +79,61 @@ def test_bad_models_raise():
         factored_v0.parallel_env([2], [2], [], [])
     with pytest.raises(TypeError):
         factored_v0.parallel_env([2], [2], [(0, [0], [0], np.full((4, 2), "x"))], [])
+
+
+def _flat_model(n):
+    """The repair chain's flat transition tensor P[x, a, x'] and team reward R[x, a] (states and
+    joint actions as tuples in itertools.product order, agent / machine 0 first), by numpy."""
+    states = list(itertools.product(range(2), repeat=n))
+    actions = list(itertools.product(range(2), repeat=n))
+    P = np.zeros((len(states), len(actions), len(states)))
+    R = np.zeros((len(states), len(actions)))
+    for si, x in enumerate(states):
+        for ai, a in enumerate(actions):
+            R[si, ai] = sum(1.0 for i in range(n) if x[i] == 0 and a[i] == 0)
+            for ti, y in enumerate(states):
+                p = 1.0
+                for i in range(n):
+                    if a[i] == 1:
+                        q = 1.0 if y[i] == 0 else 0.0
+                    elif x[i] == 1:
+                        q = 1.0 if y[i] == 1 else 0.0
+                    else:
+                        b = P_BREAK + P_SPREAD * (x[i - 1] if i > 0 else 0)
+                        q = b if y[i] == 1 else 1.0 - b
+                    p *= q
+                P[si, ai, ti] = p
+    return states, actions, P, R
+
+
+def test_exact_values_match_numpy_value_iteration():
+    n = 3
+    env = repair_chain(n, initial_state=[0] * n)
+    gamma = env.sim.discount
+    states, actions, P, R = _flat_model(n)
+    V = np.zeros(len(states))
+    for _ in range(3000):
+        V = (R + gamma * P @ V).max(axis=1)
+    x0 = states.index((0,) * n)
+    P_rand, R_rand = P.mean(axis=1), R.mean(axis=1)
+    V_rand = np.linalg.solve(np.eye(len(states)) - gamma * P_rand, R_rand)
+    q = learn.lspi(env, basis="pair", seed=0).q
+    pi = [actions.index(tuple(int(v) for v in q.greedy(list(x))[0])) for x in states]
+    P_pi = P[np.arange(len(states)), pi]
+    R_pi = R[np.arange(len(states)), pi]
+    V_pi = np.linalg.solve(np.eye(len(states)) - gamma * P_pi, R_pi)
+    r = learn.exact(env, q)
+    assert r.optimal == pytest.approx(V[x0], rel=1e-6)
+    assert r.random == pytest.approx(V_rand[x0], rel=1e-6)
+    assert r.value == pytest.approx(V_pi[x0], rel=1e-6)
+    assert r.score == pytest.approx((V_pi[x0] - V_rand[x0]) / (V[x0] - V_rand[x0]), rel=1e-5)
+    assert learn.exact(env).value is None
+    with pytest.raises(ValueError, match="ExactConfig"):
+        learn.exact(env, no_such_field=1)
+
+
+def test_exact_refuses_large_models_before_allocating():
+    from coordinated_rl.envs import sysadmin_v0
+
+    with pytest.raises((ValueError, MemoryError)):
+        learn.exact(sysadmin_v0.parallel_env(topology="ring", n=40))

@@ -217,3 +217,55 @@ def test_one_of_ours_seen_as_a_foreign_env():
     assert learn.evaluate(ffg, q, seed=2) == through
     # Measured: -0.89 (the built-in pair basis: -0.79); every weight 0 (action 0 everywhere): -7.1.
     assert through.mean > learn.evaluate(mine, basis.q_function(), seed=2).mean + 3.0
+
+
+class Reentrant(Relay):
+    """A relay whose step calls back into coordinated_rl on itself."""
+
+    def step(self, actions):
+        if self._t == 3:
+            learn.evaluate(self, learn.local_basis(self, EDGES).q_function(), discount=0.95)
+        return super().step(actions)
+
+
+def test_one_call_at_a_time_per_environment():
+    env = Reentrant()
+    with pytest.raises(RuntimeError, match="in use"):
+        learn.q_learning(env, basis=learn.local_basis(env, EDGES), discount=0.95)
+    # Released afterwards.
+    q = learn.local_basis(env, EDGES).q_function()
+    assert learn.evaluate(Relay(), q, discount=0.95, runs=2).mean < 10
+
+
+def test_layouts_and_refusals_on_our_environments():
+    from coordinated_rl.envs import sysadmin_v0
+
+    env = sysadmin_v0.parallel_env(topology="ring", n=4)
+    basis = learn.local_basis(env, [(0, 1), (1, 0), (2, 3)])
+    assert basis.num_blocks == learn.local_basis(env, [(0, 1), (2, 3)]).num_blocks
+    q = learn.q_learning(env, basis=basis, seed=0, episodes_per_agent=5).q
+    assert q.layout == "adapter" and basis.q_function().layout == "adapter"
+    assert learn.q_learning(env, seed=0, episodes_per_agent=5).q.layout == "simulator"
+    # A Q-function over the adapter's state is evaluated through the adapter.
+    assert learn.evaluate(env, q, seed=1) == learn.evaluate(learn.ParallelEnvAdapter(env), q, seed=1)
+    with pytest.raises(ValueError, match="differs from the environment's"):
+        learn.q_learning(env, basis=basis, discount=0.5)
+    with pytest.raises(TypeError, match="Simulator"):
+        learn.q_learning(env.sim, basis=basis)
+    with pytest.raises(TypeError, match="basis name"):
+        learn.q_learning(learn.ParallelEnvAdapter(env), basis="pair")
+
+
+def test_q_functions_over_real_features_pickle_and_reload(tmp_path):
+    import copy
+    import pickle
+
+    env = Relay()
+    q = learn.q_learning(env, basis=learn.local_basis(env, EDGES), seed=0, discount=0.95, episodes_per_agent=5).q
+    state = np.array([0.7, 0.2, 0.9])
+    for back in (copy.deepcopy(q), pickle.loads(pickle.dumps(q))):
+        assert np.array_equal(back.weights, q.weights)
+        assert back.greedy(state) [1] == q.greedy(state)[1]
+    q.save(tmp_path / "q.json")
+    loaded = type(q).load(tmp_path / "q.json")
+    assert loaded.value(state, [1, 0, 1]) == q.value(state, [1, 0, 1])

@@ -36,7 +36,9 @@ pub use local::{
     local_indicator_blocks, local_indicator_blocks_coded, pair_scopes,
 };
 pub(crate) use real::Obs;
-pub use real::{MAX_REAL_FEATURES, MAX_REAL_INPUTS, QState, RbfGrid, RealFeatures, StateParts};
+pub use real::{
+    MAX_REAL_FEATURES, MAX_REAL_INPUTS, QState, RbfGrid, RealFeatures, RealSpec, StateParts,
+};
 use std::sync::Arc;
 pub use tiles::{TileCoding, TileGroup, Tiled, TiledState};
 

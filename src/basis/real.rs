@@ -12,6 +12,8 @@
 use std::fmt;
 use std::sync::Arc;
 
+use serde::{Deserialize, Serialize};
+
 use crate::error::{Error, Result};
 
 /// Most functions in one real feature family.
@@ -161,6 +163,29 @@ pub struct RealFeatures {
     len: usize,
     describe: String,
     f: Arc<RealFn>,
+    /// What [`RealFeatures::rbf`] or [`RealFeatures::polynomial`] built it from (`None` for a
+    /// custom family): weight files record it, so the family is rebuilt on reading.
+    spec: Option<RealSpec>,
+}
+
+/// The parameters of one of the crate's real feature families ([`RealFeatures::spec`]), from
+/// which [`RealFeatures::from_spec`] rebuilds the same functions; part of the Q-function file
+/// format.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+#[non_exhaustive]
+pub enum RealSpec {
+    /// [`RealFeatures::rbf`] of this grid.
+    Rbf(RbfGrid),
+    /// [`RealFeatures::polynomial`] of this degree and box.
+    Polynomial {
+        /// Largest total degree.
+        degree: usize,
+        /// Lower corner of the box.
+        low: Vec<f64>,
+        /// Upper corner of the box.
+        high: Vec<f64>,
+    },
 }
 
 impl fmt::Debug for RealFeatures {
@@ -171,7 +196,7 @@ impl fmt::Debug for RealFeatures {
 
 /// A grid of Gaussian radial basis functions over a box of the inputs
 /// ([`RealFeatures::rbf`]).
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RbfGrid {
     /// Lower corner of the box, one entry per input.
     pub low: Vec<f64>,
@@ -248,6 +273,7 @@ impl RealFeatures {
     /// lengths.
     pub fn rbf(grid: RbfGrid) -> Result<Self> {
         let what = "radial basis functions";
+        let spec = RealSpec::Rbf(grid.clone());
         check_box(what, &grid.low, &grid.high)?;
         if grid.centres.len() != grid.low.len() {
             return Err(Error::ShapeMismatch {
@@ -352,6 +378,7 @@ impl RealFeatures {
             len,
             describe,
             f: Arc::new(f),
+            spec: Some(spec),
         })
     }
 
@@ -365,6 +392,11 @@ impl RealFeatures {
     /// [`MAX_REAL_FEATURES`] monomials.
     pub fn polynomial(degree: usize, low: Vec<f64>, high: Vec<f64>) -> Result<Self> {
         let what = "polynomial features";
+        let spec = RealSpec::Polynomial {
+            degree,
+            low: low.clone(),
+            high: high.clone(),
+        };
         check_box(what, &low, &high)?;
         let inputs = low.len();
         // Exponent vectors by degree, then lexicographically descending.
@@ -409,6 +441,7 @@ impl RealFeatures {
             len,
             describe,
             f: Arc::new(f),
+            spec: Some(spec),
         })
     }
 
@@ -437,7 +470,28 @@ impl RealFeatures {
             len,
             describe: format!("custom: {len} functions of {inputs} inputs"),
             f: Arc::new(f),
+            spec: None,
         })
+    }
+
+    /// The parameters it was built from, for [`RealFeatures::rbf`] and
+    /// [`RealFeatures::polynomial`] (`None` for [`RealFeatures::custom`]).
+    pub fn spec(&self) -> Option<&RealSpec> {
+        self.spec.as_ref()
+    }
+
+    /// The family of `spec`: [`RealFeatures::rbf`] or [`RealFeatures::polynomial`] of its
+    /// parameters, the same functions as the family it was taken from.
+    ///
+    /// # Errors
+    /// Those of the constructor.
+    pub fn from_spec(spec: &RealSpec) -> Result<Self> {
+        match spec {
+            RealSpec::Rbf(grid) => RealFeatures::rbf(grid.clone()),
+            RealSpec::Polynomial { degree, low, high } => {
+                RealFeatures::polynomial(*degree, low.clone(), high.clone())
+            }
+        }
     }
 
     /// Observation entries read.

@@ -3,7 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::{LinearQFunction, QFUNCTION_FORMAT_VERSION};
-use crate::basis::{Basis, BlockKind, FeatureBlock};
+use crate::basis::{Basis, BlockKind, FeatureBlock, RealFeatures, RealSpec};
 use crate::elimination::PlanOptions;
 use crate::error::{Error, Result};
 use crate::mdp::AgentId;
@@ -41,6 +41,10 @@ struct BlockSpec {
     /// A real block's family ([`crate::basis::RealFeatures::describe`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     family: Option<String>,
+    /// A real block's family parameters ([`RealSpec`]; absent for a custom family): what
+    /// [`LinearQFunction::from_json`] rebuilds it from.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    spec: Option<RealSpec>,
 }
 
 impl BlockSpec {
@@ -51,11 +55,13 @@ impl BlockSpec {
             BlockKind::Custom { .. } => ("custom", None),
             BlockKind::Real { .. } => ("real", None),
         };
-        let (inputs, family) = match b.kind() {
-            BlockKind::Real { inputs, features } => {
-                (Some(inputs.clone()), Some(features.describe().to_string()))
-            }
-            _ => (None, None),
+        let (inputs, family, spec) = match b.kind() {
+            BlockKind::Real { inputs, features } => (
+                Some(inputs.clone()),
+                Some(features.describe().to_string()),
+                features.spec().cloned(),
+            ),
+            _ => (None, None, None),
         };
         BlockSpec {
             name: b.name().to_string(),
@@ -67,6 +73,7 @@ impl BlockSpec {
             values,
             inputs,
             family,
+            spec,
         }
     }
 }
@@ -81,8 +88,10 @@ fn format_error(reason: impl Into<String>) -> Error {
 impl LinearQFunction {
     /// Serialises structure (scopes, kinds, tables), weights and a format version as JSON.
     /// Custom blocks are recorded by name and size, real blocks also by their observation
-    /// entries and family ([`crate::basis::RealFeatures::describe`], part of the format); see
-    /// [`LinearQFunction::load_weights_json`].
+    /// entries and family ([`crate::basis::RealFeatures::describe`], part of the format) and,
+    /// for the crate's families, their parameters ([`crate::basis::RealSpec`]), from which
+    /// [`LinearQFunction::from_json`] rebuilds them; see
+    /// [`LinearQFunction::load_weights_json`] for the others.
     ///
     /// # Errors
     /// Never for a valid Q-function (serde_json cannot fail on these types).
@@ -112,9 +121,12 @@ impl LinearQFunction {
     /// Rebuilds a Q-function from [`to_json`](LinearQFunction::to_json) output.
     ///
     /// # Errors
-    /// [`Error::Format`] for malformed JSON, another format version, or custom or real blocks
-    /// (closures cannot be saved: rebuild the basis and use
+    /// [`Error::Format`] for malformed JSON, another format version, a real block whose
+    /// recorded family gives another number of features, or custom blocks and real blocks of
+    /// a custom family (closures cannot be saved: rebuild the basis and use
     /// [`load_weights_json`](LinearQFunction::load_weights_json)); the basis errors otherwise.
+    /// Real blocks of [`RealFeatures::rbf`] and [`RealFeatures::polynomial`] are rebuilt from
+    /// their recorded parameters.
     pub fn from_json(json: &str, options: &PlanOptions) -> Result<Self> {
         let file = Self::parse_file(json)?;
         let mut basis =
@@ -133,6 +145,25 @@ impl LinearQFunction {
                         b.num_features,
                         values,
                     )?;
+                }
+                ("real", _) if b.spec.is_some() => {
+                    let (Some(spec), Some(inputs)) = (&b.spec, b.inputs) else {
+                        return Err(format_error(format!(
+                            "real block {:?} records no observation entries",
+                            b.name
+                        )));
+                    };
+                    let features = RealFeatures::from_spec(spec)?;
+                    let name = b.name.clone();
+                    basis.add_real(b.name, b.owner, inputs, b.agent_scope, features)?;
+                    let built = basis.blocks().last().map_or(0, |blk| blk.num_features());
+                    if built != b.num_features {
+                        return Err(format_error(format!(
+                            "real block {name:?}: its family gives {built} features, the file \
+                             records {}",
+                            b.num_features
+                        )));
+                    }
                 }
                 ("custom", _) | ("real", _) => {
                     return Err(format_error(format!(
