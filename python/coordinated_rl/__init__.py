@@ -9,6 +9,14 @@
   local features) on any PettingZoo ``ParallelEnv`` with discrete actions.
 """
 
-from coordinated_rl._core import Basis, CoordinationGraph, EliminationPlan, QFunction, Simulator, __version__
+from coordinated_rl._core import (
+    Basis,
+    CoordinationGraph,
+    EliminationPlan,
+    LocalPolicy,
+    QFunction,
+    Simulator,
+    __version__,
+)
 
-__all__ = ["Basis", "CoordinationGraph", "EliminationPlan", "QFunction", "Simulator", "__version__"]
+__all__ = ["Basis", "CoordinationGraph", "EliminationPlan", "LocalPolicy", "QFunction", "Simulator", "__version__"]

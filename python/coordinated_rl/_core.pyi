@@ -13,13 +13,16 @@ __all__ = [
     "Basis",
     "CoordinationGraph",
     "EliminationPlan",
+    "LocalPolicy",
     "Simulator",
     "QFunction",
     "evaluate",
     "evaluate_foreign",
+    "evaluate_local",
     "exact",
     "train",
     "train_foreign",
+    "train_local",
     "__version__",
 ]
 
@@ -299,6 +302,23 @@ def train(
     sim: Simulator, learner: str, basis: str = "pair", seed: int = 0, config_json: str | None = None
 ) -> tuple[QFunction, str]: ...
 def evaluate(sim: Simulator, q: QFunction, seed: int = 0, config_json: str | None = None) -> str: ...
+@final
+class LocalPolicy:
+    """The greedy joint policy of independent tabular agents (DR or DVF)."""
+
+    @property
+    def num_agents(self) -> int: ...
+    def act(self, state: npt.ArrayLike) -> _IntArray:
+        """Every agent's argmax on its own table at ``state``."""
+
+def train_local(
+    sim: Simulator, scheme: str, seed: int = 0, config_json: str | None = None
+) -> tuple[LocalPolicy, str]:
+    """DR ("dr") or DVF ("dvf") on a built-in environment; the policy and a JSON report."""
+def evaluate_local(
+    sim: Simulator, policy: LocalPolicy, seed: int = 0, config_json: str | None = None
+) -> str:
+    """The evaluation protocol of a LocalPolicy, as JSON."""
 def exact(sim: Simulator, q: QFunction | None = None, config_json: str | None = None) -> str:
     """The exact optimum, random and (with q) greedy values of the model, as JSON."""
 def train_foreign(

@@ -22,10 +22,12 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from coordinated_rl._core import Basis, QFunction, Simulator
+from coordinated_rl._core import Basis, LocalPolicy, QFunction, Simulator
 from coordinated_rl._core import evaluate as _evaluate
 from coordinated_rl._core import evaluate_foreign as _evaluate_foreign
+from coordinated_rl._core import evaluate_local as _evaluate_local
 from coordinated_rl._core import exact as _exact
+from coordinated_rl._core import train_local as _train_local
 from coordinated_rl._core import train as _train
 from coordinated_rl._core import train_foreign as _train_foreign
 
@@ -34,6 +36,14 @@ class TrainResult(NamedTuple):
     """A learned Q-function and its learner's report (the Rust report as a dict)."""
 
     q: QFunction
+    report: dict[str, Any]
+
+
+class LocalResult(NamedTuple):
+    """A distributed tabular baseline's policy and its report (``scheme``, ``steps``, per
+    episode ``episode_returns`` and ``epsilons``)."""
+
+    policy: LocalPolicy
     report: dict[str, Any]
 
 
@@ -343,13 +353,30 @@ def lp(env: Any, basis: str = "pair", **config: Any) -> TrainResult:
     return _train_with("lp", env, basis, 0, config)
 
 
-def evaluate(env: Any, q: QFunction, seed: int = 0, **config: Any) -> EvalResult:
+def dr(env: Any, seed: int = 0, **config: Any) -> LocalResult:
+    """Distributed reward (DR), the tabular baseline of Guestrin, Lagoudakis & Parr (2002):
+    every agent Q-learns its own table over its local state from its neighbours' rewards; on a
+    built-in environment. Keyword overrides of ``DistributedConfig`` fields."""
+    p, report = _train_local(_sim(env), "dr", seed, json.dumps(config) if config else None)
+    return LocalResult(p, json.loads(report))
+
+
+def dvf(env: Any, seed: int = 0, **config: Any) -> LocalResult:
+    """Distributed value function (DVF): every agent's own table learns from its own reward
+    and its neighbours' next values; as :func:`dr` otherwise."""
+    p, report = _train_local(_sim(env), "dvf", seed, json.dumps(config) if config else None)
+    return LocalResult(p, json.loads(report))
+
+
+def evaluate(env: Any, q: QFunction | LocalPolicy, seed: int = 0, **config: Any) -> EvalResult:
     """The Monte-Carlo evaluation protocol of ``q``'s greedy policy (default: 20 runs of 100
     steps; value per agent); keyword overrides of ``EvalConfig`` fields. On a foreign
     ``ParallelEnv`` or a :class:`ParallelEnvAdapter` (``discount=`` required) the runs go one
     after another through the adapter, as for a Q-function of ours whose basis reads the
     adapter's state rather than the simulator's (one trained with a :class:`Basis`)."""
-    if _is_foreign(env, q):
+    if isinstance(q, LocalPolicy):
+        out = _evaluate_local(_sim(env), q, seed, json.dumps(config) if config else None)
+    elif _is_foreign(env, q):
         config = dict(config)
         adapter = _adapter(env)
         discount = _foreign_discount(config, env)

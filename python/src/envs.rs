@@ -42,6 +42,15 @@ impl Env {
         }
     }
 
+    /// The environment's factored model.
+    pub(crate) fn factored_mdp(&self) -> coordinated_rl::Result<FactoredMdp> {
+        match self {
+            Env::SysAdmin(e) => e.to_factored_mdp(),
+            Env::FireFighting(e) => e.to_factored_mdp(),
+            Env::Factored(e) => Ok(e.clone()),
+        }
+    }
+
     /// Number of actions of every agent.
     pub(crate) fn action_counts(&self) -> &[usize] {
         match self {

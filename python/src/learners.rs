@@ -6,12 +6,15 @@ use coordinated_rl::elimination::PlanOptions;
 use coordinated_rl::env::firefighting::{firefighting_basis, firefighting_state_basis};
 use coordinated_rl::env::sysadmin::{sysadmin_basis_coded, sysadmin_state_basis};
 use coordinated_rl::eval::{EvalConfig, evaluate_with_seed, stream_rng};
+use coordinated_rl::learn::baselines::{
+    DistributedConfig, DistributedScheme, LocalGreedyPolicy, train_distributed,
+};
 use coordinated_rl::learn::fit::SampledLspi;
 use coordinated_rl::learn::independent::independent_q_learning;
 use coordinated_rl::learn::lspi::LspiConfig;
 use coordinated_rl::learn::policy_gradient::{PolicyGradientConfig, policy_gradient};
 use coordinated_rl::learn::qlearning::{QLearningConfig, coordinated_q_learning};
-use coordinated_rl::mdp::{ExactConfig, ExactSolver};
+use coordinated_rl::mdp::{ExactConfig, ExactSolver, FactoredLocalView, Policy};
 use coordinated_rl::planning::{FactoredLp, LpConfig, local_state_basis, lp_q_function};
 use coordinated_rl::qfunction::{GreedyPolicy, LinearQFunction, QWorkspace};
 use numpy::{IntoPyArray, PyArray1};
@@ -483,11 +486,7 @@ pub fn exact(
         None => None,
     };
     let out = py.detach(|| -> coordinated_rl::Result<serde_json::Value> {
-        let mdp = match &env {
-            Env::SysAdmin(e) => e.to_factored_mdp()?,
-            Env::FireFighting(e) => e.to_factored_mdp()?,
-            Env::Factored(m) => m.clone(),
-        };
+        let mdp = env.factored_mdp()?;
         let solver = ExactSolver::new(&mdp, config)?;
         let optimal = solver.initial_value(&solver.solve()?.values)?;
         let joint = solver.space().num_joint_actions() as f64;
@@ -511,6 +510,106 @@ pub fn exact(
         Ok(out)
     });
     Ok(out.py()?.to_string())
+}
+
+/// The greedy joint policy of independent tabular agents (DR or DVF: every agent its own
+/// Q-table over its local state, no coordination), trained on a built-in environment.
+#[pyclass(module = "coordinated_rl._core", frozen)]
+pub struct LocalPolicy {
+    policy: LocalGreedyPolicy<FactoredLocalView>,
+    agents: usize,
+}
+
+#[pymethods]
+impl LocalPolicy {
+    /// Number of agents.
+    #[getter]
+    fn num_agents(&self) -> usize {
+        self.agents
+    }
+
+    /// The joint action at `state` (every agent's argmax on its own table; int64 array).
+    fn act<'py>(
+        &self,
+        py: Python<'py>,
+        state: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyArray1<i64>>> {
+        let x = usize_vec(state, "state")?;
+        let mut a = vec![0; self.agents];
+        // A deterministic policy: the generator is not drawn from.
+        self.policy.act(&x, &mut a, &mut stream_rng(0, 0)).py()?;
+        Ok(a.iter()
+            .map(|&v| v as i64)
+            .collect::<Vec<_>>()
+            .into_pyarray(py))
+    }
+
+    fn __repr__(&self) -> String {
+        format!("LocalPolicy(num_agents={})", self.agents)
+    }
+}
+
+/// Trains the distributed tabular baselines of Guestrin et al. on a built-in environment:
+/// `scheme` "dr" (distributed reward) or "dvf" (distributed value function), local tables over
+/// the model's local states; `config_json` overrides `DistributedConfig` fields. Returns the
+/// policy and a JSON report (`scheme`, `steps`, `episode_returns`, `epsilons`).
+#[pyfunction]
+#[pyo3(signature = (sim, scheme, seed=0, config_json=None))]
+pub fn train_local(
+    py: Python<'_>,
+    sim: &Bound<'_, Simulator>,
+    scheme: &str,
+    seed: u64,
+    config_json: Option<&str>,
+) -> PyResult<(LocalPolicy, String)> {
+    let env = shared(sim)?.env.clone();
+    let scheme = match scheme {
+        "dr" => DistributedScheme::Reward,
+        "dvf" => DistributedScheme::ValueFunction,
+        other => return Err(value_error(format!("unknown scheme {other:?} (dr, dvf)"))),
+    };
+    let config: DistributedConfig =
+        config_with_discount(config_json, "DistributedConfig", Some(env.discount()))?;
+    py.detach(|| -> PyResult<(LocalPolicy, String)> {
+        let mdp = env.factored_mdp().py()?;
+        let view = FactoredLocalView::new(&mdp).py()?;
+        let mut rng = stream_rng(seed, 0);
+        let r =
+            with_env!(&env, e => train_distributed(e, &view, scheme, &config, &mut rng)).py()?;
+        let report = serde_json::json!({
+            "scheme": r.scheme,
+            "steps": r.steps,
+            "episode_returns": r.episode_returns,
+            "epsilons": r.epsilons,
+        });
+        let agents = mdp.action_counts().len();
+        Ok((
+            LocalPolicy {
+                policy: r.policy,
+                agents,
+            },
+            report.to_string(),
+        ))
+    })
+}
+
+/// The evaluation protocol of a [`LocalPolicy`] on `sim`'s environment (as [`evaluate`]).
+#[pyfunction]
+#[pyo3(signature = (sim, policy, seed=0, config_json=None))]
+pub fn evaluate_local(
+    py: Python<'_>,
+    sim: &Bound<'_, Simulator>,
+    policy: &Bound<'_, LocalPolicy>,
+    seed: u64,
+    config_json: Option<&str>,
+) -> PyResult<String> {
+    let env = shared(sim)?.env.clone();
+    let config: EvalConfig = config_with_discount(config_json, "EvalConfig", Some(env.discount()))?;
+    let policy = policy.get().policy.clone();
+    py.detach(|| -> PyResult<String> {
+        let r = with_env!(&env, e => evaluate_with_seed(e, &policy, &config, seed)).py()?;
+        report_json(&r)
+    })
 }
 
 /// Rebuilds a pickled [`QFunction`] (the inverse of its `__reduce__`).

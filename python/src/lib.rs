@@ -22,7 +22,10 @@ mod _core {
     #[pymodule_export]
     use super::foreign::{PyBasis, evaluate_foreign, train_foreign};
     #[pymodule_export]
-    use super::learners::{_restore_qfunction, QFunction, evaluate, exact, train};
+    use super::learners::{
+        _restore_qfunction, LocalPolicy, QFunction, evaluate, evaluate_local, exact, train,
+        train_local,
+    };
 
     use super::*;
 

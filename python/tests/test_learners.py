@@ -213,3 +213,34 @@ def test_learners_take_the_environment_discount():
         assert learn.evaluate(env, q).mean > 0
     with pytest.raises(ValueError, match="discount"):
         learn.lspi(env, discount=0.95)
+
+
+@pytest.mark.parametrize("scheme", ["dr", "dvf"])
+def test_distributed_baselines_from_python(scheme):
+    from coordinated_rl import LocalPolicy
+
+    env = sysadmin_v0.parallel_env(topology="star", n=4)
+    policy, report = getattr(learn, scheme)(env, seed=1, episodes_per_agent=20)
+    assert isinstance(policy, LocalPolicy) and policy.num_agents == 4
+    assert report["scheme"] and report["steps"] == 20 * 4 * 100
+    assert len(report["episode_returns"]) == 80
+    again, _ = getattr(learn, scheme)(env, seed=1, episodes_per_agent=20)
+    value = learn.evaluate(env, policy, seed=2)
+    assert value == learn.evaluate(env, again, seed=2)
+    # The protocol's value against a rollout of policy.act from Python (other random streams).
+    returns = []
+    for k in range(40):
+        env.reset(seed=500 + k)
+        ret, g = 0.0, 1.0
+        for _ in range(100):
+            a = policy.act(env.state())
+            _, rew, _, _, _ = env.step({ag: int(a[i]) for i, ag in enumerate(env.possible_agents)})
+            ret += g * sum(rew.values())
+            g *= env.sim.discount
+        returns.append(ret / 4)
+    se = np.hypot(value.std_error, np.std(returns) / np.sqrt(len(returns)))
+    assert abs(value.mean - np.mean(returns)) < 4 * se + 1e-9
+    # Measured (seed 1): DR 4.19, DVF 4.25 per agent; random 1.94; LSPI pair 4.25.
+    assert value.mean > random_policy_value(env) + 1.5
+    with pytest.raises(ValueError, match="unknown parameter"):
+        getattr(learn, scheme)(env, no_such_field=1)
