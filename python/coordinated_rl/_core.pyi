@@ -18,7 +18,6 @@ __all__ = [
     "QFunction",
     "evaluate",
     "evaluate_foreign",
-    "evaluate_local",
     "exact",
     "train",
     "train_foreign",
@@ -301,7 +300,9 @@ def _restore_qfunction(json: str) -> QFunction:
 def train(
     sim: Simulator, learner: str, basis: str = "pair", seed: int = 0, config_json: str | None = None
 ) -> tuple[QFunction, str]: ...
-def evaluate(sim: Simulator, q: QFunction, seed: int = 0, config_json: str | None = None) -> str: ...
+def evaluate(
+    sim: Simulator, policy: QFunction | LocalPolicy, seed: int = 0, config_json: str | None = None
+) -> str: ...
 @final
 class LocalPolicy:
     """The greedy joint policy of independent tabular agents (DR or DVF)."""
@@ -315,10 +316,6 @@ def train_local(
     sim: Simulator, scheme: str, seed: int = 0, config_json: str | None = None
 ) -> tuple[LocalPolicy, str]:
     """DR ("dr") or DVF ("dvf") on a built-in environment; the policy and a JSON report."""
-def evaluate_local(
-    sim: Simulator, policy: LocalPolicy, seed: int = 0, config_json: str | None = None
-) -> str:
-    """The evaluation protocol of a LocalPolicy, as JSON."""
 def exact(sim: Simulator, q: QFunction | None = None, config_json: str | None = None) -> str:
     """The exact optimum, random and (with q) greedy values of the model, as JSON."""
 def train_foreign(

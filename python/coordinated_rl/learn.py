@@ -25,7 +25,6 @@ import numpy as np
 from coordinated_rl._core import Basis, LocalPolicy, QFunction, Simulator
 from coordinated_rl._core import evaluate as _evaluate
 from coordinated_rl._core import evaluate_foreign as _evaluate_foreign
-from coordinated_rl._core import evaluate_local as _evaluate_local
 from coordinated_rl._core import exact as _exact
 from coordinated_rl._core import train_local as _train_local
 from coordinated_rl._core import train as _train
@@ -374,9 +373,9 @@ def evaluate(env: Any, q: QFunction | LocalPolicy, seed: int = 0, **config: Any)
     ``ParallelEnv`` or a :class:`ParallelEnvAdapter` (``discount=`` required) the runs go one
     after another through the adapter, as for a Q-function of ours whose basis reads the
     adapter's state rather than the simulator's (one trained with a :class:`Basis`)."""
-    if isinstance(q, LocalPolicy):
-        out = _evaluate_local(_sim(env), q, seed, json.dumps(config) if config else None)
-    elif _is_foreign(env, q):
+    if not isinstance(q, (QFunction, LocalPolicy)):
+        raise TypeError(f"expected a QFunction or a LocalPolicy, got {type(q).__name__}")
+    if isinstance(q, QFunction) and _is_foreign(env, q):
         config = dict(config)
         adapter = _adapter(env)
         discount = _foreign_discount(config, env)

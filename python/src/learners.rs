@@ -443,22 +443,33 @@ pub fn train(
     }
 }
 
-/// The Monte-Carlo evaluation protocol of the greedy policy of `q` on `sim`'s environment
-/// (default: 20 runs of 100 steps, value per agent), as JSON (`mean`, `std`, `std_error`,
-/// `run_values`); `config_json` overrides `EvalConfig` fields. Deterministic in `seed`.
+/// The Monte-Carlo evaluation protocol of a policy on `sim`'s environment (default: 20 runs
+/// of 100 steps, value per agent), as JSON (`mean`, `std`, `std_error`, `run_values`):
+/// `policy` a [`QFunction`] (its greedy policy) or a [`LocalPolicy`]; `config_json` overrides
+/// `EvalConfig` fields. Deterministic in `seed`.
 #[pyfunction]
-#[pyo3(signature = (sim, q, seed=0, config_json=None))]
+#[pyo3(signature = (sim, policy, seed=0, config_json=None))]
 pub fn evaluate(
     py: Python<'_>,
     sim: &Bound<'_, Simulator>,
-    q: &Bound<'_, QFunction>,
+    policy: &Bound<'_, PyAny>,
     seed: u64,
     config_json: Option<&str>,
 ) -> PyResult<String> {
     // Copies, so that neither object stays borrowed while the evaluation runs.
     let env = shared(sim)?.env.clone();
     let config: EvalConfig = config_with_discount(config_json, "EvalConfig", Some(env.discount()))?;
-    let policy = GreedyPolicy::new(shared(q)?.q.clone());
+    let policy: Box<dyn coordinated_rl::mdp::Policy<Vec<usize>> + Send + Sync> =
+        if let Ok(q) = policy.cast::<QFunction>() {
+            Box::new(GreedyPolicy::new(shared(q)?.q.clone()))
+        } else if let Ok(p) = policy.cast::<LocalPolicy>() {
+            Box::new(p.get().policy.clone())
+        } else {
+            return Err(pyo3::exceptions::PyTypeError::new_err(format!(
+                "expected a QFunction or a LocalPolicy, got {}",
+                policy.get_type().name()?
+            )));
+        };
     py.detach(|| -> PyResult<String> {
         let r = with_env!(&env, e => evaluate_with_seed(e, &policy, &config, seed)).py()?;
         report_json(&r)
@@ -590,25 +601,6 @@ pub fn train_local(
             },
             report.to_string(),
         ))
-    })
-}
-
-/// The evaluation protocol of a [`LocalPolicy`] on `sim`'s environment (as [`evaluate`]).
-#[pyfunction]
-#[pyo3(signature = (sim, policy, seed=0, config_json=None))]
-pub fn evaluate_local(
-    py: Python<'_>,
-    sim: &Bound<'_, Simulator>,
-    policy: &Bound<'_, LocalPolicy>,
-    seed: u64,
-    config_json: Option<&str>,
-) -> PyResult<String> {
-    let env = shared(sim)?.env.clone();
-    let config: EvalConfig = config_with_discount(config_json, "EvalConfig", Some(env.discount()))?;
-    let policy = policy.get().policy.clone();
-    py.detach(|| -> PyResult<String> {
-        let r = with_env!(&env, e => evaluate_with_seed(e, &policy, &config, seed)).py()?;
-        report_json(&r)
     })
 }
 

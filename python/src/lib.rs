@@ -23,8 +23,7 @@ mod _core {
     use super::foreign::{PyBasis, evaluate_foreign, train_foreign};
     #[pymodule_export]
     use super::learners::{
-        _restore_qfunction, LocalPolicy, QFunction, evaluate, evaluate_local, exact, train,
-        train_local,
+        _restore_qfunction, LocalPolicy, QFunction, evaluate, exact, train, train_local,
     };
 
     use super::*;

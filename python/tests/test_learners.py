@@ -244,3 +244,5 @@ def test_distributed_baselines_from_python(scheme):
     assert value.mean > random_policy_value(env) + 1.5
     with pytest.raises(ValueError, match="unknown parameter"):
         getattr(learn, scheme)(env, no_such_field=1)
+    with pytest.raises(TypeError, match="QFunction or a LocalPolicy"):
+        learn.evaluate(env, report)
