@@ -108,7 +108,7 @@ pub mod uai;
 pub use rand;
 
 // The engine.
-pub use elimination::{BatchWorkspace, EliminationPlan, PlanOptions, Workspace};
+pub use elimination::{BatchWorkspace, EliminationPlan, Parallelism, PlanOptions, Workspace};
 pub use error::{Error, Result};
 pub use factor::{Factor, MaxOut, VarId};
 pub use graph::{CoordinationGraph, FactorId};

@@ -4,7 +4,7 @@ mod common;
 
 use common::arb_graph;
 use coordinated_rl::elimination::{
-    BatchWorkspace, EliminationPlan, PlanOptions, Workspace, instance_rng,
+    BatchWorkspace, EliminationPlan, Parallelism, PlanOptions, Workspace, instance_rng,
 };
 use coordinated_rl::memory::MemoryCap;
 use coordinated_rl::{CoordinationGraph, Error, Factor, FactorId, VarId};
@@ -208,46 +208,24 @@ fn parallel_passes_do_not_depend_on_the_thread_count() {
         fill(&mut bws, &tables);
         let bits = |xs: &[f64]| xs.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         let go = |bws: &mut BatchWorkspace, par: bool| -> Run {
-            let max = bits(
-                if par {
-                    plan.max_batch_par(bws)
-                } else {
-                    plan.max_batch(bws)
-                }
-                .unwrap(),
-            );
+            bws.set_parallelism(if par {
+                Parallelism::Threads
+            } else {
+                Parallelism::Sequential
+            });
+            let max = bits(plan.max_batch(bws).unwrap());
             let args: Vec<usize> = (0..batch)
                 .flat_map(|b| bws.assignment(b).to_vec())
                 .collect();
-            let z = bits(
-                if par {
-                    plan.ln_partition_batch_par(bws, 0.7)
-                } else {
-                    plan.ln_partition_batch(bws, 0.7)
-                }
-                .unwrap(),
-            );
-            let mz = bits(
-                if par {
-                    plan.marginals_batch_par(bws, 1.3)
-                } else {
-                    plan.marginals_batch(bws, 1.3)
-                }
-                .unwrap(),
-            );
+            let z = bits(plan.ln_partition_batch(bws, 0.7).unwrap());
+            let mz = bits(plan.marginals_batch(bws, 1.3).unwrap());
             let mut marg = Vec::new();
             for b in 0..batch {
                 for v in 0..40 {
                     marg.extend(bits(bws.var_marginal(b, VarId::new(v))));
                 }
             }
-            let samples = if par {
-                plan.sample_batch_par(bws, 1.0, 5)
-            } else {
-                plan.sample_batch(bws, 1.0, 5)
-            }
-            .unwrap()
-            .to_vec();
+            let samples = plan.sample_batch(bws, 1.0, 5).unwrap().to_vec();
             (max, args, z, mz, marg, samples)
         };
         match threads {

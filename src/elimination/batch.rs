@@ -41,6 +41,18 @@ use crate::simd::avx2_method;
 /// whole pass whose working set is that of [`LANES`] single queries (so it stays in cache).
 pub const LANES: usize = 4;
 
+/// Where the batched passes of a [`BatchWorkspace`] run ([`BatchWorkspace::set_parallelism`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+#[non_exhaustive]
+pub enum Parallelism {
+    /// On the calling thread, chunk after chunk, with no allocation (the default).
+    #[default]
+    Sequential,
+    /// The chunks of [`LANES`] instances spread over the threads of the current rayon pool;
+    /// the same bits as [`Sequential`](Self::Sequential) for any number of threads.
+    Threads,
+}
+
 /// Preallocated buffers for batched queries of B instances on one [`EliminationPlan`].
 ///
 /// Build it with [`EliminationPlan::batch_workspace`]; every instance starts with the graph's
@@ -56,6 +68,8 @@ pub const LANES: usize = 4;
 pub struct BatchWorkspace {
     plan_id: u64,
     batch: usize,
+    /// Whether the batched passes spread their chunks over rayon's threads.
+    parallelism: Parallelism,
     num_vars: usize,
     /// Entries of one instance's arena (inputs, then messages).
     arena_len: usize,
@@ -180,6 +194,7 @@ impl EliminationPlan {
             }
         }
         Ok(BatchWorkspace {
+            parallelism: Parallelism::Sequential,
             plan_id: self.id,
             batch,
             num_vars: self.cards.len(),
@@ -227,22 +242,14 @@ impl EliminationPlan {
     ///
     /// # Complexity
     /// O(B × Σ combined-table entries × inputs per step), in rows of [`LANES`] instances; no
-    /// allocation.
+    /// allocation on the calling thread ([`Parallelism::Sequential`], the default). Under
+    /// [`Parallelism::Threads`] ([`BatchWorkspace::set_parallelism`]) the chunks are spread over
+    /// the threads of the current rayon pool (run it inside `ThreadPool::install` to choose the
+    /// pool), with the same bits for any number of threads — every chunk is computed alone, as
+    /// on one thread — and a little allocation per call (rayon's tasks and one scratch copy
+    /// per task). The same holds for every batched pass.
     pub fn max_batch<'w>(&self, ws: &'w mut BatchWorkspace) -> Result<&'w [f64]> {
-        self.run_batch(ws, Pass::Max, false)?;
-        Ok(&ws.values)
-    }
-
-    /// [`max_batch`](EliminationPlan::max_batch) with the chunks of [`LANES`] instances spread
-    /// over the threads of the current rayon pool (run it inside `ThreadPool::install` to choose
-    /// the pool). The results are the same bits for any number of threads: every chunk is
-    /// computed alone, as in the sequential call. Allocates a little per call (rayon's tasks and
-    /// one scratch copy per task).
-    ///
-    /// # Errors
-    /// As [`max_batch`](EliminationPlan::max_batch).
-    pub fn max_batch_par<'w>(&self, ws: &'w mut BatchWorkspace) -> Result<&'w [f64]> {
-        self.run_batch(ws, Pass::Max, true)?;
+        self.run_batch(ws, Pass::Max)?;
         Ok(&ws.values)
     }
 
@@ -261,22 +268,7 @@ impl EliminationPlan {
         ws: &'w mut BatchWorkspace,
         beta: f64,
     ) -> Result<&'w [f64]> {
-        self.run_batch(ws, Pass::LnZ { beta }, false)?;
-        Ok(&ws.values)
-    }
-
-    /// [`ln_partition_batch`](EliminationPlan::ln_partition_batch) over the threads of the
-    /// current rayon pool; the same bits for any number of threads (see
-    /// [`max_batch_par`](EliminationPlan::max_batch_par)).
-    ///
-    /// # Errors
-    /// As [`ln_partition_batch`](EliminationPlan::ln_partition_batch).
-    pub fn ln_partition_batch_par<'w>(
-        &self,
-        ws: &'w mut BatchWorkspace,
-        beta: f64,
-    ) -> Result<&'w [f64]> {
-        self.run_batch(ws, Pass::LnZ { beta }, true)?;
+        self.run_batch(ws, Pass::LnZ { beta })?;
         Ok(&ws.values)
     }
 
@@ -317,22 +309,7 @@ impl EliminationPlan {
     /// # Ok::<(), coordinated_rl::Error>(())
     /// ```
     pub fn marginals_batch<'w>(&self, ws: &'w mut BatchWorkspace, beta: f64) -> Result<&'w [f64]> {
-        self.run_batch(ws, Pass::Marginals { beta }, false)?;
-        Ok(&ws.values)
-    }
-
-    /// [`marginals_batch`](EliminationPlan::marginals_batch) over the threads of the current
-    /// rayon pool; the same bits for any number of threads (see
-    /// [`max_batch_par`](EliminationPlan::max_batch_par)).
-    ///
-    /// # Errors
-    /// As [`marginals_batch`](EliminationPlan::marginals_batch).
-    pub fn marginals_batch_par<'w>(
-        &self,
-        ws: &'w mut BatchWorkspace,
-        beta: f64,
-    ) -> Result<&'w [f64]> {
-        self.run_batch(ws, Pass::Marginals { beta }, true)?;
+        self.run_batch(ws, Pass::Marginals { beta })?;
         Ok(&ws.values)
     }
 
@@ -356,29 +333,15 @@ impl EliminationPlan {
         beta: f64,
         seed: u64,
     ) -> Result<&'w [usize]> {
-        self.run_batch(ws, Pass::Sample { beta, seed }, false)?;
+        self.run_batch(ws, Pass::Sample { beta, seed })?;
         Ok(&ws.samples)
     }
 
-    /// [`sample_batch`](EliminationPlan::sample_batch) over the threads of the current rayon
-    /// pool; the same samples for any number of threads (see
-    /// [`max_batch_par`](EliminationPlan::max_batch_par)).
-    ///
-    /// # Errors
-    /// As [`sample_batch`](EliminationPlan::sample_batch).
-    pub fn sample_batch_par<'w>(
-        &self,
-        ws: &'w mut BatchWorkspace,
-        beta: f64,
-        seed: u64,
-    ) -> Result<&'w [usize]> {
-        self.run_batch(ws, Pass::Sample { beta, seed }, true)?;
-        Ok(&ws.samples)
-    }
-
-    /// Validates, then runs `pass` over every chunk, in order on this thread or over rayon.
-    fn run_batch(&self, ws: &mut BatchWorkspace, pass: Pass, parallel: bool) -> Result<()> {
+    /// Validates, then runs `pass` over every chunk, in order on this thread or over rayon
+    /// ([`BatchWorkspace::set_parallelism`]).
+    fn run_batch(&self, ws: &mut BatchWorkspace, pass: Pass) -> Result<()> {
         self.check_batch(ws)?;
+        let parallel = ws.parallelism == Parallelism::Threads;
         match pass {
             Pass::Max => {}
             Pass::LnZ { beta } | Pass::Marginals { beta } | Pass::Sample { beta, .. } => {
@@ -1030,6 +993,23 @@ fn pow2(e: i32) -> f64 {
 }
 
 impl BatchWorkspace {
+    /// Whether the batched passes on this workspace run on the calling thread (the default) or
+    /// over rayon's threads; the results are the same bits either way.
+    pub fn set_parallelism(&mut self, parallelism: Parallelism) {
+        self.parallelism = parallelism;
+    }
+
+    /// [`set_parallelism`](Self::set_parallelism) as a builder step.
+    pub fn with_parallelism(mut self, parallelism: Parallelism) -> Self {
+        self.parallelism = parallelism;
+        self
+    }
+
+    /// The workspace's [`Parallelism`].
+    pub fn parallelism(&self) -> Parallelism {
+        self.parallelism
+    }
+
     /// Number of instances B.
     pub fn batch_size(&self) -> usize {
         self.batch

@@ -34,7 +34,7 @@ mod plan;
 mod sample;
 mod sum_product;
 
-pub use batch::{BatchWorkspace, LANES, instance_rng};
+pub use batch::{BatchWorkspace, LANES, Parallelism, instance_rng};
 pub use layout::FactorLayout;
 pub use maxplus::{
     MaxPlus, MaxPlusOptions, MaxPlusResult, MaxPlusSchedule, MaxSolution, MaxSolver, maximize,
