@@ -638,6 +638,38 @@ fn weight_files_rebuild_rbf_and_polynomial_blocks() {
         assert_eq!(v.to_bits(), back.greedy(&mut ws2, &x).unwrap().to_bits());
         assert_eq!(ws.action(), ws2.action());
     }
+    // A file written before blocks recorded their parameters (no `spec`): its weights load
+    // into the same structure, and from_json refuses it as before.
+    let mut old: serde_json::Value = serde_json::from_str(&json).unwrap();
+    for b in old["blocks"].as_array_mut().unwrap() {
+        b.as_object_mut().unwrap().remove("spec");
+    }
+    let old = old.to_string();
+    assert!(!old.contains("\"spec\""));
+    let mut same = LinearQFunction::new(q.basis().clone(), &PlanOptions::default()).unwrap();
+    same.load_weights_json(&old).unwrap();
+    assert_eq!(same.weights(), q.weights());
+    assert!(matches!(
+        LinearQFunction::from_json(&old, &PlanOptions::default()),
+        Err(Error::Format { .. })
+    ));
+    // Parameters that disagree with the recorded family name, weights that do not add up to
+    // the recorded sizes: refused before anything is built.
+    let renamed = json.replacen("\"width\":1.0", "\"width\":2.0", 1);
+    assert_ne!(
+        renamed, json,
+        "the test's edit must hit the rbf grid's width"
+    );
+    assert!(matches!(
+        LinearQFunction::from_json(&renamed, &PlanOptions::default()),
+        Err(Error::Format { .. })
+    ));
+    let mut short: serde_json::Value = serde_json::from_str(&json).unwrap();
+    short["weights"].as_array_mut().unwrap().pop();
+    assert!(matches!(
+        LinearQFunction::from_json(&short.to_string(), &PlanOptions::default()),
+        Err(Error::Format { .. })
+    ));
     // A recorded size that the family does not give.
     let tampered = json.replacen("\"degree\":2", "\"degree\":3", 1);
     assert_ne!(

@@ -294,7 +294,7 @@ def _restore_plan(
 def _restore_simulator(json: str) -> Simulator:
     """Unpickling of a :class:`Simulator`."""
 
-def _restore_qfunction(json: str) -> QFunction:
+def _restore_qfunction(json: str, layout: str | None = None) -> QFunction:
     """Unpickling of a :class:`QFunction`."""
 
 def train(

@@ -49,7 +49,8 @@ class LocalResult(NamedTuple):
 class ExactResult(NamedTuple):
     """Exact values under the initial-state distribution (totals over the agents): the optimum,
     the uniform random policy, and, for a Q-function, its greedy policy and its score
-    (value − random) / (optimal − random); ``None`` without one."""
+    (value − random) / (optimal − random). ``value`` and ``score`` are ``None`` without a
+    Q-function; ``score`` also when optimal = random (every policy is then optimal)."""
 
     optimal: float
     random: float
@@ -249,6 +250,11 @@ def _is_foreign(env: Any, q: QFunction) -> bool:
     if not isinstance(sim, Simulator):
         return True
     if env is sim:
+        if q.layout == "adapter":
+            raise TypeError(
+                "this Q-function reads a ParallelEnvAdapter's state: pass the environment (or its "
+                "adapter), not its Simulator"
+            )
         return False
     if q.layout is not None:
         return q.layout == "adapter"
@@ -354,8 +360,9 @@ def lp(env: Any, basis: str = "pair", **config: Any) -> TrainResult:
 
 def dr(env: Any, seed: int = 0, **config: Any) -> LocalResult:
     """Distributed reward (DR), the tabular baseline of Guestrin, Lagoudakis & Parr (2002):
-    every agent Q-learns its own table over its local state from its neighbours' rewards; on a
-    built-in environment. Keyword overrides of ``DistributedConfig`` fields."""
+    every agent Q-learns its own table over its local state from its neighbours' rewards.
+    Built-in environments only (the tables are over the model's local states). Keyword
+    overrides of ``DistributedConfig`` fields."""
     p, report = _train_local(_sim(env), "dr", seed, json.dumps(config) if config else None)
     return LocalResult(p, json.loads(report))
 
@@ -388,9 +395,11 @@ def evaluate(env: Any, q: QFunction | LocalPolicy, seed: int = 0, **config: Any)
 
 
 def exact(env: Any, q: QFunction | None = None, **config: Any) -> ExactResult:
-    """The exact solution of a built-in environment's model by value iteration over its flat
+    """Built-in environments only. The exact solution of the model by value iteration over its flat
     states (small models: ``ExactConfig``'s ``max_entries`` and ``memory_cap`` refuse the rest
     before allocating), and with ``q`` the exact value of its greedy policy; keyword overrides
     of ``ExactConfig`` fields."""
+    if q is not None and q.layout == "adapter":
+        raise TypeError("exact solving reads the model's state; this Q-function reads a ParallelEnvAdapter's")
     r = json.loads(_exact(_sim(env), q, json.dumps(config) if config else None))
     return ExactResult(r["optimal"], r["random"], r.get("value"), r.get("score"))

@@ -35,6 +35,10 @@ pub struct QFunction {
     layout: Option<&'static str>,
 }
 
+/// The arguments of [`_restore_qfunction`] a pickled [`QFunction`] carries: its JSON and its
+/// layout.
+type RestoreArgs = (String, Option<&'static str>);
+
 /// What `q` reads of a Python state: an integer sequence (the discrete values) for a basis
 /// without real inputs, a float sequence (the real observation) for one with real inputs and no
 /// discrete state variables, else a pair `(discrete, real)`.
@@ -221,12 +225,13 @@ impl QFunction {
     fn __reduce__<'py>(
         slf: &Bound<'py, Self>,
         py: Python<'py>,
-    ) -> PyResult<(Bound<'py, PyAny>, (String,))> {
-        let json = shared(slf)?.q.to_json().py()?;
+    ) -> PyResult<(Bound<'py, PyAny>, RestoreArgs)> {
+        let this = shared(slf)?;
+        let json = this.q.to_json().py()?;
         let restore = py
             .import("coordinated_rl._core")?
             .getattr("_restore_qfunction")?;
-        Ok((restore, (json,)))
+        Ok((restore, (json, this.layout)))
     }
 
     /// Writes the JSON file atomically (a temporary file next to `path`, then a rename).
@@ -283,10 +288,10 @@ fn fresh_q(env: &Env, kind: BasisKind, one_hot: bool) -> coordinated_rl::Result<
     } else {
         IndicatorCoding::Independent
     };
+    let mdp = env.factored_mdp()?;
     let basis = match env {
-        Env::SysAdmin(e) => sysadmin_basis_coded(e, &e.to_factored_mdp()?, kind, coding)?,
+        Env::SysAdmin(e) => sysadmin_basis_coded(e, &mdp, kind, coding)?,
         Env::FireFighting(e) => {
-            let mdp = e.to_factored_mdp()?;
             if one_hot {
                 local_basis_coded(&mdp, kind, IndicatorCoding::OneHot)?
             } else {
@@ -294,7 +299,7 @@ fn fresh_q(env: &Env, kind: BasisKind, one_hot: bool) -> coordinated_rl::Result<
             }
         }
         // The generic local bases of any factored MDP.
-        Env::Factored(mdp) => local_basis_coded(mdp, kind, coding)?,
+        Env::Factored(_) => local_basis_coded(&mdp, kind, coding)?,
     };
     LinearQFunction::new(basis, &PlanOptions::default())
 }
@@ -408,21 +413,11 @@ pub fn train(
             let config: LpConfig =
                 config_with_discount(config_json, "LpConfig", Some(env.discount()))?;
             py.detach(|| -> PyResult<_> {
-                let (mdp, sb) = match &env {
-                    Env::SysAdmin(e) => {
-                        let mdp = e.to_factored_mdp().py()?;
-                        let sb = sysadmin_state_basis(e, &mdp, kind).py()?;
-                        (mdp, sb)
-                    }
-                    Env::FireFighting(e) => {
-                        let mdp = e.to_factored_mdp().py()?;
-                        let sb = firefighting_state_basis(e, &mdp, kind).py()?;
-                        (mdp, sb)
-                    }
-                    Env::Factored(mdp) => {
-                        let sb = local_state_basis(mdp, kind).py()?;
-                        (mdp.clone(), sb)
-                    }
+                let mdp = env.factored_mdp().py()?;
+                let sb = match &env {
+                    Env::SysAdmin(e) => sysadmin_state_basis(e, &mdp, kind).py()?,
+                    Env::FireFighting(e) => firefighting_state_basis(e, &mdp, kind).py()?,
+                    Env::Factored(_) => local_state_basis(&mdp, kind).py()?,
                 };
                 let sol = FactoredLp::new(&mdp, &sb, &config).py()?.solve().py()?;
                 let q = lp_q_function(&mdp, &sb, &sol.weights, &PlanOptions::default()).py()?;
@@ -508,6 +503,24 @@ pub fn exact(
         )?;
         let mut out = serde_json::json!({ "optimal": optimal, "random": random });
         if let Some(q) = q {
+            let b = q.basis();
+            if b.action_counts() != mdp.action_counts()
+                || b.state_cards() != mdp.state_cards()
+                || b.real_inputs() != 0
+            {
+                return Err(coordinated_rl::Error::InvalidInput {
+                    what: "Q-function".into(),
+                    reason: format!(
+                        "it reads {} state variables and {} agents' actions (real inputs: {}); \
+                         the model has {} and {}",
+                        b.state_cards().len(),
+                        b.action_counts().len(),
+                        b.real_inputs(),
+                        mdp.state_cards().len(),
+                        mdp.action_counts().len()
+                    ),
+                });
+            }
             let mut ws = q.workspace();
             let v = solver.evaluate_policy(|x, a: &mut [usize]| -> coordinated_rl::Result<()> {
                 q.greedy(&mut ws, x)?;
@@ -606,8 +619,13 @@ pub fn train_local(
 
 /// Rebuilds a pickled [`QFunction`] (the inverse of its `__reduce__`).
 #[pyfunction]
-pub fn _restore_qfunction(json: &str) -> PyResult<QFunction> {
-    Ok(QFunction::new(
-        LinearQFunction::from_json(json, &PlanOptions::default()).py()?,
-    ))
+#[pyo3(signature = (json, layout=None))]
+pub fn _restore_qfunction(json: &str, layout: Option<&str>) -> PyResult<QFunction> {
+    let q = QFunction::new(LinearQFunction::from_json(json, &PlanOptions::default()).py()?);
+    Ok(match layout {
+        None => q,
+        Some("simulator") => q.with_layout("simulator"),
+        Some("adapter") => q.with_layout("adapter"),
+        Some(other) => return Err(value_error(format!("unknown layout {other:?}"))),
+    })
 }

@@ -269,3 +269,21 @@ def test_q_functions_over_real_features_pickle_and_reload(tmp_path):
     q.save(tmp_path / "q.json")
     loaded = type(q).load(tmp_path / "q.json")
     assert loaded.value(state, [1, 0, 1]) == q.value(state, [1, 0, 1])
+
+
+def test_layout_survives_pickling_and_guards_the_simulator_and_exact_paths():
+    import copy
+    import pickle
+
+    from coordinated_rl.envs import sysadmin_v0
+
+    env = sysadmin_v0.parallel_env(topology="ring", n=3)
+    q = learn.q_learning(env, basis=learn.local_basis(env, [(0, 1)]), seed=0, episodes_per_agent=3).q
+    assert copy.deepcopy(q).layout == "adapter" and pickle.loads(pickle.dumps(q)).layout == "adapter"
+    builtin = learn.q_learning(env, seed=0, episodes_per_agent=3).q
+    assert pickle.loads(pickle.dumps(builtin)).layout == "simulator"
+    with pytest.raises(TypeError, match="Simulator"):
+        learn.evaluate(env.sim, q)
+    with pytest.raises(TypeError, match="exact"):
+        learn.exact(env, q)
+    assert learn.exact(env, builtin).score is not None

@@ -25,7 +25,7 @@ fn is_zero(n: &usize) -> bool {
     *n == 0
 }
 
-#[derive(Serialize, Deserialize, PartialEq, Debug)]
+#[derive(Clone, Serialize, Deserialize, PartialEq, Debug)]
 struct BlockSpec {
     name: String,
     owner: AgentId,
@@ -74,6 +74,22 @@ impl BlockSpec {
             inputs,
             family,
             spec,
+        }
+    }
+}
+
+impl BlockSpec {
+    /// Whether the file's block `self` describes this Q-function's block `mine`: every field
+    /// equal, except that a file written before real blocks recorded their parameters (no
+    /// `spec`) matches whatever `mine` records.
+    fn matches(&self, mine: &BlockSpec) -> bool {
+        let spec = self.spec.is_none() || self.spec == mine.spec;
+        spec && BlockSpec {
+            spec: None,
+            ..self.clone()
+        } == BlockSpec {
+            spec: None,
+            ..mine.clone()
         }
     }
 }
@@ -129,6 +145,19 @@ impl LinearQFunction {
     /// their recorded parameters.
     pub fn from_json(json: &str, options: &PlanOptions) -> Result<Self> {
         let file = Self::parse_file(json)?;
+        // The recorded sizes must add up to the weights before any block is built (a small
+        // file could otherwise name large families).
+        let recorded = file
+            .blocks
+            .iter()
+            .try_fold(0usize, |acc, b| acc.checked_add(b.num_features));
+        if recorded != Some(file.weights.len()) {
+            return Err(format_error(format!(
+                "the blocks record {} features, the file has {} weights",
+                recorded.map_or_else(|| "more than usize::MAX".to_string(), |r| r.to_string()),
+                file.weights.len()
+            )));
+        }
         let mut basis =
             Basis::with_real_inputs(file.state_cards, file.real_inputs, file.action_counts)?;
         for b in file.blocks {
@@ -146,14 +175,30 @@ impl LinearQFunction {
                         values,
                     )?;
                 }
-                ("real", _) if b.spec.is_some() => {
+                ("real", values) if b.spec.is_some() => {
                     let (Some(spec), Some(inputs)) = (&b.spec, b.inputs) else {
                         return Err(format_error(format!(
                             "real block {:?} records no observation entries",
                             b.name
                         )));
                     };
+                    if values.is_some() || !b.state_scope.is_empty() {
+                        return Err(format_error(format!(
+                            "real block {:?} records tables or state variables",
+                            b.name
+                        )));
+                    }
                     let features = RealFeatures::from_spec(spec)?;
+                    if let Some(family) = &b.family
+                        && family != features.describe()
+                    {
+                        return Err(format_error(format!(
+                            "real block {:?}: its parameters give the family {:?}, the file \
+                             names {family:?}",
+                            b.name,
+                            features.describe()
+                        )));
+                    }
                     let name = b.name.clone();
                     basis.add_real(b.name, b.owner, inputs, b.agent_scope, features)?;
                     let built = basis.blocks().last().map_or(0, |blk| blk.num_features());
@@ -207,7 +252,7 @@ impl LinearQFunction {
             .iter()
             .zip(&mine)
             .enumerate()
-            .find(|(_, (a, b))| a != b)
+            .find(|(_, (a, b))| !a.matches(b))
         {
             return Err(format_error(format!(
                 "block {k} ({:?}) differs from this Q-function's",
