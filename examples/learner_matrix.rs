@@ -25,6 +25,10 @@
 //! basis), `pg_lspi` (policy gradient from `lspi_pair`'s weights), `lp_single` (the factored
 //! LP, single state basis; deterministic), `dr` and `dvf` (tabular baselines on the generic
 //! local view), `random` (uniform) and `hand` (the model's best hand-written rule).
+//! Opt-in (`--learners lspi-rounds,...`, not in the default run, whose 15-minute budget it
+//! would exceed): `lspi_rounds` (`lspi_rounds`: the same 600·n sample budget and pair basis
+//! as `lspi_pair`, collected in 6 rounds, each after the first from the ε-greedy policy of
+//! the weights fitted so far).
 //!
 //! **Scores.** Where the flat model fits the exact solver (n ≤ `--exact-max`), every policy
 //! is scored by its exact 100-step value from the initial distribution, and a cell holds
@@ -61,10 +65,11 @@ use coordinated_rl::env::zoo::{
     LocalRule, RepairCrew, RepairCrewParams, SupplyChain, SupplyChainParams,
 };
 use coordinated_rl::eval::{
-    EvalConfig, collect_protocol_samples_capped, derive_seed, evaluate_with_seed, stream_rng,
+    EvalConfig, PROTOCOL_EPISODE_LENGTH, PROTOCOL_EPISODES_PER_AGENT,
+    collect_protocol_samples_capped, derive_seed, evaluate_with_seed, stream_rng,
 };
 use coordinated_rl::learn::baselines::{DistributedConfig, DistributedScheme, train_distributed};
-use coordinated_rl::learn::lspi::{LspiConfig, lspi};
+use coordinated_rl::learn::lspi::{LspiConfig, LspiRounds, lspi, lspi_rounds};
 use coordinated_rl::learn::policy_gradient::{PolicyGradientConfig, policy_gradient};
 use coordinated_rl::learn::qlearning::{QLearningConfig, coordinated_q_learning};
 use coordinated_rl::mdp::{
@@ -205,6 +210,7 @@ enum LearnerArg {
     Dvf,
     Random,
     Hand,
+    LspiRounds,
 }
 
 impl LearnerArg {
@@ -233,11 +239,16 @@ impl LearnerArg {
             LearnerArg::Dvf => "dvf",
             LearnerArg::Random => "random",
             LearnerArg::Hand => "hand",
+            LearnerArg::LspiRounds => "lspi_rounds",
         }
     }
 
     fn index(self) -> u64 {
-        LearnerArg::ALL.iter().position(|&m| m == self).unwrap_or(0) as u64
+        // Opt-in learners come after the default ones, so that adding one changes no seed.
+        match self {
+            LearnerArg::LspiRounds => LearnerArg::ALL.len() as u64,
+            _ => LearnerArg::ALL.iter().position(|&m| m == self).unwrap_or(0) as u64,
+        }
     }
 
     /// Deterministic methods run once per cell, not once per seed.
@@ -253,7 +264,8 @@ struct Args {
     /// Models (comma-separated; default: all).
     #[arg(long, value_enum, value_delimiter = ',')]
     models: Vec<ModelArg>,
-    /// Learners and reference policies (comma-separated; default: all).
+    /// Learners and reference policies (comma-separated; default: all but the opt-in
+    /// `lspi-rounds`).
     #[arg(long, value_enum, value_delimiter = ',')]
     learners: Vec<LearnerArg>,
     /// Numbers of agents (comma-separated), each in 2..=200.
@@ -652,6 +664,24 @@ fn train(ctx: &Ctx<'_>, learner: LearnerArg) -> Result<(Outcome, f64), coordinat
         LearnerArg::LspiPair => {
             let (q, secs) = ctx.lspi_pair()?;
             extra = secs;
+            Box::new(GreedyPolicy::new(q))
+        }
+        LearnerArg::LspiRounds => {
+            let mut q =
+                LinearQFunction::new(local_basis(mdp, BasisKind::Pair)?, &PlanOptions::default())?;
+            let config = LspiConfig::default()
+                .with_discount(gamma)
+                .with_memory_cap(cap);
+            let n = mdp.num_agents();
+            lspi_rounds(
+                mdp,
+                PROTOCOL_EPISODES_PER_AGENT * n,
+                PROTOCOL_EPISODE_LENGTH,
+                &LspiRounds::default(),
+                &mut q,
+                &config,
+                &mut rng(0),
+            )?;
             Box::new(GreedyPolicy::new(q))
         }
         LearnerArg::Qlearning => {

@@ -11,7 +11,7 @@ use coordinated_rl::basis::{Basis, QState, RbfGrid, RealFeatures, StateParts};
 use coordinated_rl::elimination::PlanOptions;
 use coordinated_rl::env::zoo::{Reservoirs, ReservoirsParams};
 use coordinated_rl::eval::{EvalConfig, evaluate_with_seed, stream_rng};
-use coordinated_rl::learn::fit::{Independent, SampledLspi};
+use coordinated_rl::learn::fit::{Independent, RoundsLspi, SampledLspi};
 use coordinated_rl::learn::independent::independent_q_learning;
 use coordinated_rl::learn::lspi::{LspiConfig, LspiSolver, lspi_collected};
 use coordinated_rl::learn::policy_gradient::{PolicyGradientConfig, policy_gradient};
@@ -715,6 +715,12 @@ fn one_call_shape_trains_every_model_free_learner() {
     fit_matches(&SampledLspi::default(), &basis, |e, q, r| {
         let random = UniformRandomPolicy::new(vec![2; 3]).unwrap();
         lspi_collected(e, &random, 120, 15, q, &LspiConfig::default(), r).unwrap();
+    });
+    // Rounds of ε-greedy collection on a continuous simulator.
+    fit_matches(&RoundsLspi::default(), &basis, |e, q, r| {
+        let rounds = coordinated_rl::learn::lspi::LspiRounds::default();
+        coordinated_rl::learn::lspi::lspi_rounds(e, 120, 15, &rounds, q, &LspiConfig::default(), r)
+            .unwrap();
     });
     // Held as trait objects of one report type.
     let learners: Vec<Box<dyn Learner<Reservoirs, Report = _>>> =

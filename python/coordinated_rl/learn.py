@@ -334,6 +334,24 @@ def lspi(env: Any, basis: str | Basis = "pair", seed: int = 0, **config: Any) ->
     return _train_with("lspi", env, basis, seed, config)
 
 
+def lspi_rounds(
+    env: Any,
+    basis: str | Basis = "pair",
+    seed: int = 0,
+    rounds: int = 6,
+    exploration: float = 0.2,
+    random_share: float = 0.5,
+    **config: Any,
+) -> TrainResult:
+    """Multiagent LSPI that collects its own samples: the spec's budget (40·n episodes of 15
+    steps), a share ``random_share`` of it from the uniform random policy, the rest in
+    ``rounds - 1`` rounds from the ε-greedy policy (ε = ``exploration``) of the weights fitted
+    on everything collected before (Rust: ``learn::lspi::lspi_rounds``). Other keywords are
+    ``LspiConfig`` fields. The report holds one LSPI report per round."""
+    config = dict(config, rounds=rounds, exploration=exploration, random_share=random_share)
+    return _train_with("lspi_rounds", env, basis, seed, config)
+
+
 def q_learning(env: Any, basis: str | Basis = "single", seed: int = 0, **config: Any) -> TrainResult:
     """Coordinated Q-learning, online (one-hot indicator basis)."""
     return _train_with("qlearning", env, basis, seed, config)

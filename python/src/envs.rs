@@ -73,6 +73,41 @@ where
 /// [`config_from_json`], with the config's `discount` field (if it has one) defaulting to
 /// `discount` (the environment's) instead of the Rust default when the caller does not set it:
 /// one source for the discount.
+/// Splits the collection rounds' fields (`rounds`, `exploration`, `random_share`) off the
+/// keyword arguments of `lspi_rounds`: the rounds, and the JSON of the remaining
+/// (`LspiConfig`) fields.
+pub(crate) fn split_rounds(
+    json: Option<&str>,
+) -> PyResult<(coordinated_rl::learn::lspi::LspiRounds, Option<String>)> {
+    use coordinated_rl::learn::lspi::LspiRounds;
+    let Some(json) = json else {
+        return Ok((LspiRounds::default(), None));
+    };
+    let mut over: serde_json::Value =
+        serde_json::from_str(json).map_err(|e| value_error(format!("LspiRounds: {e}")))?;
+    let Some(map) = over.as_object_mut() else {
+        return Err(value_error("LspiRounds: expected keyword arguments"));
+    };
+    let mut rounds =
+        serde_json::to_value(LspiRounds::default()).map_err(|e| value_error(e.to_string()))?;
+    if let Some(r) = rounds.as_object_mut() {
+        for key in ["rounds", "exploration", "random_share"] {
+            if let Some(v) = map.remove(key) {
+                r.insert(key.into(), v);
+            }
+        }
+    }
+    let rounds: LspiRounds =
+        serde_json::from_value(rounds).map_err(|e| value_error(format!("LspiRounds: {e}")))?;
+    rounds.validate().py()?;
+    let rest = if map.is_empty() {
+        None
+    } else {
+        Some(over.to_string())
+    };
+    Ok((rounds, rest))
+}
+
 pub(crate) fn config_with_discount<T>(
     json: Option<&str>,
     what: &str,

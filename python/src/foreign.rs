@@ -9,7 +9,7 @@ use coordinated_rl::Learner;
 use coordinated_rl::basis::{Basis as RustBasis, QState, RbfGrid, RealFeatures};
 use coordinated_rl::elimination::PlanOptions;
 use coordinated_rl::eval::{EvalConfig, evaluate_sequential, stream_rng};
-use coordinated_rl::learn::fit::SampledLspi;
+use coordinated_rl::learn::fit::{RoundsLspi, SampledLspi};
 use coordinated_rl::learn::independent::independent_q_learning;
 use coordinated_rl::learn::lspi::LspiConfig;
 use coordinated_rl::learn::policy_gradient::{PolicyGradientConfig, policy_gradient};
@@ -469,7 +469,8 @@ fn json<T: serde::Serialize>(r: &T) -> PyResult<String> {
 /// Trains a Q-function over `basis` on the Python environment `adapter` (an object with
 /// `reset(seed) -> (discrete, real)`, `step(actions) -> (discrete, real, rewards, terminated,
 /// truncated)`, `action_counts`, `state_cards`, `real_inputs`): `learner` "lspi" (on the
-/// spec's protocol of random episodes), "qlearning", "independent" (each block restricted to
+/// spec's protocol of random episodes), "lspi_rounds" (the same budget collected in rounds,
+/// `rounds` / `exploration` / `random_share` among the keyword arguments), "qlearning", "independent" (each block restricted to
 /// its owner's action) or "policy_gradient" (from LSPI's weights); `discount` is the task's.
 /// Returns the Q-function and the learner's report as JSON. Every draw, and every seed given
 /// to the environment's `reset`, derives from `seed`.
@@ -501,6 +502,19 @@ pub fn train_foreign(
                     let mut q = LinearQFunction::new(basis, &PlanOptions::default())?;
                     let report = lspi(&mut q, &config)?;
                     Ok((q, report))
+                })
+                .py()
+                .and_then(|(q, r)| Ok((q, json(&r)?)))
+            }
+            "lspi_rounds" => {
+                let (rounds, rest) = crate::envs::split_rounds(config_json)?;
+                let config: LspiConfig =
+                    config_with_discount(rest.as_deref(), "LspiConfig", Some(discount))?;
+                let learner = RoundsLspi::with_config(config).with_rounds(rounds);
+                py.detach(|| {
+                    let mut q = LinearQFunction::new(basis, &PlanOptions::default())?;
+                    let run = learner.fit(&sim, &mut q, &mut stream_rng(seed, 0))?;
+                    Ok((q, run))
                 })
                 .py()
                 .and_then(|(q, r)| Ok((q, json(&r)?)))
@@ -543,7 +557,7 @@ pub fn train_foreign(
                 .and_then(|(q, r)| Ok((q, json(&r)?)))
             }
             other => Err(value_error(format!(
-                "unknown learner {other:?} (lspi, qlearning, independent, policy_gradient)"
+                "unknown learner {other:?} (lspi, lspi_rounds, qlearning, independent, policy_gradient)"
             ))),
         }
     };

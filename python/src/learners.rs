@@ -9,7 +9,7 @@ use coordinated_rl::eval::{EvalConfig, evaluate_with_seed, stream_rng};
 use coordinated_rl::learn::baselines::{
     DistributedConfig, DistributedScheme, LocalGreedyPolicy, train_distributed,
 };
-use coordinated_rl::learn::fit::SampledLspi;
+use coordinated_rl::learn::fit::{RoundsLspi, SampledLspi};
 use coordinated_rl::learn::independent::independent_q_learning;
 use coordinated_rl::learn::lspi::LspiConfig;
 use coordinated_rl::learn::policy_gradient::{PolicyGradientConfig, policy_gradient};
@@ -21,7 +21,7 @@ use numpy::{IntoPyArray, PyArray1};
 use pyo3::prelude::*;
 
 use crate::arrays::{f64_array, usize_vec};
-use crate::envs::{Env, Simulator, config_with_discount};
+use crate::envs::{Env, Simulator, config_with_discount, split_rounds};
 use crate::errors::{IntoPyResult, exclusive, shared, value_error};
 
 /// A linear factored Q-function Q(x, a) = Σ_j w_j φ_j(x, a): greedy joint actions and softmax
@@ -323,11 +323,29 @@ where
     })
 }
 
+fn lspi_rounds_on<E>(
+    env: &E,
+    q: &mut LinearQFunction,
+    learner: &RoundsLspi,
+    seed: u64,
+) -> coordinated_rl::Result<String>
+where
+    E: coordinated_rl::Simulator<State = Vec<usize>> + Sync,
+{
+    // The spec's budget, half of it random, the rest from the learned ε-greedy policies.
+    let run = learner.fit(env, q, &mut stream_rng(seed, 0))?;
+    serde_json::to_string(&run).map_err(|e| coordinated_rl::Error::Format {
+        what: "LSPI rounds report",
+        reason: e.to_string(),
+    })
+}
+
 fn report_json<T: serde::Serialize>(r: &T) -> PyResult<String> {
     serde_json::to_string(r).map_err(|e| value_error(e.to_string()))
 }
 
-/// Trains a Q-function on a built-in environment: `learner` is "lspi", "qlearning",
+/// Trains a Q-function on a built-in environment: `learner` is "lspi", "lspi_rounds" (the same budget collected in rounds; `rounds`,
+/// `exploration`, `random_share` among `config_json`'s fields), "qlearning",
 /// "independent" (independent Q-learning on the one-hot basis restricted to each block's
 /// owner's action), "policy_gradient" (seeded with LSPI's weights) or "lp" (the factored
 /// approximate LP on the model); `basis` "single" or "pair"; `config_json` overrides the learner's Rust config fields.
@@ -353,6 +371,18 @@ pub fn train(
             py.detach(|| -> PyResult<_> {
                 let mut q = fresh_q(&env, kind, false).py()?;
                 let report = with_env!(&env, e => lspi_on(e, &mut q, &config, seed)).py()?;
+                Ok((QFunction::new(q).with_layout("simulator"), report))
+            })
+        }
+        "lspi_rounds" => {
+            let (rounds, rest) = split_rounds(config_json)?;
+            let config: LspiConfig =
+                config_with_discount(rest.as_deref(), "LspiConfig", Some(env.discount()))?;
+            let learner = RoundsLspi::with_config(config).with_rounds(rounds);
+            py.detach(|| -> PyResult<_> {
+                let mut q = fresh_q(&env, kind, false).py()?;
+                let report =
+                    with_env!(&env, e => lspi_rounds_on(e, &mut q, &learner, seed)).py()?;
                 Ok((QFunction::new(q).with_layout("simulator"), report))
             })
         }
@@ -433,7 +463,7 @@ pub fn train(
             })
         }
         other => Err(value_error(format!(
-            "unknown learner {other:?} (lspi, qlearning, independent, policy_gradient, lp)"
+            "unknown learner {other:?} (lspi, lspi_rounds, qlearning, independent, policy_gradient, lp)"
         ))),
     }
 }

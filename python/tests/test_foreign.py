@@ -119,7 +119,7 @@ def test_the_test_environment_is_a_parallel_env():
 
 
 @pytest.mark.parametrize("discrete", [False, True])
-@pytest.mark.parametrize("learner", ["lspi", "q_learning", "policy_gradient", "independent_q_learning"])
+@pytest.mark.parametrize("learner", ["lspi", "lspi_rounds", "q_learning", "policy_gradient", "independent_q_learning"])
 def test_learners_beat_random_on_a_foreign_env(learner, discrete):
     env = Relay(discrete=discrete)
     basis = learn.local_basis(env, [] if learner == "independent_q_learning" else EDGES)

@@ -94,6 +94,32 @@ def test_learners_are_reproducible_and_take_rust_config_fields():
         learn.lspi(object())
 
 
+def test_lspi_rounds_collects_its_samples_in_rounds():
+    env = star(3)
+    a = learn.lspi_rounds(env, seed=5, rounds=3)
+    b = learn.lspi_rounds(env, seed=5, rounds=3)
+    np.testing.assert_array_equal(a.q.weights, b.q.weights)
+    report = a.report
+    assert len(report["reports"]) == 3
+    # 40·n = 120 episodes of 15 steps: half random, then two rounds of 30.
+    assert report["round_samples"] == [900, 450, 450]
+    assert report["samples"] == 1800
+    # One round is LSPI on the spec's random samples, bit for bit.
+    one = learn.lspi_rounds(env, seed=5, rounds=1)
+    np.testing.assert_array_equal(one.q.weights, learn.lspi(env, seed=5).q.weights)
+    # LSPI fields pass through; the rounds' own fields are checked.
+    short = learn.lspi_rounds(env, seed=5, rounds=2, max_iterations=1)
+    assert all(len(r["iterations"]) == 1 for r in short.report["reports"])
+    with pytest.raises(ValueError, match="LspiRounds.rounds"):
+        learn.lspi_rounds(env, rounds=0)
+    with pytest.raises(ValueError, match="LspiRounds.exploration"):
+        learn.lspi_rounds(env, exploration=1.5)
+    with pytest.raises(ValueError, match="random_share"):
+        learn.lspi_rounds(env, random_share=0.0)
+    with pytest.raises(ValueError, match="unknown parameter"):
+        learn.lspi_rounds(env, max_iteration=1)
+
+
 def all_states(n):
     """Every SysAdmin state of n machines (status, load interleaved)."""
     return [list(s) for s in itertools.product(range(3), repeat=2 * n)]

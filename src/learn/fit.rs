@@ -3,7 +3,8 @@
 //!
 //! [`Learner`] is implemented by the configs of coordinated Q-learning
 //! ([`QLearningConfig`]), policy gradient ([`PolicyGradientConfig`]), independent
-//! Q-learning ([`Independent`]) and LSPI on samples it collects ([`SampledLspi`]), for every
+//! Q-learning ([`Independent`]) and LSPI on samples it collects ([`SampledLspi`] from the
+//! random policy, [`RoundsLspi`] in rounds from its own ε-greedy policies), for every
 //! simulator whose state the Q-function reads ([`QState`]). Each call equals the learner's
 //! own function on the same arguments, bit for bit (`tests/real_features.rs`), so code that
 //! compares learners can hold them as `&dyn Learner<E, Report = …>` or iterate over them
@@ -14,7 +15,9 @@
 use rand::Rng;
 
 use super::independent::independent_q_learning;
-use super::lspi::{CollectedLspi, LspiConfig, lspi_collected};
+use super::lspi::{
+    CollectedLspi, LspiConfig, LspiRounds, LspiRoundsReport, lspi_collected, lspi_rounds,
+};
 use super::policy_gradient::{PolicyGradientConfig, PolicyGradientReport, policy_gradient};
 use super::qlearning::{QLearningConfig, QLearningReport, coordinated_q_learning};
 use crate::basis::QState;
@@ -131,6 +134,72 @@ where
             &random,
             episodes,
             self.episode_length,
+            q,
+            &self.config,
+            rng,
+        )
+    }
+}
+
+/// LSPI on samples it collects in rounds, the first from the uniform random policy and each
+/// later one from the ε-greedy policy of the weights fitted so far ([`lspi_rounds`]), with
+/// the same budget as [`SampledLspi`]: `episodes_per_agent` · n episodes of `episode_length`
+/// steps in all.
+///
+/// Defaults: the spec's budget, [`LspiRounds::default`] (6 rounds, ε = 0.2) and
+/// [`LspiConfig::default`].
+#[derive(Clone, Debug, PartialEq)]
+#[non_exhaustive]
+pub struct RoundsLspi {
+    /// LSPI's settings.
+    pub config: LspiConfig,
+    /// How the samples are collected.
+    pub rounds: LspiRounds,
+    /// Episodes per agent, over all rounds (episodes = this × the number of agents).
+    pub episodes_per_agent: usize,
+    /// Steps per episode.
+    pub episode_length: usize,
+}
+
+impl Default for RoundsLspi {
+    fn default() -> Self {
+        RoundsLspi::with_config(LspiConfig::default())
+    }
+}
+
+impl RoundsLspi {
+    /// The spec's budget in the default rounds, with LSPI settings `config`.
+    pub fn with_config(config: LspiConfig) -> Self {
+        RoundsLspi {
+            config,
+            rounds: LspiRounds::default(),
+            episodes_per_agent: PROTOCOL_EPISODES_PER_AGENT,
+            episode_length: PROTOCOL_EPISODE_LENGTH,
+        }
+    }
+
+    /// These settings with rounds `rounds`.
+    pub fn with_rounds(mut self, rounds: LspiRounds) -> Self {
+        self.rounds = rounds;
+        self
+    }
+}
+
+impl<E> Learner<E> for RoundsLspi
+where
+    E: Simulator,
+    E::State: QState,
+{
+    type Report = LspiRoundsReport;
+
+    /// [`lspi_rounds`].
+    fn fit(&self, env: &E, q: &mut LinearQFunction, rng: &mut dyn Rng) -> Result<Self::Report> {
+        let episodes = self.episodes_per_agent.saturating_mul(env.num_agents());
+        lspi_rounds(
+            env,
+            episodes,
+            self.episode_length,
+            &self.rounds,
             q,
             &self.config,
             rng,

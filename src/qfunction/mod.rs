@@ -30,7 +30,7 @@ mod program;
 mod score;
 mod td;
 
-pub use policy::GreedyPolicy;
+pub use policy::{EpsilonGreedyPolicy, GreedyPolicy};
 
 pub use local_td::LocalCredit;
 use program::{Program, StepKind};

@@ -3,7 +3,7 @@
 use std::borrow::Borrow;
 use std::sync::Mutex;
 
-use rand::Rng;
+use rand::{Rng, RngExt};
 
 use super::{LinearQFunction, QWorkspace};
 use crate::error::{Error, Result};
@@ -110,5 +110,87 @@ where
 
     fn check_action_counts(&self, action_counts: &[usize]) -> Result<()> {
         check_same_action_counts(self.q.borrow().basis().action_counts(), action_counts)
+    }
+}
+
+/// The ε-greedy policy of a [`LinearQFunction`]: the greedy joint action, then each agent
+/// independently replaced by a uniform random action with probability ε. Collects samples
+/// near a learned policy while still trying every action (used by
+/// [`lspi_rounds`](crate::learn::lspi::lspi_rounds)).
+///
+/// # Examples
+/// ```
+/// use coordinated_rl::basis::{BasisKind, local_basis};
+/// use coordinated_rl::env::sysadmin::{SysAdmin, SysAdminParams, Topology};
+/// use coordinated_rl::elimination::PlanOptions;
+/// use coordinated_rl::mdp::Policy;
+/// use coordinated_rl::qfunction::{EpsilonGreedyPolicy, LinearQFunction};
+/// use coordinated_rl::rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
+/// let ring = SysAdmin::new(Topology::Ring { n: 4 }, SysAdminParams::default())?;
+/// let q = LinearQFunction::new(local_basis(&ring.to_factored_mdp()?, BasisKind::Single)?, &PlanOptions::default())?;
+/// let pi = EpsilonGreedyPolicy::new(&q, 0.2)?;
+/// let mut a = vec![0; 4];
+/// pi.act(&ring.initial_state(), &mut a, &mut Xoshiro256PlusPlus::seed_from_u64(0))?;
+/// assert!(a.iter().all(|&x| x < 2));
+/// assert!(EpsilonGreedyPolicy::new(&q, 1.5).is_err());
+/// # Ok::<(), coordinated_rl::Error>(())
+/// ```
+#[derive(Debug)]
+pub struct EpsilonGreedyPolicy<Q = LinearQFunction> {
+    greedy: GreedyPolicy<Q>,
+    epsilon: f64,
+}
+
+impl<Q: Borrow<LinearQFunction>> EpsilonGreedyPolicy<Q> {
+    /// Wraps a Q-function (owned, borrowed or shared) with exploration probability `epsilon`.
+    ///
+    /// # Errors
+    /// [`Error::InvalidConfig`] when `epsilon` is not in [0, 1].
+    pub fn new(q: Q, epsilon: f64) -> Result<Self> {
+        if !(0.0..=1.0).contains(&epsilon) {
+            return Err(Error::InvalidConfig {
+                field: "EpsilonGreedyPolicy.epsilon".into(),
+                value: epsilon.to_string(),
+                reason: "must lie in [0, 1]".into(),
+            });
+        }
+        Ok(EpsilonGreedyPolicy {
+            greedy: GreedyPolicy::new(q),
+            epsilon,
+        })
+    }
+
+    /// ε.
+    pub fn epsilon(&self) -> f64 {
+        self.epsilon
+    }
+
+    /// The Q-function.
+    pub fn q(&self) -> &LinearQFunction {
+        self.greedy.q()
+    }
+}
+
+/// Any state the Q-function reads: the greedy joint action with each agent's action
+/// resampled uniformly with probability ε (one uniform draw per agent, then one more for
+/// each agent that explores).
+impl<S, Q> Policy<S> for EpsilonGreedyPolicy<Q>
+where
+    S: crate::basis::QState + ?Sized,
+    Q: Borrow<LinearQFunction>,
+{
+    fn act(&self, state: &S, joint_action: &mut [usize], rng: &mut dyn Rng) -> Result<()> {
+        self.greedy.action_into(state, joint_action)?;
+        let counts = self.greedy.q().basis().action_counts();
+        for (a, &k) in joint_action.iter_mut().zip(counts) {
+            if rng.random::<f64>() < self.epsilon {
+                *a = rng.random_range(0..k.max(1));
+            }
+        }
+        Ok(())
+    }
+
+    fn check_action_counts(&self, action_counts: &[usize]) -> Result<()> {
+        check_same_action_counts(self.greedy.q().basis().action_counts(), action_counts)
     }
 }

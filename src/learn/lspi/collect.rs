@@ -115,6 +115,224 @@ where
     }
 }
 
+/// How [`lspi_rounds`] collects its samples: in `rounds` rounds, the first (a share
+/// `random_share` of the episodes) of the uniform random policy, each later one (the rest, in
+/// equal parts) of the ε-greedy policy
+/// ([`EpsilonGreedyPolicy`](crate::qfunction::EpsilonGreedyPolicy), ε = `exploration`) of the
+/// weights LSPI fitted on everything collected before it.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[non_exhaustive]
+pub struct LspiRounds {
+    /// Collection rounds, at least 1 (1: [`lspi_collected`] with the uniform random policy).
+    /// Default 6.
+    pub rounds: usize,
+    /// Probability ε with which each agent's greedy action is replaced by a uniform random
+    /// one in rounds after the first, in [0, 1]. Default 0.2.
+    pub exploration: f64,
+    /// Share of the episodes collected by the uniform random policy in the first round, in
+    /// (0, 1] (with one round, all of them). Default 0.5: the random samples cover every local
+    /// state and action as the papers' protocol does, the rest follow the learned policy.
+    pub random_share: f64,
+}
+
+impl Default for LspiRounds {
+    fn default() -> Self {
+        LspiRounds {
+            rounds: 6,
+            exploration: 0.2,
+            random_share: 0.5,
+        }
+    }
+}
+
+impl LspiRounds {
+    /// These rounds with `rounds` rounds.
+    pub fn with_rounds(mut self, rounds: usize) -> Self {
+        self.rounds = rounds;
+        self
+    }
+
+    /// These rounds with exploration probability `exploration`.
+    pub fn with_exploration(mut self, exploration: f64) -> Self {
+        self.exploration = exploration;
+        self
+    }
+
+    /// These rounds with random share `random_share`.
+    pub fn with_random_share(mut self, random_share: f64) -> Self {
+        self.random_share = random_share;
+        self
+    }
+
+    /// Episodes of round `r` out of `episodes`: ⌊episodes · random_share⌋ in round 0 (all of
+    /// them with one round), the rest split as ⌊rest·r/(R−1)⌋ − ⌊rest·(r−1)/(R−1)⌋.
+    pub fn episodes_of_round(&self, episodes: usize, r: usize) -> usize {
+        if self.rounds <= 1 {
+            return if r == 0 { episodes } else { 0 };
+        }
+        let first = ((episodes as f64 * self.random_share).floor() as usize).min(episodes);
+        if r == 0 {
+            return first;
+        }
+        if r >= self.rounds {
+            return 0;
+        }
+        let rest = (episodes - first) as u128;
+        let later = (self.rounds - 1) as u128;
+        let upto = |k: usize| (rest * k as u128 / later) as usize;
+        upto(r) - upto(r - 1)
+    }
+
+    /// Checks the fields.
+    ///
+    /// # Errors
+    /// [`Error::InvalidConfig`](crate::Error::InvalidConfig) naming the field.
+    pub fn validate(&self) -> Result<()> {
+        if self.rounds == 0 {
+            return Err(crate::Error::InvalidConfig {
+                field: "LspiRounds.rounds".into(),
+                value: "0".into(),
+                reason: "at least one round".into(),
+            });
+        }
+        if !(0.0..=1.0).contains(&self.exploration) {
+            return Err(crate::Error::InvalidConfig {
+                field: "LspiRounds.exploration".into(),
+                value: self.exploration.to_string(),
+                reason: "must lie in [0, 1]".into(),
+            });
+        }
+        if !(self.random_share > 0.0 && self.random_share <= 1.0) {
+            return Err(crate::Error::InvalidConfig {
+                field: "LspiRounds.random_share".into(),
+                value: self.random_share.to_string(),
+                reason: "must lie in (0, 1]".into(),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// What [`lspi_rounds`] ran: one LSPI report per round.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[non_exhaustive]
+pub struct LspiRoundsReport {
+    /// The report of the LSPI run after each round, in order (the last one left the weights).
+    pub reports: Vec<LspiReport>,
+    /// Samples collected in each round.
+    pub round_samples: Vec<usize>,
+    /// Samples of the whole corpus (their sum).
+    pub samples: usize,
+}
+
+/// LSPI with policy-driven sample collection: `episodes` episodes of at most
+/// `episode_length` steps in all, collected in [`LspiRounds::rounds`] rounds. Round 0 runs
+/// the uniform random policy; after each round LSPI runs on every sample collected so far,
+/// from the current weights (round 0 from `q`'s, with [`LspiConfig::initial_policy`]), and
+/// the next round runs the ε-greedy policy of the weights it fitted. The final weights are
+/// left in `q`. The rounds share the episodes as [`LspiRounds::episodes_of_round`] says, so
+/// the budget is the same as [`lspi_collected`]'s.
+///
+/// # Why
+/// LSTDQ evaluates each greedy policy from the samples it is given; from uniformly random
+/// samples alone the states a good policy visits can be rare, the evaluation of a policy far
+/// from the sampling one is poor, and policy iteration can walk away from a good policy.
+/// Measured by the learner matrix (`examples/learner_matrix.rs`, `--learners
+/// lspi-pair,lspi-rounds`; the same 600·n samples, pair basis, LSPI defaults, 10 seeds,
+/// Monte-Carlo value per agent at n = 50): on the supply line of [`crate::env::zoo`] −0.86 from
+/// random samples against 1.54 in the default rounds (coordinated Q-learning 1.57, the factored
+/// LP 1.54); on the repair crew 13.9 (one seed below the random
+/// policy) against 15.1 (15.7 with
+/// `random_share` 1/6; Q-learning and the LP 15.7). On SysAdmin, where random samples already
+/// cover what matters, it is no better and at some small sizes worse (exact q on the star of 3:
+/// 0.964, worst seed 0.838, against 0.986 / 0.975 from random samples; with `random_share` 1/6,
+/// 0.932 / 0.784), so the papers' protocol stays [`lspi_collected`] with random samples.
+///
+/// # Errors
+/// As [`lspi_collected`] and [`LspiRounds::validate`]. The whole corpus's predicted memory is
+/// checked against [`LspiConfig::memory_cap`] before the first round.
+///
+/// # Examples
+/// ```
+/// use coordinated_rl::basis::{BasisKind, local_basis};
+/// use coordinated_rl::elimination::PlanOptions;
+/// use coordinated_rl::env::sysadmin::{SysAdmin, SysAdminParams, Topology};
+/// use coordinated_rl::eval::stream_rng;
+/// use coordinated_rl::learn::lspi::{LspiConfig, LspiRounds, lspi_rounds};
+/// use coordinated_rl::qfunction::LinearQFunction;
+/// let mdp = SysAdmin::new(Topology::Ring { n: 4 }, SysAdminParams::default())?.to_factored_mdp()?;
+/// let mut q = LinearQFunction::new(local_basis(&mdp, BasisKind::Single)?, &PlanOptions::default())?;
+/// let rounds = LspiRounds::default().with_rounds(3);
+/// let run = lspi_rounds(&mdp, 40, 15, &rounds, &mut q, &LspiConfig::default(), &mut stream_rng(1, 0))?;
+/// assert_eq!(run.round_samples, vec![300, 150, 150]); // half random, then two ε-greedy rounds
+/// assert_eq!(run.reports.len(), 3);
+/// # Ok::<(), coordinated_rl::Error>(())
+/// ```
+pub fn lspi_rounds<E, R>(
+    env: &E,
+    episodes: usize,
+    episode_length: usize,
+    rounds: &LspiRounds,
+    q: &mut LinearQFunction,
+    config: &LspiConfig,
+    rng: &mut R,
+) -> Result<LspiRoundsReport>
+where
+    E: Simulator,
+    E::State: crate::basis::QState,
+    R: Rng + ?Sized,
+{
+    rounds.validate()?;
+    config.validate()?;
+    let config = &config.resolved(Some(env.discount()))?;
+    let planned = episodes.saturating_mul(episode_length);
+    config
+        .memory_cap
+        .check(&views_estimate(env, q, planned as u128))?;
+    if config.method_for(q, planned) == LspiMethod::Dense {
+        super::system::check_dense_features(q.num_features())?;
+        config
+            .memory_cap
+            .check(&super::dense::dense_estimate(q, planned, config))?;
+    }
+    let random = crate::mdp::UniformRandomPolicy::new(env.action_counts().to_vec())?;
+    let r_total = rounds.rounds;
+    let mut corpus = SampleCorpus::<StateParts>::new();
+    corpus.set_discount(Some(env.discount()));
+    let mut out = LspiRoundsReport {
+        reports: Vec::with_capacity(r_total),
+        round_samples: Vec::with_capacity(r_total),
+        samples: 0,
+    };
+    for r in 0..r_total {
+        let eps = rounds.episodes_of_round(episodes, r);
+        let more = if r == 0 {
+            collect_views(env, &random, eps, episode_length, q, config, rng)?
+        } else {
+            let fitted = q.clone();
+            let policy = crate::qfunction::EpsilonGreedyPolicy::new(&fitted, rounds.exploration)?;
+            collect_views(env, &policy, eps, episode_length, q, config, rng)?
+        };
+        out.round_samples.push(more.len());
+        corpus.extend(more);
+        out.reports.push(lspi(q, &corpus, config)?);
+    }
+    out.samples = corpus.len();
+    Ok(out)
+}
+
+/// The predicted bytes of `samples` samples stored as [`StateParts`] for `q`.
+fn views_estimate<E: Simulator>(env: &E, q: &LinearQFunction, samples: u128) -> MemoryEstimate {
+    // Per sample: the sample, its joint action and rewards, and its two state views.
+    let per_sample = (std::mem::size_of::<Sample<StateParts>>() as u128)
+        .saturating_add((env.num_agents() as u128).saturating_mul(16))
+        .saturating_add((q.basis().state_cards().len() as u128).saturating_mul(16))
+        .saturating_add((q.basis().real_inputs() as u128).saturating_mul(16));
+    let mut need = MemoryEstimate::new("sample corpus");
+    need.add_bytes(per_sample.saturating_mul(samples));
+    need
+}
+
 /// The samples of `policy` in `env` as LSPI reads them: each state stored as the parts the
 /// Q-function reads ([`StateParts`]: its discrete values and its real observation), within
 /// `config.memory_cap`.
@@ -134,14 +352,7 @@ where
     R: Rng + ?Sized,
 {
     let samples = (episodes as u128).saturating_mul(episode_length as u128);
-    // Per sample: the sample, its joint action and rewards, and its two state views.
-    let per_sample = (std::mem::size_of::<Sample<StateParts>>() as u128)
-        .saturating_add((env.num_agents() as u128).saturating_mul(16))
-        .saturating_add((q.basis().state_cards().len() as u128).saturating_mul(16))
-        .saturating_add((q.basis().real_inputs() as u128).saturating_mul(16));
-    let mut need = MemoryEstimate::new("sample corpus");
-    need.add_bytes(per_sample.saturating_mul(samples));
-    config.memory_cap.check(&need)?;
+    config.memory_cap.check(&views_estimate(env, q, samples))?;
     let mut out = Vec::with_capacity(samples.min(1 << 24) as usize);
     let basis = q.basis();
     let reads_real = basis.real_inputs() > 0;

@@ -82,7 +82,7 @@ use crate::error::{Error, Result};
 use crate::mdp::SampleCorpus;
 use crate::qfunction::LinearQFunction;
 
-pub use collect::{CollectedLspi, lspi_collected};
+pub use collect::{CollectedLspi, LspiRounds, LspiRoundsReport, lspi_collected, lspi_rounds};
 pub(crate) use config::bad_field;
 pub use config::{
     DEFAULT_RIDGE_GRID, KRYLOV_MIN_FEATURES, LspiConfig, LspiInitialPolicy, LspiMethod, LspiSolver,
