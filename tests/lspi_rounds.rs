@@ -157,6 +157,20 @@ fn bad_rounds_and_caps_are_refused_before_collecting() {
             other => panic!("{field}: {other:?}"),
         }
     }
+    // A budget too small for the rounds: refused, not run as empty rounds; the first round
+    // takes at least one episode.
+    for (episodes, rounds) in [(1, 2), (5, 6), (3, 1_000_000_000)] {
+        let r = LspiRounds::default().with_rounds(rounds);
+        match lspi_rounds(&mdp, episodes, 15, &r, &mut q, &cfg, &mut stream_rng(1, 0)) {
+            Err(Error::InvalidConfig { field, .. }) => assert_eq!(field, "LspiRounds.rounds"),
+            other => panic!("{episodes} episodes in {rounds} rounds: {other:?}"),
+        }
+    }
+    let r = LspiRounds::default().with_rounds(2).with_random_share(0.01);
+    assert_eq!(r.episodes_of_round(10, 0), 1);
+    let run = lspi_rounds(&mdp, 2, 15, &r, &mut q, &cfg, &mut stream_rng(1, 0)).unwrap();
+    assert_eq!(run.round_samples, vec![15, 15]);
+    let mut q = fresh(&mdp, BasisKind::Single);
     let tight = cfg
         .clone()
         .with_memory_cap(MemoryCap::from_bytes(1000).unwrap());

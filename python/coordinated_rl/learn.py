@@ -348,7 +348,14 @@ def lspi_rounds(
     ``rounds - 1`` rounds from the ε-greedy policy (ε = ``exploration``) of the weights fitted
     on everything collected before (Rust: ``learn::lspi::lspi_rounds``). Other keywords are
     ``LspiConfig`` fields. The report holds one LSPI report per round."""
-    config = dict(config, rounds=rounds, exploration=exploration, random_share=random_share)
+    if isinstance(rounds, bool) or not isinstance(rounds, (int, np.integer)):
+        raise TypeError(f"rounds must be an integer, got {rounds!r}")
+    for name, value in (("exploration", exploration), ("random_share", random_share)):
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+            raise TypeError(f"{name} must be a number, got {value!r}")
+        if not np.isfinite(value):
+            raise ValueError(f"LspiRounds.{name} must be finite, got {value!r}")
+    config = dict(config, rounds=int(rounds), exploration=float(exploration), random_share=float(random_share))
     return _train_with("lspi_rounds", env, basis, seed, config)
 
 

@@ -70,9 +70,6 @@ where
     config_with_discount(json, what, None)
 }
 
-/// [`config_from_json`], with the config's `discount` field (if it has one) defaulting to
-/// `discount` (the environment's) instead of the Rust default when the caller does not set it:
-/// one source for the discount.
 /// Splits the collection rounds' fields (`rounds`, `exploration`, `random_share`) off the
 /// keyword arguments of `lspi_rounds`: the rounds, and the JSON of the remaining
 /// (`LspiConfig`) fields.
@@ -83,22 +80,35 @@ pub(crate) fn split_rounds(
     let Some(json) = json else {
         return Ok((LspiRounds::default(), None));
     };
-    let mut over: serde_json::Value =
-        serde_json::from_str(json).map_err(|e| value_error(format!("LspiRounds: {e}")))?;
+    let mut over: serde_json::Value = serde_json::from_str(json)
+        .map_err(|e| value_error(format!("lspi_rounds keyword arguments: {e}")))?;
     let Some(map) = over.as_object_mut() else {
-        return Err(value_error("LspiRounds: expected keyword arguments"));
+        return Err(value_error("lspi_rounds: expected keyword arguments"));
     };
-    let mut rounds =
-        serde_json::to_value(LspiRounds::default()).map_err(|e| value_error(e.to_string()))?;
-    if let Some(r) = rounds.as_object_mut() {
-        for key in ["rounds", "exploration", "random_share"] {
-            if let Some(v) = map.remove(key) {
-                r.insert(key.into(), v);
+    let mut rounds = LspiRounds::default();
+    // Each field with its own type check, named (JSON booleans are not numbers).
+    if let Some(v) = map.remove("rounds") {
+        rounds.rounds = v
+            .as_u64()
+            .and_then(|r| usize::try_from(r).ok())
+            .ok_or_else(|| {
+                value_error(format!(
+                    "LspiRounds.rounds must be a positive integer, got {v}"
+                ))
+            })?;
+    }
+    for key in ["exploration", "random_share"] {
+        if let Some(v) = map.remove(key) {
+            let x = v.as_f64().ok_or_else(|| {
+                value_error(format!("LspiRounds.{key} must be a number, got {v}"))
+            })?;
+            if key == "exploration" {
+                rounds.exploration = x;
+            } else {
+                rounds.random_share = x;
             }
         }
     }
-    let rounds: LspiRounds =
-        serde_json::from_value(rounds).map_err(|e| value_error(format!("LspiRounds: {e}")))?;
     rounds.validate().py()?;
     let rest = if map.is_empty() {
         None
@@ -108,6 +118,9 @@ pub(crate) fn split_rounds(
     Ok((rounds, rest))
 }
 
+/// [`config_from_json`], with the config's `discount` field (if it has one) defaulting to
+/// `discount` (the environment's) instead of the Rust default when the caller does not set it:
+/// one source for the discount.
 pub(crate) fn config_with_discount<T>(
     json: Option<&str>,
     what: &str,

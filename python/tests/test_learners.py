@@ -118,6 +118,14 @@ def test_lspi_rounds_collects_its_samples_in_rounds():
         learn.lspi_rounds(env, random_share=0.0)
     with pytest.raises(ValueError, match="unknown parameter"):
         learn.lspi_rounds(env, max_iteration=1)
+    with pytest.raises(ValueError, match="leave a round empty"):
+        learn.lspi_rounds(env, rounds=200)
+    with pytest.raises(ValueError, match="LspiRounds.exploration"):
+        learn.lspi_rounds(env, exploration=float("nan"))
+    with pytest.raises(TypeError, match="rounds"):
+        learn.lspi_rounds(env, rounds=True)
+    with pytest.raises(TypeError, match="exploration"):
+        learn.lspi_rounds(env, exploration="0.1")
 
 
 def all_states(n):

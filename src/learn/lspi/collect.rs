@@ -164,13 +164,15 @@ impl LspiRounds {
         self
     }
 
-    /// Episodes of round `r` out of `episodes`: ⌊episodes · random_share⌋ in round 0 (all of
-    /// them with one round), the rest split as ⌊rest·r/(R−1)⌋ − ⌊rest·(r−1)/(R−1)⌋.
+    /// Episodes of round `r` out of `episodes`: ⌊episodes · random_share⌋ in round 0, at least
+    /// one (all of them with one round), the rest split as ⌊rest·r/(R−1)⌋ − ⌊rest·(r−1)/(R−1)⌋.
     pub fn episodes_of_round(&self, episodes: usize, r: usize) -> usize {
         if self.rounds <= 1 {
             return if r == 0 { episodes } else { 0 };
         }
-        let first = ((episodes as f64 * self.random_share).floor() as usize).min(episodes);
+        let first = ((episodes as f64 * self.random_share).floor() as usize)
+            .max(1)
+            .min(episodes);
         if r == 0 {
             return first;
         }
@@ -229,9 +231,15 @@ pub struct LspiRoundsReport {
 /// `episode_length` steps in all, collected in [`LspiRounds::rounds`] rounds. Round 0 runs
 /// the uniform random policy; after each round LSPI runs on every sample collected so far,
 /// from the current weights (round 0 from `q`'s, with [`LspiConfig::initial_policy`]), and
-/// the next round runs the ε-greedy policy of the weights it fitted. The final weights are
-/// left in `q`. The rounds share the episodes as [`LspiRounds::episodes_of_round`] says, so
-/// the budget is the same as [`lspi_collected`]'s.
+/// the next round runs the ε-greedy policy of the weights it fitted (and its LSPI starts from
+/// their greedy policy, [`LspiInitialPolicy::Greedy`](super::LspiInitialPolicy::Greedy)). The
+/// final weights are left in `q`. The rounds share the episodes as
+/// [`LspiRounds::episodes_of_round`] says, so the budget is the same as [`lspi_collected`]'s;
+/// every round uses the solver [`LspiConfig::method_for`] picks for the whole budget.
+///
+/// The samples are held as vectors (n² memory in the number of agents, unlike
+/// [`lspi_collected`]'s streamed tape on the Krylov path): for the largest models use
+/// [`lspi_collected`].
 ///
 /// # Why
 /// LSTDQ evaluates each greedy policy from the samples it is given; from uniformly random
@@ -249,8 +257,12 @@ pub struct LspiRoundsReport {
 /// 0.932 / 0.784), so the papers' protocol stays [`lspi_collected`] with random samples.
 ///
 /// # Errors
-/// As [`lspi_collected`] and [`LspiRounds::validate`]. The whole corpus's predicted memory is
-/// checked against [`LspiConfig::memory_cap`] before the first round.
+/// As [`lspi_collected`] and [`LspiRounds::validate`];
+/// [`Error::InvalidConfig`](crate::Error::InvalidConfig) naming `LspiRounds.rounds` when the
+/// episodes leave a round empty. Before the first round, the predicted memory of the whole
+/// corpus and of the solver's systems (or tape) is checked against
+/// [`LspiConfig::memory_cap`]. An error in a later round (a simulator's, say) leaves `q` with
+/// the weights of the last round that finished.
 ///
 /// # Examples
 /// ```
@@ -284,38 +296,62 @@ where
 {
     rounds.validate()?;
     config.validate()?;
-    let config = &config.resolved(Some(env.discount()))?;
-    let planned = episodes.saturating_mul(episode_length);
-    config
-        .memory_cap
-        .check(&views_estimate(env, q, planned as u128))?;
-    if config.method_for(q, planned) == LspiMethod::Dense {
-        super::system::check_dense_features(q.num_features())?;
-        config
-            .memory_cap
-            .check(&super::dense::dense_estimate(q, planned, config))?;
+    // Every round collects at least one episode: a budget too small for the rounds is
+    // refused, not run as empty rounds.
+    let first = rounds.episodes_of_round(episodes, 0);
+    // The later rounds split the rest as evenly as floors allow: the smallest gets
+    // ⌊rest / (R − 1)⌋.
+    if episodes > 0 && rounds.rounds > 1 && episodes - first < rounds.rounds - 1 {
+        return Err(crate::Error::InvalidConfig {
+            field: "LspiRounds.rounds".into(),
+            value: rounds.rounds.to_string(),
+            reason: format!(
+                "{episodes} episodes leave a round empty (the first round takes a share {} of \
+                 them, at least one; every later round needs one too)",
+                rounds.random_share
+            ),
+        });
     }
+    let mut config = config.resolved(Some(env.discount()))?;
+    let planned = episodes.saturating_mul(episode_length);
+    // The solver of the planned count, for every round (as `lspi_collected` keeps it).
+    let method = config.method_for(q, planned);
+    config.solver = match method {
+        LspiMethod::Krylov => super::LspiSolver::Krylov,
+        _ => super::LspiSolver::Dense,
+    };
+    // The samples are held as vectors; the Krylov solver also builds its tape from them.
+    let mut need = views_estimate(env, q, planned as u128);
+    if method == LspiMethod::Dense {
+        super::system::check_dense_features(q.num_features())?;
+        need.add_bytes(super::dense::dense_estimate(q, planned, &config).bytes());
+    } else {
+        need.add_bytes(LspiCorpus::estimate(q, planned, &config)?.bytes());
+    }
+    config.memory_cap.check(&need)?;
+    // Later rounds start from the weights of the round before.
+    let mut later = config.clone();
+    later.initial_policy = super::LspiInitialPolicy::Greedy;
     let random = crate::mdp::UniformRandomPolicy::new(env.action_counts().to_vec())?;
-    let r_total = rounds.rounds;
     let mut corpus = SampleCorpus::<StateParts>::new();
     corpus.set_discount(Some(env.discount()));
     let mut out = LspiRoundsReport {
-        reports: Vec::with_capacity(r_total),
-        round_samples: Vec::with_capacity(r_total),
+        reports: Vec::new(),
+        round_samples: Vec::new(),
         samples: 0,
     };
-    for r in 0..r_total {
+    for r in 0..rounds.rounds {
         let eps = rounds.episodes_of_round(episodes, r);
         let more = if r == 0 {
-            collect_views(env, &random, eps, episode_length, q, config, rng)?
+            collect_views(env, &random, eps, episode_length, q, &config, rng)?
         } else {
-            let fitted = q.clone();
-            let policy = crate::qfunction::EpsilonGreedyPolicy::new(&fitted, rounds.exploration)?;
-            collect_views(env, &policy, eps, episode_length, q, config, rng)?
+            let policy = crate::qfunction::EpsilonGreedyPolicy::new(&*q, rounds.exploration)?;
+            collect_views(env, &policy, eps, episode_length, q, &config, rng)?
         };
         out.round_samples.push(more.len());
         corpus.extend(more);
-        out.reports.push(lspi(q, &corpus, config)?);
+        let cfg = if r == 0 { &config } else { &later };
+        out.reports.push(lspi(q, &corpus, cfg)?);
     }
     out.samples = corpus.len();
     Ok(out)
